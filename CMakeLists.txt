@@ -1,0 +1,64 @@
+cmake_minimum_required(VERSION 3.21...3.25)  # 3.21: PROJECT_IS_TOP_LEVEL
+project(vlat VERSION 0.1.0 LANGUAGES CXX
+        DESCRIPTION "Header-only C++20 tensors, layers and policies for vision-language-action models")
+
+option(VLAT_BUILD_TESTS      "Build the Catch2 tests"                     ${PROJECT_IS_TOP_LEVEL})
+option(VLAT_BUILD_BENCHMARKS "Build the Google Benchmark binaries"        ${PROJECT_IS_TOP_LEVEL})
+option(VLAT_BUILD_EXAMPLES   "Build the examples"                         ${PROJECT_IS_TOP_LEVEL})
+option(VLAT_INSTALL          "Generate install and export rules"          ${PROJECT_IS_TOP_LEVEL})
+option(VLAT_NATIVE           "Compile vlat's own tests, benches and examples with -march=native" ON)
+option(VLAT_SLOW_TESTS       "Register [slow] test cases with ctest"      OFF)
+
+include(GNUInstallDirs)
+find_package(Eigen3 3.4 REQUIRED CONFIG)
+
+add_library(vlat INTERFACE)
+add_library(vlat::vlat ALIAS vlat)
+target_compile_features(vlat INTERFACE cxx_std_20)
+target_include_directories(vlat INTERFACE
+  $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}/include>
+  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
+target_link_libraries(vlat INTERFACE Eigen3::Eigen)
+find_package(Threads REQUIRED)
+target_link_libraries(vlat INTERFACE Threads::Threads)
+
+if(PROJECT_IS_TOP_LEVEL)
+  set(CMAKE_CXX_EXTENSIONS OFF)  # -std=c++20, not gnu++20
+  if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+    set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+  endif()
+endif()
+
+# Flags for vlat's own executables only (never on the INTERFACE target).
+function(vlat_target_defaults target)
+  target_link_libraries(${target} PRIVATE vlat::vlat)
+  target_compile_options(${target} PRIVATE -Wall -Wextra -Wpedantic $<$<BOOL:${VLAT_NATIVE}>:-march=native>)
+endfunction()
+
+if(VLAT_BUILD_TESTS)
+  include(CTest)
+  if(BUILD_TESTING)
+    add_subdirectory(tests)
+  endif()
+endif()
+if(VLAT_BUILD_BENCHMARKS)
+  add_subdirectory(bench)
+endif()
+if(VLAT_BUILD_EXAMPLES)
+  add_subdirectory(examples)
+endif()
+
+if(VLAT_INSTALL)
+  include(CMakePackageConfigHelpers)
+  set(VLAT_CMAKE_DIR ${CMAKE_INSTALL_DATADIR}/cmake/vlat)
+  install(TARGETS vlat EXPORT vlatTargets)
+  install(DIRECTORY include/ DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+  install(EXPORT vlatTargets NAMESPACE vlat:: DESTINATION ${VLAT_CMAKE_DIR})
+  configure_package_config_file(cmake/vlatConfig.cmake.in ${PROJECT_BINARY_DIR}/vlatConfig.cmake
+    INSTALL_DESTINATION ${VLAT_CMAKE_DIR})
+  write_basic_package_version_file(${PROJECT_BINARY_DIR}/vlatConfigVersion.cmake
+    COMPATIBILITY SameMinorVersion ARCH_INDEPENDENT)
+  install(FILES ${PROJECT_BINARY_DIR}/vlatConfig.cmake ${PROJECT_BINARY_DIR}/vlatConfigVersion.cmake
+    DESTINATION ${VLAT_CMAKE_DIR})
+  export(EXPORT vlatTargets NAMESPACE vlat:: FILE ${PROJECT_BINARY_DIR}/vlatTargets.cmake)
+endif()

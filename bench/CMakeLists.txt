@@ -1,0 +1,35 @@
+# One Google Benchmark binary per area: bench/bench_<area>.cpp -> bench_<area>.
+# Peers are linked when CMake finds them and announced to the code as VLAT_HAVE_<PEER>.
+# An area may add rules in bench/<area>.cmake (e.g. linking LibTorch into bench_policy only).
+find_package(benchmark 1.7 REQUIRED CONFIG)
+
+find_package(BLAS QUIET)
+find_package(dnnl QUIET CONFIG)
+if(NOT dnnl_FOUND)
+  find_package(DNNL QUIET CONFIG)
+endif()
+
+function(vlat_add_benchmark name src)
+  add_executable(${name} ${src})
+  vlat_target_defaults(${name})
+  target_link_libraries(${name} PRIVATE benchmark::benchmark)
+  target_compile_options(${name} PRIVATE -O3)
+  if(BLAS_FOUND)
+    target_link_libraries(${name} PRIVATE ${BLAS_LIBRARIES})
+    target_compile_definitions(${name} PRIVATE VLAT_HAVE_OPENBLAS=1)
+  endif()
+  if(TARGET DNNL::dnnl)
+    target_link_libraries(${name} PRIVATE DNNL::dnnl)
+    target_compile_definitions(${name} PRIVATE VLAT_HAVE_ONEDNN=1)
+  endif()
+endfunction()
+
+file(GLOB _benches CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/bench_*.cpp)
+foreach(src IN LISTS _benches)
+  get_filename_component(name ${src} NAME_WE)
+  vlat_add_benchmark(${name} ${src})
+endforeach()
+file(GLOB _fragments CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cmake)
+foreach(f IN LISTS _fragments)
+  include(${f})
+endforeach()

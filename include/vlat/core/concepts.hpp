@@ -1,0 +1,77 @@
+// vlat/core/concepts.hpp -- the interfaces every layer, head and policy promises.
+//
+// Each layer is checked against these with a static_assert right after its definition, so this
+// file is the interface's documentation and cannot drift from the code.
+//
+// Gradient convention (all of vlat):
+//   * parameter gradients ACCUMULATE (+=) into param.grad, so micro-batches and shared weights
+//     need no extra code; zero_grad(model) clears them;
+//   * data gradients OVERWRITE (=) the dx the caller passes, so a chain needs no zeroing;
+//   * a block that fans out (a residual, a module used twice) sums the branches explicitly;
+//   * stop-gradient = do not propagate; frozen = do not call backward (or mark param.frozen so
+//     optimizers skip it); straight-through = pass dy on unchanged.
+// forward(x, y, cache&) is const: everything backward needs is written into the caller-owned
+// cache (views into caller memory or into a workspace), never into the layer.
+#pragma once
+
+#include <concepts>
+#include <cstddef>
+#include <span>
+#include <string_view>
+
+#include "vlat/core/tensor.hpp"
+
+namespace vlat {
+
+// Anything with named parameters: visit_params(f) calls f(name, param&) once per parameter, with
+// PyTorch/PEFT-compatible names ("blocks.0.attn.q_proj.weight"). Optimizers, zero_grad,
+// save/load, freezing and counting are all built on this one list.
+template <class M>
+concept parameterized = requires(M& m) {
+    m.visit_params([](std::string_view, auto&) {});
+};
+
+// A param-like tensor as seen by visitors.
+template <class P>
+concept param_like = requires(P& p) {
+    p.value.data();
+    p.grad.data();
+    { p.size() } -> std::convertible_to<std::size_t>;
+    p.shape();
+    { p.frozen } -> std::convertible_to<bool>;
+};
+
+// A row-wise layer: static feature widths in_dim -> out_dim, rows (N = B*T) at run time.
+//   forward(x: (N, in_dim), y: (N, out_dim), cache&) const   -- overwrites y
+template <class L>
+concept layer = requires {
+    typename L::scalar;
+    typename L::cache;
+    { L::in_dim } -> std::convertible_to<std::size_t>;
+    { L::out_dim } -> std::convertible_to<std::size_t>;
+} && requires(const L& l, matrix_view<const typename L::scalar, L::in_dim> x,
+              matrix_view<typename L::scalar, L::out_dim> y, typename L::cache& c) {
+    l.forward(x, y, c);
+};
+
+// A layer that also back-propagates and exposes its parameters:
+//   backward(cache, dy: (N, out_dim), dx: (N, in_dim))   -- overwrites dx, accumulates param grads
+template <class L>
+concept trainable = layer<L> && parameterized<L> &&
+                    requires(L& l, const typename L::cache& c, matrix_view<const typename L::scalar, L::out_dim> dy,
+                             matrix_view<typename L::scalar, L::in_dim> dx) {
+                        l.backward(c, dy, dx);
+                    };
+
+// An action head (heads/): conditioned on backbone tokens cond: (N_cond, cond_dim) and/or a
+// pooled vector, it predicts a chunk (chunk_len, action_dim) into caller-owned memory without
+// heap allocation, and has a training loss whose backward reaches the conditioning.
+// The full member signatures are documented with each head; the common compile-time surface is:
+template <class H>
+concept action_head_traits = requires {
+    { H::chunk_len } -> std::convertible_to<std::size_t>;
+    { H::action_dim } -> std::convertible_to<std::size_t>;
+    { H::cond_dim } -> std::convertible_to<std::size_t>;
+} && parameterized<H>;
+
+}  // namespace vlat

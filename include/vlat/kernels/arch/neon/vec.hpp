@@ -1,0 +1,56 @@
+// vlat/kernels/arch/neon/vec.hpp -- vec<float, abi::neon>: 4 lanes of float32x4_t (AArch64).
+// Included only by kernels/simd/vec.hpp.
+#pragma once
+
+#include <arm_neon.h>
+
+#include <cstddef>
+
+namespace vlat::simd {
+
+template <>
+struct vec<float, abi::neon> {
+    using abi_type = abi::neon;
+    static constexpr std::size_t lanes = 4;
+    float32x4_t v;
+    static vec load(const float* p) noexcept { return {vld1q_f32(p)}; }
+    static vec loadu(const float* p) noexcept { return {vld1q_f32(p)}; }
+    static vec broadcast(float x) noexcept { return {vdupq_n_f32(x)}; }
+    static vec zero() noexcept { return {vdupq_n_f32(0.f)}; }
+    static vec load_partial(const float* p, std::size_t n) noexcept {
+        float t[4] = {0.f, 0.f, 0.f, 0.f};
+        for (std::size_t i = 0; i < n && i < 4; ++i) t[i] = p[i];
+        return {vld1q_f32(t)};
+    }
+    void store(float* p) const noexcept { vst1q_f32(p, v); }
+    void storeu(float* p) const noexcept { vst1q_f32(p, v); }
+    void store_partial(float* p, std::size_t n) const noexcept {
+        float t[4];
+        vst1q_f32(t, v);
+        for (std::size_t i = 0; i < n && i < 4; ++i) p[i] = t[i];
+    }
+};
+using vf4n = vec<float, abi::neon>;
+inline vf4n operator+(vf4n a, vf4n b) noexcept { return {vaddq_f32(a.v, b.v)}; }
+inline vf4n operator-(vf4n a, vf4n b) noexcept { return {vsubq_f32(a.v, b.v)}; }
+inline vf4n operator*(vf4n a, vf4n b) noexcept { return {vmulq_f32(a.v, b.v)}; }
+inline vf4n operator/(vf4n a, vf4n b) noexcept { return {vdivq_f32(a.v, b.v)}; }
+inline vf4n fma(vf4n a, vf4n b, vf4n c) noexcept { return {vfmaq_f32(c.v, a.v, b.v)}; }
+inline vf4n fnma(vf4n a, vf4n b, vf4n c) noexcept { return {vfmsq_f32(c.v, a.v, b.v)}; }
+inline vf4n max(vf4n a, vf4n b) noexcept { return {vmaxq_f32(a.v, b.v)}; }
+inline vf4n min(vf4n a, vf4n b) noexcept { return {vminq_f32(a.v, b.v)}; }
+inline vf4n abs(vf4n a) noexcept { return {vabsq_f32(a.v)}; }
+inline vf4n neg(vf4n a) noexcept { return {vnegq_f32(a.v)}; }
+inline float reduce_add(vf4n a) noexcept {
+    const float32x2_t s = vadd_f32(vget_low_f32(a.v), vget_high_f32(a.v));
+    return vget_lane_f32(vpadd_f32(s, s), 0);
+}
+inline float reduce_max(vf4n a) noexcept { return vmaxvq_f32(a.v); }
+inline vf4n round_nearest(vf4n a) noexcept { return {vrndnq_f32(a.v)}; }
+inline vf4n pow2i(vf4n n) noexcept {
+    const int32x4_t e = vaddq_s32(vcvtnq_s32_f32(n.v), vdupq_n_s32(127));
+    return {vreinterpretq_f32_s32(vshlq_n_s32(e, 23))};
+}
+inline vf4n select_gt(vf4n a, vf4n b, vf4n x, vf4n y) noexcept { return {vbslq_f32(vcgtq_f32(a.v, b.v), x.v, y.v)}; }
+
+}  // namespace vlat::simd
