@@ -24,6 +24,25 @@ function(vlat_add_test_executable name)
   catch_discover_tests(${name} TEST_SPEC ${VLAT_TEST_SPEC} PROPERTIES TIMEOUT 600)
 endfunction()
 
+# Compile-fail test (Eigen's failtest): tests/failtest/<name>.cpp must build as-is (<name>_ok) and
+# must fail to build with VLAT_SHOULD_FAIL_TO_BUILD defined (<name>_ko).
+function(vlat_add_failtest src)
+  get_filename_component(name ${src} NAME_WE)
+  foreach(kind ok ko)
+    add_executable(failtest_${name}_${kind} ${src})
+    vlat_target_defaults(failtest_${name}_${kind})
+    set_target_properties(failtest_${name}_${kind} PROPERTIES EXCLUDE_FROM_ALL TRUE EXCLUDE_FROM_DEFAULT_BUILD TRUE)
+    add_test(NAME failtest_${name}_${kind}
+             COMMAND ${CMAKE_COMMAND} --build ${PROJECT_BINARY_DIR} --target failtest_${name}_${kind})
+  endforeach()
+  target_compile_definitions(failtest_${name}_ko PRIVATE VLAT_SHOULD_FAIL_TO_BUILD)
+  set_tests_properties(failtest_${name}_ko PROPERTIES WILL_FAIL TRUE)
+endfunction()
+file(GLOB _failtests CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/failtest/*.cpp)
+foreach(f IN LISTS _failtests)
+  vlat_add_failtest(${f})
+endforeach()
+
 file(GLOB _areas LIST_DIRECTORIES true RELATIVE ${CMAKE_CURRENT_SOURCE_DIR} ${CMAKE_CURRENT_SOURCE_DIR}/*)
 list(SORT _areas)
 foreach(area IN LISTS _areas)
