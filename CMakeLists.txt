@@ -7,9 +7,19 @@ option(VLAT_BUILD_BENCHMARKS "Build the Google Benchmark binaries"        ${PROJ
 option(VLAT_BUILD_EXAMPLES   "Build the examples"                         ${PROJECT_IS_TOP_LEVEL})
 option(VLAT_INSTALL          "Generate install and export rules"          ${PROJECT_IS_TOP_LEVEL})
 option(VLAT_NATIVE           "Compile vlat's own tests, benches and examples with -march=native" ON)
+option(VLAT_WERROR           "Turn warnings into errors in vlat's own tests, benches and examples" OFF)
 option(VLAT_SLOW_TESTS       "Register [slow] test cases with ctest"      OFF)
 
 include(GNUInstallDirs)
+
+# The version lives in two places (here and vlat/vlat.hpp); refuse to configure when they differ.
+file(STRINGS ${PROJECT_SOURCE_DIR}/include/vlat/vlat.hpp _vlat_version_lines REGEX "^#define VLAT_VERSION_(MAJOR|MINOR|PATCH) ")
+string(REGEX REPLACE "[^0-9;]*([0-9]+)" "\\1" _vlat_header_version "${_vlat_version_lines}")
+string(REPLACE ";" "." _vlat_header_version "${_vlat_header_version}")
+if(NOT _vlat_header_version STREQUAL PROJECT_VERSION)
+  message(FATAL_ERROR "vlat: include/vlat/vlat.hpp says version ${_vlat_header_version}, CMakeLists.txt says ${PROJECT_VERSION}")
+endif()
+
 find_package(Eigen3 3.4 REQUIRED CONFIG)
 
 add_library(vlat INTERFACE)
@@ -29,10 +39,13 @@ if(PROJECT_IS_TOP_LEVEL)
   endif()
 endif()
 
-# Flags for vlat's own executables only (never on the INTERFACE target).
+# Flags for vlat's own executables only. The INTERFACE target carries no compile options: a
+# consumer chooses its own -march (a binary built with -march=native on one machine may not run
+# on the next), and its own warning level.
 function(vlat_target_defaults target)
   target_link_libraries(${target} PRIVATE vlat::vlat)
-  target_compile_options(${target} PRIVATE -Wall -Wextra -Wpedantic $<$<BOOL:${VLAT_NATIVE}>:-march=native>)
+  target_compile_options(${target} PRIVATE -Wall -Wextra -Wpedantic
+    $<$<BOOL:${VLAT_NATIVE}>:-march=native> $<$<BOOL:${VLAT_WERROR}>:-Werror>)
 endfunction()
 
 if(VLAT_BUILD_TESTS)
@@ -48,6 +61,8 @@ if(VLAT_BUILD_EXAMPLES)
   add_subdirectory(examples)
 endif()
 
+# Package: share/ (not lib/) and ARCH_INDEPENDENT because the library is headers only; the
+# build-tree export lets consumers find_package(vlat) against a build directory without installing.
 if(VLAT_INSTALL)
   include(CMakePackageConfigHelpers)
   set(VLAT_CMAKE_DIR ${CMAKE_INSTALL_DATADIR}/cmake/vlat)
@@ -60,5 +75,6 @@ if(VLAT_INSTALL)
     COMPATIBILITY SameMinorVersion ARCH_INDEPENDENT)
   install(FILES ${PROJECT_BINARY_DIR}/vlatConfig.cmake ${PROJECT_BINARY_DIR}/vlatConfigVersion.cmake
     DESTINATION ${VLAT_CMAKE_DIR})
+  install(FILES LICENSE README.md DESTINATION ${CMAKE_INSTALL_DOCDIR})
   export(EXPORT vlatTargets NAMESPACE vlat:: FILE ${PROJECT_BINARY_DIR}/vlatTargets.cmake)
 endif()

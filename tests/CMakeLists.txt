@@ -46,6 +46,7 @@ endforeach()
 file(GLOB _areas LIST_DIRECTORIES true RELATIVE ${CMAKE_CURRENT_SOURCE_DIR} ${CMAKE_CURRENT_SOURCE_DIR}/*)
 list(SORT _areas)
 foreach(area IN LISTS _areas)
+  # consumer/ is a separate downstream project, driven by its own rules below.
   if(IS_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR}/${area} AND NOT area MATCHES "^(data|consumer|failtest|support)$")
     file(GLOB _srcs CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/${area}/*_test.cpp)
     if(_srcs)
@@ -56,3 +57,5 @@ foreach(area IN LISTS _areas)
     endif()
   endif()
 endforeach()
+
+include(${CMAKE_CURRENT_SOURCE_DIR}/consumer/extra.cmake)

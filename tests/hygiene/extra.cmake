@@ -1,0 +1,35 @@
+# Header hygiene: every public header under include/vlat/ must compile on its own (it includes
+# what it uses) and twice in a row (include guard). One generated TU per header, compiled as an
+# OBJECT library in the default build with vlat's warning flags, so a header that fails breaks
+# the build and therefore scripts/test.sh. The glob re-runs at build time (CONFIGURE_DEPENDS), so
+# new headers are picked up without touching this file.
+#
+# Excluded: include/vlat/kernels/arch/<isa>/ -- internal, not self-contained by design. They
+# specialise simd::vec declared in kernels/simd/vec.hpp, which includes exactly the one matching
+# the -m flags of the build; they are compiled here through simd/vec.hpp (x86 ISAs the build
+# enables) and by scripts/check_aarch64.sh (NEON).
+file(GLOB_RECURSE _vlat_headers CONFIGURE_DEPENDS RELATIVE ${PROJECT_SOURCE_DIR}/include
+     ${PROJECT_SOURCE_DIR}/include/vlat/*.hpp)
+list(FILTER _vlat_headers EXCLUDE REGEX "^vlat/kernels/arch/")
+list(SORT _vlat_headers)
+
+set(_hygiene_tus "")
+foreach(h IN LISTS _vlat_headers)
+  string(MAKE_C_IDENTIFIER "${h}" _id)
+  set(_tu ${CMAKE_CURRENT_BINARY_DIR}/hygiene/${_id}.cpp)
+  # file(CONFIGURE) rewrites only on change, so re-configuring does not recompile every TU.
+  file(CONFIGURE OUTPUT ${_tu} CONTENT "#include <${h}>\n#include <${h}>\n")
+  list(APPEND _hygiene_tus ${_tu})
+endforeach()
+
+# Drop TUs of headers that were removed since the last configure.
+file(GLOB _stale ${CMAKE_CURRENT_BINARY_DIR}/hygiene/*.cpp)
+list(REMOVE_ITEM _stale ${_hygiene_tus})
+if(_stale)
+  file(REMOVE ${_stale})
+endif()
+
+if(_hygiene_tus)
+  add_library(vlat_header_hygiene OBJECT ${_hygiene_tus})
+  vlat_target_defaults(vlat_header_hygiene)
+endif()
