@@ -33,3 +33,9 @@ if(_hygiene_tus)
   add_library(vlat_header_hygiene OBJECT ${_hygiene_tus})
   vlat_target_defaults(vlat_header_hygiene)
 endif()
+
+# AArch64 / NEON: cross-compiled simd tests under qemu (scripts/check_aarch64.sh, ~25 s on the
+# first run, ~10 s after); skipped (exit 77) when the cross compiler or qemu is not installed.
+add_test(NAME aarch64_neon_simd
+  COMMAND bash ${PROJECT_SOURCE_DIR}/scripts/check_aarch64.sh --no-install ${CMAKE_CURRENT_BINARY_DIR}/aarch64)
+set_tests_properties(aarch64_neon_simd PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300 LABELS portability)
