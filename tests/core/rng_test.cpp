@@ -1,7 +1,9 @@
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <vector>
 
 #include "vlat/core/rng.hpp"
 
@@ -22,6 +24,51 @@ TEST_CASE("rng: documented first outputs for seed 42", "[core][rng]") {
     CHECK(a == 0x15780b2e0c2ec716ull);
     CHECK(b == 0x6104d9866d113a7eull);
     CHECK(c == 0xae17533239e499a1ull);
+}
+
+TEST_CASE("rng: documented transform outputs for seed 42 (docs/core.md)", "[core][rng]") {
+    // Each block starts from a fresh generator, as in the table in docs/core.md. Exact equality
+    // is the contract: the transforms are built to round identically on every platform.
+    {
+        vlat::rng r(42);
+        CHECK(r.uniform() == 0.0838629603f);
+        CHECK(r.uniform() == 0.378980219f);
+        CHECK(r.uniform() == 0.680043399f);
+    }
+    {
+        vlat::rng r(42);
+        CHECK(r.normal_d() == -0.72621913824478568);
+        CHECK(r.normal_d() == -0.21119691823195985);
+        CHECK(r.normal_d() == 0.22162270150359337);
+        CHECK(r.normal_d() == 0.52277168775601457);
+    }
+    {
+        vlat::rng r(42);
+        CHECK(r.gamma_d(2.0) == 0.89393196367082195);
+        CHECK(r.gamma_d(2.0) == 1.4086104081981474);
+    }
+    {
+        vlat::rng r(42);
+        CHECK(r.beta_d(2.0, 5.0) == 0.17462788529861617);
+        CHECK(r.beta_d(2.0, 5.0) == 0.26603961020520622);
+    }
+    {
+        vlat::rng r(42);
+        CHECK(r.gumbel_d() == -0.90768222842746749);
+        CHECK(r.gumbel_d() == 0.030179675086487317);
+    }
+    {
+        vlat::rng r(42);
+        const std::uint64_t want[] = {2, 2, 9, 3, 6};
+        for (std::uint64_t w : want) CHECK(r.below(10) == w);
+    }
+    {
+        vlat::rng r(42);
+        int a[8] = {0, 1, 2, 3, 4, 5, 6, 7};
+        r.shuffle(a, a + 8);
+        const int want[8] = {7, 2, 4, 0, 3, 5, 1, 6};
+        for (int i = 0; i < 8; ++i) CHECK(a[i] == want[i]);
+    }
 }
 
 TEST_CASE("rng: documented transform outputs for seed 7", "[core][rng]") {
@@ -73,6 +120,41 @@ TEST_CASE("rng: normal, Beta, Gumbel and uniform moments on 1e6 draws", "[core][
     moments([&] { return r.gumbel_d(); }, n, m, v);
     CHECK(std::abs(m - 0.5772157) < 1e-2);
     CHECK(std::abs(v - 1.6449341) < 2e-2);
+}
+
+TEST_CASE("rng: Gamma moments on 1e6 draws for k above and below 1", "[core][rng]") {
+    // Gamma(k, 1): mean k, var k. Standard error of the mean sqrt(k/1e6) <= 1.7e-3 for k = 3;
+    // the variance estimate has standard error ~ k*sqrt((2 + 6/k)/1e6) <= 6e-3 (k = 3), so the
+    // tolerances are ~5 standard errors.
+    constexpr std::size_t n = 1000000;
+    vlat::rng r(2024);
+    for (double k : {0.3, 3.0}) {
+        INFO("k " << k);
+        double m = 0, v = 0;
+        moments([&] { return r.gamma_d(k); }, n, m, v);
+        CHECK(std::abs(m - k) < 1e-2);
+        CHECK(std::abs(v - k) < 3e-2);
+    }
+}
+
+TEST_CASE("rng: shuffle permutes, below(0) and below(1) are 0, reseed restarts", "[core][rng]") {
+    vlat::rng r(5);
+    std::vector<int> a(100);
+    for (int i = 0; i < 100; ++i) a[std::size_t(i)] = i;
+    r.shuffle(a.begin(), a.end());
+    auto sorted = a;
+    std::sort(sorted.begin(), sorted.end());
+    for (int i = 0; i < 100; ++i) CHECK(sorted[std::size_t(i)] == i);
+    int moved = 0;
+    for (int i = 0; i < 100; ++i) moved += a[std::size_t(i)] != i;
+    CHECK(moved > 80);  // a uniform permutation of 100 has ~99 non-fixed points; P(<= 80) is below 1e-18
+    CHECK(r.below(0) == 0);
+    CHECK(r.below(1) == 0);
+    (void)r.normal_d();  // leaves a cached spare that reseed must drop
+    r.reseed(42);
+    CHECK(r.next() == 0x15780b2e0c2ec716ull);
+    r.reseed(42);
+    CHECK(r.normal_d() == -0.72621913824478568);
 }
 
 TEST_CASE("rng: below() is in range and split() gives independent streams", "[core][rng]") {

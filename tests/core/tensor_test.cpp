@@ -1,6 +1,7 @@
 #include <catch2/catch.hpp>
 
 #include <cstdint>
+#include <stdexcept>
 #include <string>
 #include <vector>
 
@@ -49,6 +50,51 @@ TEST_CASE("mismatched runtime dims raise vlat::error naming both", "[core][error
     REQUIRE_THROWS_WITH(d.middle_rows(2, 2), Contains("[2, 4) out of 3"));
 }
 
+TEST_CASE("views reject strides below the width and out-of-range slices, naming the numbers", "[core][errors]") {
+    std::vector<float> s(64);
+    REQUIRE_THROWS_WITH((vlat::matrix_view<float, 8>(s.data(), 2, 5)), Contains("row stride 5 < cols 8"));
+    REQUIRE_THROWS_WITH((vlat::dmatrix_view<float>(s.data(), 2, 8, 7)), Contains("row stride 7 < cols 8"));
+    REQUIRE_THROWS_WITH((vlat::dmatrix_view<float>(nullptr, 2, 3)), Contains("null data for a 2x3 view"));
+    vlat::dmatrix_view<float> d(s.data(), 4, 16);
+    REQUIRE_THROWS_WITH(d.middle_cols(10, 7), Contains("cols [10, 17) out of 16"));
+    vlat::matrix_view<float, 16> m(s.data(), 4);
+    REQUIRE_THROWS_WITH(m.middle_rows(3, 2), Contains("rows [3, 5) out of 4"));
+    // A strided column slice addresses the parent's elements.
+    auto c = d.middle_cols(4, 3);
+    CHECK(&c(2, 1) == &s[2 * 16 + 5]);
+}
+
+TEST_CASE("VLAT_CHECK: message, failed condition and location", "[core][errors]") {
+    auto fail = [](int rows) { VLAT_CHECK(rows == 3, "op: rows " << rows << " != 3"); };
+    REQUIRE_NOTHROW(fail(3));
+    REQUIRE_THROWS_AS(fail(4), vlat::error);
+    REQUIRE_THROWS_WITH(fail(4), Contains("op: rows 4 != 3") && Contains("`rows == 3`") && Contains("tensor_test.cpp:"));
+    // vlat::error is a std::runtime_error, so generic handlers catch it.
+    REQUIRE_THROWS_AS(fail(5), std::runtime_error);
+}
+
+TEST_CASE("tensor and dtensor: zero-filled on construction and resize, deep copies", "[core]") {
+    vlat::tensor<float, 5> t(3);
+    CHECK(t.size() == 15);
+    CHECK(reinterpret_cast<std::uintptr_t>(t.data()) % vlat::alignment == 0);
+    t(2, 4) = 7.f;
+    auto u = t;
+    u(2, 4) = 1.f;
+    CHECK(t(2, 4) == 7.f);
+    t.resize(3);
+    CHECK(t(2, 4) == 0.f);
+    vlat::matrix_view<const float, 5> v = t.cview();
+    CHECK(v.rows() == 3);
+    vlat::dtensor<float> d(2, 3);
+    d(1, 2) = 4.f;
+    CHECK(d.view()(1, 2) == 4.f);
+    d.resize(4, 6);
+    CHECK(d.view().rows() == 4);
+    for (float x : d.span()) CHECK(x == 0.f);
+    vlat::dtensor<float> empty(0, 0);
+    CHECK(empty.view().size() == 0);
+}
+
 TEST_CASE("param: static shape, value and grad, views", "[core]") {
     vlat::param<float, 3, 5> p;
     STATIC_REQUIRE(p.numel == 15);
@@ -62,6 +108,10 @@ TEST_CASE("param: static shape, value and grad, views", "[core]") {
     vlat::dparam<float> q({4, 2});
     CHECK(q.size() == 8);
     CHECK(q.view().cols() == 2);
+    vlat::dparam<float> r3({2, 3, 4});
+    CHECK(r3.size() == 24);
+    REQUIRE_THROWS_WITH(r3.view(), Contains("rank 3 != 2"));
+    REQUIRE_THROWS_WITH(vlat::dparam<float>({std::size_t(1) << 40, std::size_t(1) << 40}), Contains("overflows"));
 }
 
 TEST_CASE("workspace: aligned allocation, mark/reset, fixed overflow error", "[core][errors]") {
