@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# Cross-compiles the SIMD tests for AArch64 (so the NEON vec specialisation is the native ABI)
-# with aarch64-linux-gnu-g++ -std=c++20 -O2, links them statically and runs them under
-# qemu-aarch64. Also compiles all of <vlat/vlat.hpp> for AArch64.
+# Cross-compiles the SIMD tests (tests/kernels/simd_test.cpp: the NEON vec specialisation is
+# the native ABI there) and the RNG tests (tests/core/rng_test.cpp: the documented seed-42
+# outputs must be bit-identical on AArch64) with aarch64-linux-gnu-g++ -std=c++20 -O2, links
+# them statically and runs them under qemu-aarch64. Also compiles all of <vlat/vlat.hpp>.
 #   bash scripts/check_aarch64.sh [--no-install] [out_dir]      (out_dir defaults to build/aarch64)
 # Without --no-install the cross compiler and qemu are installed with apt-get when missing. With
 # --no-install (the ctest entry) a missing cross compiler or qemu exits 77 (skipped).
@@ -36,7 +37,7 @@ main_o="$OUT/catch_main.o"
 if [ ! -f "$main_o" ] || [ tests/catch_main.cpp -nt "$main_o" ] || [ /usr/include/catch2/catch.hpp -nt "$main_o" ]; then
   "$CXX" "${flags[@]}" -c tests/catch_main.cpp -o "$main_o"
 fi
-"$CXX" "${flags[@]}" -static tests/kernels/simd_test.cpp "$main_o" -o "$OUT/simd_test"
+"$CXX" "${flags[@]}" -static tests/kernels/simd_test.cpp tests/core/rng_test.cpp "$main_o" -o "$OUT/simd_test"
 echo "check_aarch64: built $OUT/simd_test"
 
 if ! command -v qemu-aarch64 >/dev/null; then
@@ -55,4 +56,4 @@ if ! grep -q "abi neon" "$log"; then
   exit 1
 fi
 tail -n 3 "$log"
-echo "check_aarch64: simd tests passed under qemu-aarch64 with the NEON ABI"
+echo "check_aarch64: simd and rng tests passed under qemu-aarch64 with the NEON ABI"
