@@ -1,10 +1,11 @@
-# Documentation examples: in docs/*.md, a ```cpp block on the line right after the marker
+# Documentation examples: in docs/*.md, a ```cpp block on the line right after a line that is
+# exactly the marker
 #   <!-- vlat:example -->
 # is a complete program. It is extracted into the build tree, compiled with vlat's flags and run
 # as ctest `docs_<page>_<k>` (k counts examples within the page from 1), so the examples in the
 # docs cannot drift from the code: exit code 0 passes. Blocks without the marker are not compiled.
 file(GLOB _doc_pages CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/docs/*.md)
-set(_marker "<!-- vlat:example -->")
+set(_marker "\n<!-- vlat:example -->")  # only at the start of a line, not quoted in prose
 set(_fence "```cpp\n")
 string(LENGTH "${_marker}" _marker_len)
 string(LENGTH "${_fence}" _fence_len)
@@ -23,13 +24,13 @@ foreach(md IN LISTS _doc_pages)
     string(SUBSTRING "${_rest}" ${_pos} -1 _rest)
     string(FIND "${_rest}" "${_fence}" _open)
     if(NOT _open EQUAL 1)  # exactly one newline between the marker and the fence
-      message(FATAL_ERROR "${md}: '${_marker}' must be followed on the next line by a ```cpp block")
+      message(FATAL_ERROR "${md}: the example marker must be followed on the next line by a ```cpp block")
     endif()
     math(EXPR _open "${_open} + ${_fence_len}")
     string(SUBSTRING "${_rest}" ${_open} -1 _rest)
     string(FIND "${_rest}" "\n```" _close)
     if(_close EQUAL -1)
-      message(FATAL_ERROR "${md}: unterminated ```cpp block after '${_marker}'")
+      message(FATAL_ERROR "${md}: unterminated ```cpp block after the example marker")
     endif()
     string(SUBSTRING "${_rest}" 0 ${_close} _code)
     string(SUBSTRING "${_rest}" ${_close} -1 _rest)
