@@ -13,8 +13,8 @@
 #include <Eigen/Core>
 #include <cstddef>
 #include <cstdint>
+#include <memory>
 #include <string>
-#include <vector>
 
 #if defined(VLAT_HAVE_OPENBLAS) && __has_include(<cblas.h>)
 #include <cblas.h>
@@ -22,15 +22,21 @@
 #endif
 
 #include "vlat/core/rng.hpp"
+#include "vlat/core/tensor.hpp"
 #include "vlat/kernels/dot.hpp"
 
 namespace {
-std::vector<float> make(std::size_t n, std::uint64_t seed) {
-    vlat::rng r(seed);
-    std::vector<float> v(n);
-    for (auto& x : v) x = r.uniform(-1.f, 1.f);
-    return v;
-}
+// Inputs live in 64-byte aligned buffers shared by every impl of one size: the same values at
+// the same addresses, because axpy's speed depends on where x and y sit (split stores, 4 KiB
+// aliasing between x and y) by more than the differences between implementations.
+struct inputs {
+    vlat::aligned_buffer<float> a, b;
+    inputs(std::size_t n, std::uint64_t seed) : a(n), b(n) {
+        vlat::rng r(seed);
+        for (auto& x : a) x = r.uniform(-1.f, 1.f);
+        for (auto& x : b) x = r.uniform(-1.f, 1.f);
+    }
+};
 void set_counters(benchmark::State& st, std::size_t n, std::size_t bytes_per_call) {
     st.counters["GFLOP/s"] = benchmark::Counter(2.0 * double(n), benchmark::Counter::kIsIterationInvariantRate);
     st.SetBytesProcessed(static_cast<int64_t>(st.iterations()) * static_cast<int64_t>(bytes_per_call));
@@ -46,23 +52,22 @@ void naive_axpy(float alpha, const float* x, float* y, std::size_t n) {
 }
 
 template <class F>
-void register_dot(const std::string& impl, std::size_t n, F f) {
-    benchmark::RegisterBenchmark(("dot/" + impl + "/" + std::to_string(n)).c_str(), [n, f](benchmark::State& st) {
-        const auto a = make(n, 1), b = make(n, 2);
-        for (auto _ : st) benchmark::DoNotOptimize(f(a.data(), b.data(), n));
+void register_dot(const std::string& impl, std::shared_ptr<inputs> in, F f) {
+    const std::size_t n = in->a.size();
+    benchmark::RegisterBenchmark(("dot/" + impl + "/" + std::to_string(n)).c_str(), [n, in, f](benchmark::State& st) {
+        for (auto _ : st) benchmark::DoNotOptimize(f(in->a.data(), in->b.data(), n));
         set_counters(st, n, 2 * n * sizeof(float));
     });
 }
-// y accumulates across iterations; alpha = 1e-9 keeps it within 1e-2 of its start even after
-// 1e7 calls, so no call meets denormals or infinities and every call does the same work.
+// y = in->b accumulates across iterations and impls; alpha = 1e-9 keeps it within 1e-2 of its
+// start even after 1e7 calls, so no call meets denormals or infinities and all do the same work.
 template <class F>
-void register_axpy(const std::string& impl, std::size_t n, F f) {
-    benchmark::RegisterBenchmark(("axpy/" + impl + "/" + std::to_string(n)).c_str(), [n, f](benchmark::State& st) {
-        const auto x = make(n, 3);
-        auto y = make(n, 4);
+void register_axpy(const std::string& impl, std::shared_ptr<inputs> in, F f) {
+    const std::size_t n = in->a.size();
+    benchmark::RegisterBenchmark(("axpy/" + impl + "/" + std::to_string(n)).c_str(), [n, in, f](benchmark::State& st) {
         for (auto _ : st) {
-            f(1e-9f, x.data(), y.data(), n);
-            benchmark::DoNotOptimize(y.data());
+            f(1e-9f, in->a.data(), in->b.data(), n);
+            benchmark::DoNotOptimize(in->b.data());
             benchmark::ClobberMemory();
         }
         set_counters(st, n, 3 * n * sizeof(float));
@@ -72,33 +77,36 @@ void register_axpy(const std::string& impl, std::size_t n, F f) {
 
 int main(int argc, char** argv) {
     using vlat::simd::abi::scalar;
-    for (std::size_t n : {std::size_t{256}, std::size_t{4096}, std::size_t{65536}}) {
-        register_dot("vlat", n, [](const float* a, const float* b, std::size_t m) { return vlat::kernels::dot(a, b, m); });
-        register_dot("vlat_scalar", n,
+    const std::size_t sizes[] = {256, 4096, 65536};
+    for (std::size_t n : sizes) {
+        const auto in = std::make_shared<inputs>(n, 1);
+        register_dot("vlat", in, [](const float* a, const float* b, std::size_t m) { return vlat::kernels::dot(a, b, m); });
+        register_dot("vlat_scalar", in,
                      [](const float* a, const float* b, std::size_t m) { return vlat::kernels::dot<scalar>(a, b, m); });
-        register_dot("naive", n, naive_dot);
-        register_dot("eigen", n, [](const float* a, const float* b, std::size_t m) {
+        register_dot("naive", in, naive_dot);
+        register_dot("eigen", in, [](const float* a, const float* b, std::size_t m) {
             Eigen::Map<const Eigen::VectorXf> ea(a, Eigen::Index(m)), eb(b, Eigen::Index(m));
             return ea.dot(eb);
         });
 #ifdef VLAT_BENCH_CBLAS
-        register_dot("openblas", n, [](const float* a, const float* b, std::size_t m) {
+        register_dot("openblas", in, [](const float* a, const float* b, std::size_t m) {
             return cblas_sdot(static_cast<int>(m), a, 1, b, 1);
         });
 #endif
     }
-    for (std::size_t n : {std::size_t{256}, std::size_t{4096}, std::size_t{65536}}) {
-        register_axpy("vlat", n, [](float al, const float* x, float* y, std::size_t m) { vlat::kernels::axpy(al, x, y, m); });
-        register_axpy("vlat_scalar", n,
+    for (std::size_t n : sizes) {
+        const auto in = std::make_shared<inputs>(n, 2);
+        register_axpy("vlat", in, [](float al, const float* x, float* y, std::size_t m) { vlat::kernels::axpy(al, x, y, m); });
+        register_axpy("vlat_scalar", in,
                       [](float al, const float* x, float* y, std::size_t m) { vlat::kernels::axpy<scalar>(al, x, y, m); });
-        register_axpy("naive", n, naive_axpy);
-        register_axpy("eigen", n, [](float al, const float* x, float* y, std::size_t m) {
+        register_axpy("naive", in, naive_axpy);
+        register_axpy("eigen", in, [](float al, const float* x, float* y, std::size_t m) {
             Eigen::Map<const Eigen::VectorXf> ex(x, Eigen::Index(m));
             Eigen::Map<Eigen::VectorXf> ey(y, Eigen::Index(m));
             ey.noalias() += al * ex;
         });
 #ifdef VLAT_BENCH_CBLAS
-        register_axpy("openblas", n, [](float al, const float* x, float* y, std::size_t m) {
+        register_axpy("openblas", in, [](float al, const float* x, float* y, std::size_t m) {
             cblas_saxpy(static_cast<int>(m), al, x, 1, y, 1);
         });
 #endif
