@@ -39,3 +39,24 @@ endif()
 add_test(NAME aarch64_neon_simd
   COMMAND bash ${PROJECT_SOURCE_DIR}/scripts/check_aarch64.sh --no-install ${CMAKE_CURRENT_BINARY_DIR}/aarch64)
 set_tests_properties(aarch64_neon_simd PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300 LABELS portability)
+
+# x86 ISA flag combinations: the SIMD tests TU (every ABI the flags enable, instantiated) is
+# compiled once per -m combination a user may pick, independent of VLAT_NATIVE, so an ABI whose
+# intrinsics need a flag the selection in kernels/simd/abi.hpp does not require fails the build
+# here instead of in a user's. Compile-only: the build machine may lack the instructions.
+if(CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64)$")
+  set(_isa_variants "baseline:" "avx2:-mavx2 -mfma" "avx512f_only:-mavx512f" "avx512:-mavx512f -mfma"
+                    "x86_64_v4:-march=x86-64-v4" "no_simd:-mavx512f -mfma -DVLAT_NO_SIMD")
+  foreach(v IN LISTS _isa_variants)
+    string(FIND "${v}" ":" _colon)
+    string(SUBSTRING "${v}" 0 ${_colon} _name)
+    math(EXPR _colon "${_colon} + 1")
+    string(SUBSTRING "${v}" ${_colon} -1 _flags)
+    separate_arguments(_kv UNIX_COMMAND "${_flags}")
+    add_library(vlat_isa_${_name} OBJECT ${PROJECT_SOURCE_DIR}/tests/kernels/simd_test.cpp)
+    target_link_libraries(vlat_isa_${_name} PRIVATE vlat::vlat Catch2::Catch2)
+    target_include_directories(vlat_isa_${_name} PRIVATE ${PROJECT_SOURCE_DIR}/tests)
+    target_compile_options(vlat_isa_${_name} PRIVATE -Wall -Wextra -Wpedantic ${_kv}
+      $<$<BOOL:${VLAT_WERROR}>:-Werror>)
+  endforeach()
+endif()

@@ -10,7 +10,9 @@ struct avx2 {};    // AVX2 + FMA, 8 float lanes
 struct avx512 {};  // AVX-512F, 16 float lanes
 struct neon {};    // AArch64 Advanced SIMD, 4 float lanes
 
-#if defined(__AVX512F__) && !defined(VLAT_NO_SIMD)
+// The AVX-512 build also compiles the AVX2 ABI (tests and benches run both), whose fma needs
+// -mfma: g++ -mavx512f alone implies AVX2 but not FMA, so FMA is required for both tags.
+#if defined(__AVX512F__) && defined(__AVX2__) && defined(__FMA__) && !defined(VLAT_NO_SIMD)
 using native = avx512;
 #define VLAT_SIMD_AVX512 1
 #define VLAT_SIMD_AVX2 1
