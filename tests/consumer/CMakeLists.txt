@@ -2,11 +2,12 @@
 #   find_package      find_package(vlat) from vlat_DIR / CMAKE_PREFIX_PATH (build tree or install)
 #   add_subdirectory  add_subdirectory(${VLAT_SOURCE_DIR})
 #   fetchcontent      FetchContent_Declare(vlat SOURCE_DIR ${VLAT_SOURCE_DIR}) + MakeAvailable
+#   fetchcontent_url  FetchContent_Declare(vlat URL ${VLAT_URL}) (a source tarball) + MakeAvailable
 # It sets no -march and no C++ standard of its own: everything must come from vlat::vlat.
 cmake_minimum_required(VERSION 3.21...3.25)
 project(vlat_consumer LANGUAGES CXX)
 
-set(CONSUMER_MODE "find_package" CACHE STRING "find_package | add_subdirectory | fetchcontent")
+set(CONSUMER_MODE "find_package" CACHE STRING "find_package | add_subdirectory | fetchcontent | fetchcontent_url")
 set(VLAT_EXPECTED_VERSION "" CACHE STRING "version the consumer must see")
 set(VLAT_EXPECTED_DIR_PREFIX "" CACHE PATH "find_package mode: vlat_DIR must lie under this path")
 
@@ -26,6 +27,10 @@ elseif(CONSUMER_MODE STREQUAL "add_subdirectory")
 elseif(CONSUMER_MODE STREQUAL "fetchcontent")
   include(FetchContent)
   FetchContent_Declare(vlat SOURCE_DIR ${VLAT_SOURCE_DIR})
+  FetchContent_MakeAvailable(vlat)
+elseif(CONSUMER_MODE STREQUAL "fetchcontent_url")
+  include(FetchContent)
+  FetchContent_Declare(vlat URL ${VLAT_URL})
   FetchContent_MakeAvailable(vlat)
 else()
   message(FATAL_ERROR "unknown CONSUMER_MODE '${CONSUMER_MODE}'")

@@ -22,6 +22,17 @@ endfunction()
 vlat_add_consumer_test(add_subdirectory -DCONSUMER_MODE=add_subdirectory -DVLAT_SOURCE_DIR=${PROJECT_SOURCE_DIR})
 vlat_add_consumer_test(fetchcontent -DCONSUMER_MODE=fetchcontent -DVLAT_SOURCE_DIR=${PROJECT_SOURCE_DIR})
 
+# FetchContent from a URL: a source tarball holding only what a release needs to be consumed
+# (the top-level CMakeLists.txt, cmake/, include/, LICENSE, README.md), so the test also proves
+# that consuming vlat needs nothing from tests/, bench/, examples/ or docs/.
+set(_tarball ${_consumer_bin}/vlat-src.tar.gz)
+add_test(NAME consumer_source_tarball
+  COMMAND ${CMAKE_COMMAND} -DVLAT_SOURCE_DIR=${PROJECT_SOURCE_DIR} -DTARBALL=${_tarball}
+          -DCONSUMER_BUILD_DIR=${_consumer_bin}/fetchcontent_url -P ${_consumer_src}/tarball.cmake)
+set_tests_properties(consumer_source_tarball PROPERTIES FIXTURES_SETUP vlat_tarball LABELS consumer)
+vlat_add_consumer_test(fetchcontent_url -DCONSUMER_MODE=fetchcontent_url -DVLAT_URL=file://${_tarball})
+set_tests_properties(consumer_fetchcontent_url PROPERTIES FIXTURES_REQUIRED vlat_tarball)
+
 if(VLAT_INSTALL)
   # (a) the build-tree export written by export(EXPORT ...) in the top-level CMakeLists.txt.
   vlat_add_consumer_test(find_package_build_tree -DCONSUMER_MODE=find_package
