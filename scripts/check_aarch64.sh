@@ -37,7 +37,7 @@ main_o="$OUT/catch_main.o"
 if [ ! -f "$main_o" ] || [ tests/catch_main.cpp -nt "$main_o" ] || [ /usr/include/catch2/catch.hpp -nt "$main_o" ]; then
   "$CXX" "${flags[@]}" -c tests/catch_main.cpp -o "$main_o"
 fi
-"$CXX" "${flags[@]}" -static tests/kernels/simd_test.cpp tests/core/rng_test.cpp "$main_o" -o "$OUT/simd_test"
+"$CXX" "${flags[@]}" -static tests/kernels/simd_test.cpp tests/kernels/simd_nan_test.cpp tests/core/rng_test.cpp "$main_o" -o "$OUT/simd_test"
 echo "check_aarch64: built $OUT/simd_test"
 
 if ! command -v qemu-aarch64 >/dev/null; then

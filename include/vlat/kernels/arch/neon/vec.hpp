@@ -37,8 +37,11 @@ inline vf4n operator*(vf4n a, vf4n b) noexcept { return {vmulq_f32(a.v, b.v)}; }
 inline vf4n operator/(vf4n a, vf4n b) noexcept { return {vdivq_f32(a.v, b.v)}; }
 inline vf4n fma(vf4n a, vf4n b, vf4n c) noexcept { return {vfmaq_f32(c.v, a.v, b.v)}; }
 inline vf4n fnma(vf4n a, vf4n b, vf4n c) noexcept { return {vfmsq_f32(c.v, a.v, b.v)}; }
-inline vf4n max(vf4n a, vf4n b) noexcept { return {vmaxq_f32(a.v, b.v)}; }
-inline vf4n min(vf4n a, vf4n b) noexcept { return {vminq_f32(a.v, b.v)}; }
+// max/min keep the x86 and scalar semantics, a > b ? a : b and a < b ? a : b: with a NaN in
+// either operand the result is b. (vmaxq/vminq would return NaN for a NaN in either operand,
+// so exp() would propagate NaN on NEON only, unlike its documented clamp.)
+inline vf4n max(vf4n a, vf4n b) noexcept { return {vbslq_f32(vcgtq_f32(a.v, b.v), a.v, b.v)}; }
+inline vf4n min(vf4n a, vf4n b) noexcept { return {vbslq_f32(vcltq_f32(a.v, b.v), a.v, b.v)}; }
 inline vf4n abs(vf4n a) noexcept { return {vabsq_f32(a.v)}; }
 inline vf4n neg(vf4n a) noexcept { return {vnegq_f32(a.v)}; }
 inline float reduce_add(vf4n a) noexcept {
