@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# Cross-compiles the SIMD tests (tests/kernels/simd_test.cpp, simd_nan_test.cpp: the NEON vec
-# specialisation is the native ABI there) and the RNG tests (tests/core/rng_test.cpp: the documented seed-42
-# outputs must be bit-identical on AArch64) with aarch64-linux-gnu-g++ -std=c++20 -O2, links
-# them statically and runs them under qemu-aarch64. Also compiles all of <vlat/vlat.hpp>.
+# Cross-compiles the SIMD tests (tests/kernels/simd_test.cpp and simd_nan_test.cpp, where the
+# NEON vec specialisation is the native ABI) and the RNG tests (tests/core/rng_test.cpp: the
+# documented seed-42 outputs must be bit-identical on AArch64) with aarch64-linux-gnu-g++
+# -std=c++20 -O2, links them statically and runs them under qemu-aarch64. Also compiles all of
+# <vlat/vlat.hpp> for AArch64.
 #   bash scripts/check_aarch64.sh [--no-install] [out_dir]      (out_dir defaults to build/aarch64)
 # Without --no-install the cross compiler and qemu are installed with apt-get when missing. With
 # --no-install (the ctest entry) a missing cross compiler or qemu exits 77 (skipped).
