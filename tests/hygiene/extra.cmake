@@ -32,6 +32,9 @@ endif()
 if(_hygiene_tus)
   add_library(vlat_header_hygiene OBJECT ${_hygiene_tus})
   vlat_target_defaults(vlat_header_hygiene)
+  # These TUs only prove that headers compile; -O0 (last -O wins) spares the optimiser's time,
+  # which matters once heavy headers (Eigen-based sim/) take tens of seconds each.
+  target_compile_options(vlat_header_hygiene PRIVATE -O0)
 endif()
 
 # AArch64 / NEON: cross-compiled simd tests under qemu (scripts/check_aarch64.sh, ~25 s on the
@@ -56,7 +59,8 @@ if(CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64)$")
     add_library(vlat_isa_${_name} OBJECT ${PROJECT_SOURCE_DIR}/tests/kernels/simd_test.cpp)
     target_link_libraries(vlat_isa_${_name} PRIVATE vlat::vlat Catch2::Catch2)
     target_include_directories(vlat_isa_${_name} PRIVATE ${PROJECT_SOURCE_DIR}/tests)
-    target_compile_options(vlat_isa_${_name} PRIVATE -Wall -Wextra -Wpedantic ${_kv}
+    # -O0 is enough: a target-option mismatch in an always_inline intrinsic is an error at -O0 too.
+    target_compile_options(vlat_isa_${_name} PRIVATE -O0 -Wall -Wextra -Wpedantic ${_kv}
       $<$<BOOL:${VLAT_WERROR}>:-Werror>)
   endforeach()
 endif()
