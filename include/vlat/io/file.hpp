@@ -1,0 +1,109 @@
+// vlat/io/file.hpp -- whole-file reads and crash-safe (atomic) whole-file writes, POSIX.
+//
+// atomic_write_file(path, bytes) never leaves `path` half-written: the bytes go to a sibling
+// temporary "<path>.tmp.<pid>" in the same directory (so rename(2) cannot cross file systems),
+// which is fsync'ed, renamed over `path` (atomic replacement on POSIX), and the directory is
+// fsync'ed so the new name itself survives a power loss. A process killed at any point leaves
+// either the old file or the new one at `path`, at worst plus a stale temporary.
+#pragma once
+
+#include <algorithm>
+#include <cerrno>
+#include <cstddef>
+#include <cstring>
+#include <functional>
+#include <span>
+#include <string>
+#include <vector>
+
+#include <fcntl.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include "vlat/core/assert.hpp"
+
+namespace vlat::io {
+
+inline std::vector<std::byte> read_file(const std::string& path) {
+    const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+    VLAT_CHECK(fd >= 0, path << ": cannot open for reading: " << std::strerror(errno));
+    struct stat st {};
+    if (::fstat(fd, &st) != 0 || !S_ISREG(st.st_mode)) {
+        const int e = errno;
+        ::close(fd);
+        VLAT_CHECK(false, path << ": not a regular file" << (e ? std::string(": ") + std::strerror(e) : std::string()));
+    }
+    std::vector<std::byte> out(static_cast<std::size_t>(st.st_size));
+    std::size_t got = 0;
+    while (got < out.size()) {
+        const ssize_t r = ::read(fd, out.data() + got, out.size() - got);
+        if (r < 0 && errno == EINTR) continue;
+        if (r <= 0) {
+            const int e = errno;
+            ::close(fd);
+            VLAT_CHECK(false, path << ": read failed at byte " << got << " of " << out.size() << ": "
+                                   << (r == 0 ? "unexpected end of file" : std::strerror(e)));
+        }
+        got += static_cast<std::size_t>(r);
+    }
+    ::close(fd);
+    return out;
+}
+
+struct atomic_write_options {
+    std::size_t chunk_bytes = std::size_t(1) << 20;
+    // Called after every chunk with (bytes written so far, total); lets callers report progress.
+    std::function<void(std::size_t, std::size_t)> progress;
+};
+
+namespace detail {
+inline std::string parent_directory(const std::string& path) {
+    const auto slash = path.find_last_of('/');
+    if (slash == std::string::npos) return ".";
+    if (slash == 0) return "/";
+    return path.substr(0, slash);
+}
+}  // namespace detail
+
+inline void atomic_write_file(const std::string& path, std::span<const std::byte> bytes, const atomic_write_options& opt = {}) {
+    VLAT_CHECK(!path.empty(), "atomic_write_file: empty path");
+    VLAT_CHECK(opt.chunk_bytes > 0, "atomic_write_file: chunk_bytes must be > 0");
+    const std::string tmp = path + ".tmp." + std::to_string(::getpid());
+    const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+    VLAT_CHECK(fd >= 0, tmp << ": cannot create temporary file: " << std::strerror(errno));
+    auto fail = [&](const char* what, std::size_t at) {
+        const int e = errno;
+        ::close(fd);
+        ::unlink(tmp.c_str());
+        VLAT_CHECK(false, tmp << ": " << what << " at byte " << at << " of " << bytes.size() << ": " << std::strerror(e));
+    };
+    std::size_t done = 0;
+    while (done < bytes.size()) {
+        const std::size_t want = std::min(opt.chunk_bytes, bytes.size() - done);
+        const ssize_t w = ::write(fd, bytes.data() + done, want);
+        if (w < 0 && errno == EINTR) continue;
+        if (w <= 0) fail("write failed", done);
+        done += static_cast<std::size_t>(w);
+        if (opt.progress) opt.progress(done, bytes.size());
+    }
+    if (::fsync(fd) != 0) fail("fsync failed", done);
+    if (::close(fd) != 0) {
+        const int e = errno;
+        ::unlink(tmp.c_str());
+        VLAT_CHECK(false, tmp << ": close failed: " << std::strerror(e));
+    }
+    if (::rename(tmp.c_str(), path.c_str()) != 0) {
+        const int e = errno;
+        ::unlink(tmp.c_str());
+        VLAT_CHECK(false, "cannot rename " << tmp << " to " << path << ": " << std::strerror(e));
+    }
+    // Persist the directory entry; failure here leaves a complete file, so it is not an error
+    // on file systems that refuse fsync on directories.
+    const int dfd = ::open(detail::parent_directory(path).c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+    if (dfd >= 0) {
+        (void)::fsync(dfd);
+        ::close(dfd);
+    }
+}
+
+}  // namespace vlat::io
