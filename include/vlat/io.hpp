@@ -4,3 +4,4 @@
 #include "vlat/io/float16.hpp"
 #include "vlat/io/json.hpp"
 #include "vlat/io/safetensors.hpp"
+#include "vlat/io/params.hpp"

@@ -1,0 +1,190 @@
+// vlat/io/params.hpp -- save and load any model's parameters by their visit_params names.
+//
+// A model is anything with visit_params(f) calling f(std::string_view name, param&) (see
+// core/concepts.hpp). The file's tensor names are the model's names, optionally behind a prefix,
+// so a PyTorch state_dict saved as safetensors loads directly when the layer names match.
+//
+// Loading is transactional: every tensor is looked up, shape-checked and converted into staging
+// buffers first; the model is written only once the whole load has validated. A failed load
+// leaves every parameter unchanged.
+//   strict (default): a missing, unexpected, mis-shaped or unconvertible tensor is an error
+//                     listing every problem with both shapes.
+//   strict = false:   loads what matches; the report lists loaded, missing (model names with no
+//                     tensor), unexpected (file tensors under the prefix that no parameter
+//                     claims) and skipped (present but mis-shaped or of an unconvertible dtype).
+// Values are stored as F32; F16/BF16/F64/integer files are converted on load (io/safetensors.hpp).
+#pragma once
+
+#include <cstddef>
+#include <functional>
+#include <map>
+#include <set>
+#include <span>
+#include <sstream>
+#include <string>
+#include <string_view>
+#include <type_traits>
+#include <utility>
+#include <vector>
+
+#include "vlat/core/assert.hpp"
+#include "vlat/core/concepts.hpp"
+#include "vlat/io/safetensors.hpp"
+
+namespace vlat::io {
+
+struct load_options {
+    bool strict = true;
+    std::string prefix;  // prepended to model names when looking up ("model." loads a sub-module)
+    // File tensors under these prefixes are never reported as unexpected (e.g. "optimizer.").
+    std::vector<std::string> ignore_prefixes;
+};
+
+struct load_report {
+    std::vector<std::string> loaded, missing, unexpected, skipped;
+    // One line per problem (mis-shaped / unconvertible / missing / unexpected), with both shapes.
+    std::vector<std::string> problems;
+};
+
+namespace detail {
+
+// Calls f(name, const param&) on a model whose visit_params may exist only as a non-const member;
+// the parameters are only read.
+template <class Model, class F>
+void visit_params_readonly(const Model& m, F&& f) {
+    if constexpr (requires { m.visit_params([](std::string_view, const auto&) {}); }) {
+        m.visit_params([&](std::string_view name, const auto& p) { f(name, p); });
+    } else {
+        const_cast<Model&>(m).visit_params([&](std::string_view name, auto& p) { f(name, std::as_const(p)); });
+    }
+}
+
+// One destination tensor of a load: its file name, expected shape and how to store the values.
+struct load_slot {
+    std::string file_name;
+    std::vector<std::size_t> shape;
+    std::function<void(const std::vector<float>&)> store;  // must not throw
+};
+
+// Validated, converted values for a set of slots; commit() writes them.
+struct staged_load {
+    std::vector<std::pair<std::size_t, std::vector<float>>> values;  // (slot index, data)
+    load_report report;
+};
+
+inline bool starts_with(std::string_view s, std::string_view p) { return s.substr(0, p.size()) == p; }
+
+// Validates `slots` against `file` and converts every matching tensor; throws in strict mode on
+// any problem. Nothing is stored.
+inline staged_load stage(const safetensors_view& file, const std::vector<load_slot>& slots, const load_options& opt,
+                         const char* what = "load") {
+    staged_load st;
+    std::set<std::string> claimed;
+    for (std::size_t i = 0; i < slots.size(); ++i) {
+        const load_slot& s = slots[i];
+        VLAT_CHECK(claimed.insert(s.file_name).second, what << ": two parameters map to the same name '" << s.file_name << "'");
+        if (!file.contains(s.file_name)) {
+            st.report.missing.push_back(s.file_name);
+            st.report.problems.push_back("'" + s.file_name + "' missing from file (model expects " + shape_string(s.shape) + ")");
+            continue;
+        }
+        const tensor_entry& e = file.entry(s.file_name);
+        if (e.shape != s.shape || !safetensors_view::convertible_to_f32(e.dt)) {
+            st.report.skipped.push_back(s.file_name);
+            st.report.problems.push_back("'" + s.file_name + "': file has " + dtype_name(e.dt) + " " + shape_string(e.shape) +
+                                         ", model expects F32 " + shape_string(s.shape) +
+                                         (e.shape == s.shape ? " (dtype cannot be converted)" : ""));
+            continue;
+        }
+        st.values.emplace_back(i, file.to_f32(s.file_name));
+        st.report.loaded.push_back(s.file_name);
+    }
+    for (const tensor_entry& e : file.entries()) {
+        if (!starts_with(e.name, opt.prefix) || claimed.count(e.name)) continue;
+        bool ignored = false;
+        for (const auto& p : opt.ignore_prefixes) ignored = ignored || starts_with(e.name, p);
+        if (ignored) continue;
+        st.report.unexpected.push_back(e.name);
+        st.report.problems.push_back("unexpected tensor '" + e.name + "' " + dtype_name(e.dt) + " " + shape_string(e.shape) +
+                                     " (no parameter of that name)");
+    }
+    if (opt.strict && !st.report.problems.empty()) {
+        std::ostringstream os;
+        os << what << ": " << st.report.problems.size() << " problem(s), nothing was changed:";
+        for (const auto& p : st.report.problems) os << "\n  " << p;
+        throw vlat::error(os.str());
+    }
+    return st;
+}
+
+inline void commit(const std::vector<load_slot>& slots, const staged_load& st) {
+    for (const auto& [i, v] : st.values) slots[i].store(v);
+}
+
+template <class Model>
+std::vector<load_slot> model_slots(Model& m, const std::string& prefix) {
+    std::vector<load_slot> slots;
+    m.visit_params([&](std::string_view name, auto& p) {
+        load_slot s;
+        s.file_name = prefix + std::string(name);
+        const auto sh = p.shape();
+        s.shape.assign(sh.begin(), sh.end());
+        auto* dst = p.value.data();
+        const std::size_t n = p.size();
+        s.store = [dst, n](const std::vector<float>& v) {
+            using T = std::remove_cvref_t<decltype(*dst)>;
+            for (std::size_t k = 0; k < n; ++k) dst[k] = static_cast<T>(v[k]);
+        };
+        slots.push_back(std::move(s));
+    });
+    return slots;
+}
+
+// Adds every parameter of m as an F32 tensor named prefix + name.
+template <class Model>
+void add_params(safetensors_writer& w, const Model& m, const std::string& prefix = {}) {
+    visit_params_readonly(m, [&](std::string_view name, const auto& p) {
+        const auto sh = p.shape();
+        std::vector<std::size_t> shape(sh.begin(), sh.end());
+        using T = std::remove_cvref_t<decltype(*p.value.data())>;
+        if constexpr (std::is_same_v<T, float>) {
+            w.add(prefix + std::string(name), std::move(shape), p.value.data());
+        } else {
+            std::vector<float> tmp(p.size());
+            for (std::size_t k = 0; k < tmp.size(); ++k) tmp[k] = static_cast<float>(p.value.data()[k]);
+            w.add(prefix + std::string(name), std::move(shape), tmp.data());
+        }
+    });
+}
+
+}  // namespace detail
+
+// Loads from an already parsed file.
+template <class Model>
+load_report load_params(const safetensors_view& file, Model& m, const load_options& opt = {}) {
+    const auto slots = detail::model_slots(m, opt.prefix);
+    detail::staged_load st = detail::stage(file, slots, opt);
+    detail::commit(slots, st);
+    return std::move(st.report);
+}
+
+template <class Model>
+load_report load_params(const std::string& path, Model& m, const load_options& opt = {}) {
+    const safetensors_view file = safetensors_view::load(path);
+    try {
+        return load_params(file, m, opt);
+    } catch (const vlat::error& e) {
+        throw vlat::error(path + ": " + e.what());
+    }
+}
+
+// Writes every parameter as F32 under its visit_params name; atomic (see io/file.hpp).
+template <class Model>
+void save_params(const std::string& path, const Model& m, const std::map<std::string, std::string>& metadata = {}) {
+    safetensors_writer w;
+    detail::add_params(w, m);
+    for (const auto& [k, v] : metadata) w.set_metadata(k, v);
+    w.write(path);
+}
+
+}  // namespace vlat::io
