@@ -5,3 +5,4 @@
 #include "vlat/io/json.hpp"
 #include "vlat/io/safetensors.hpp"
 #include "vlat/io/params.hpp"
+#include "vlat/io/checkpoint.hpp"
