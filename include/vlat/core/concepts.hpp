@@ -10,8 +10,8 @@
 //   * a block that fans out (a residual, a module used twice) sums the branches explicitly;
 //   * stop-gradient = do not propagate; frozen = do not call backward (or mark param.frozen so
 //     optimizers skip it); straight-through = pass dy on unchanged.
-// forward(x, y, cache&) is const: everything backward needs is written into the caller-owned
-// cache (views into caller memory or into a workspace), never into the layer.
+// forward(x, y, cache&, workspace&) is const: everything backward needs is written into the
+// caller-owned cache (views into caller memory or into the workspace), never into the layer.
 #pragma once
 
 #include <concepts>
@@ -20,6 +20,7 @@
 #include <string_view>
 
 #include "vlat/core/tensor.hpp"
+#include "vlat/core/workspace.hpp"
 
 namespace vlat {
 
@@ -42,7 +43,10 @@ concept param_like = requires(P& p) {
 };
 
 // A row-wise layer: static feature widths in_dim -> out_dim, rows (N = B*T) at run time.
-//   forward(x: (N, in_dim), y: (N, out_dim), cache&) const   -- overwrites y
+//   forward(x: (N, in_dim), y: (N, out_dim), cache&, workspace&) const    -- overwrites y
+// Layers that need activations or scratch take them from the workspace. The cache holds views
+// into caller memory (x) or workspace memory; the caller keeps both alive until backward, so
+// the workspace must not be reset between a forward and its backward.
 template <class L>
 concept layer = requires {
     typename L::scalar;
@@ -50,17 +54,21 @@ concept layer = requires {
     { L::in_dim } -> std::convertible_to<std::size_t>;
     { L::out_dim } -> std::convertible_to<std::size_t>;
 } && requires(const L& l, matrix_view<const typename L::scalar, L::in_dim> x,
-              matrix_view<typename L::scalar, L::out_dim> y, typename L::cache& c) {
-    l.forward(x, y, c);
+              matrix_view<typename L::scalar, L::out_dim> y, typename L::cache& c, workspace& ws) {
+    l.forward(x, y, c, ws);
 };
 
 // A layer that also back-propagates and exposes its parameters:
-//   backward(cache, dy: (N, out_dim), dx: (N, in_dim))   -- overwrites dx, accumulates param grads
+//   backward(cache, dy: (N, out_dim), dx: (N, in_dim), workspace&)
+//   -- overwrites dx, accumulates param grads. A dx with data() == nullptr (a default-constructed
+//   view) means the input gradient is not needed (first layer, frozen input) and is not computed.
+// Multi-input layers (cross-attention, conditioned blocks) are not `trainable` in this narrow
+// sense: they take their extra inputs explicitly and return the extra gradients explicitly.
 template <class L>
 concept trainable = layer<L> && parameterized<L> &&
                     requires(L& l, const typename L::cache& c, matrix_view<const typename L::scalar, L::out_dim> dy,
-                             matrix_view<typename L::scalar, L::in_dim> dx) {
-                        l.backward(c, dy, dx);
+                             matrix_view<typename L::scalar, L::in_dim> dx, workspace& ws) {
+                        l.backward(c, dy, dx, ws);
                     };
 
 // An action head (heads/): conditioned on backbone tokens cond: (N_cond, cond_dim) and/or a

@@ -1,0 +1,8 @@
+// vlat/layers.hpp -- module umbrella: layer templates with explicit backward passes.
+#pragma once
+#include "vlat/layers/common.hpp"
+#include "vlat/layers/embedding.hpp"
+#include "vlat/layers/linear.hpp"
+#include "vlat/layers/mlp.hpp"
+#include "vlat/layers/norm.hpp"
+#include "vlat/layers/sequential.hpp"
