@@ -6,3 +6,6 @@
 #include "vlat/layers/mlp.hpp"
 #include "vlat/layers/norm.hpp"
 #include "vlat/layers/sequential.hpp"
+#include "vlat/layers/attention.hpp"
+#include "vlat/layers/lora.hpp"
+#include "vlat/layers/transformer_block.hpp"

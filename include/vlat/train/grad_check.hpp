@@ -5,13 +5,15 @@
 // and compares the numeric derivative (L(v+h+) - L(v-h-)) / (h+ + h-) with the analytic one; h+-
 // are the steps actually representable in float at v. The error of one element is
 //     rel = |analytic - numeric| / max(|analytic|, |numeric|, abs_floor)
-// so entries whose true derivative is ~0 are compared absolutely against abs_floor. The report
-// gives the worst rel per name.
+// so entries whose derivative is small are compared absolutely: an absolute error below
+// tolerance * abs_floor always passes. The report gives the worst rel per name.
 //
 // Defaults (float32 layers): eps = 1e-2 balances truncation error (~eps^2 |L'''| / 6, ~1e-5 for the
 // unit-scale smooth layers of vlat) against rounding (~1e-7 |L| / eps, ~1e-4 for |L| ~ 10);
 // tolerance 1e-2 therefore leaves two orders of margin while still catching a wrong term (which
-// shows as rel ~ 1). Non-smooth layers (relu) should keep inputs away from kinks or use smaller eps.
+// shows as rel ~ 1). abs_floor = 1e-2: float32 forward passes through a few GEMMs and
+// normalisations leave ~1e-5 of noise on each central difference, so derivatives below ~1e-2
+// are judged on absolute error (<= 1e-4) rather than on a relative error the noise dominates. Non-smooth layers (relu) should keep inputs away from kinks or use smaller eps.
 // Frozen parameters are skipped: backward does not accumulate into them.
 #pragma once
 
@@ -36,7 +38,7 @@ namespace vlat {
 struct grad_check_options {
     double eps = 1e-2;             // step on float values (see the header comment)
     double tolerance = 1e-2;       // pass if every rel <= tolerance
-    double abs_floor = 1e-3;       // denominator floor of rel
+    double abs_floor = 1e-2;       // denominator floor of rel
     std::size_t max_entries = 48;  // elements checked per tensor (all when the tensor is smaller)
     std::uint64_t seed = 1;        // which elements are sampled
 };
