@@ -2,6 +2,8 @@
 """Write the seed corpus fuzz/corpus/safetensors/: one file per malformed case of the format
 reference (docs/io.md lists them) plus valid files and edge cases. Python standard library only.
     python3 fuzz/make_corpus.py
+The found_* files next to them are inputs libFuzzer discovered (minimised with -merge=1); they
+are kept so that every build replays the coverage the fuzzer reached.
 """
 import os
 import struct
