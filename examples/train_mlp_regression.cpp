@@ -1,6 +1,6 @@
 // Fits y = sin(3 x1) * x2 on x ~ U[-1, 1]^2 with a GELU MLP (2 -> 64 -> 64 -> 1), AdamW and a
 // linear-warmup + cosine schedule, gradient clipping and an EMA of the weights; prints the falling
-// loss, saves a checkpoint and reloads it.
+// loss, saves a checkpoint and reloads it. Exits with 1 unless the test loss at least halves.
 //     ./build/examples/train_mlp_regression [steps=2000] [seed=1]
 #include <cmath>
 #include <cstdio>
@@ -103,6 +103,7 @@ int main(int argc, char** argv) {
     vlat::tensor<float, 2> xb(batch);
     vlat::tensor<float, 1> yb(batch);
     double window = 0, norm = 0;
+    float first_test = -1, last_test = -1;
     const std::uint64_t report_every = steps >= 10 ? steps / 10 : 1;
     for (std::uint64_t s = 0; s < steps; ++s) {
         for (std::size_t i = 0; i < batch; ++i) {
@@ -123,8 +124,10 @@ int main(int argc, char** argv) {
         averaged.update(model);
         if ((s + 1) % report_every == 0 || s + 1 == steps) {
             const std::uint64_t n = (s + 1) % report_every == 0 ? report_every : (s + 1) % report_every;
+            last_test = evaluate(model, test, ws);
+            if (first_test < 0) first_test = last_test;
             std::printf("%6llu %10.2e %12.6f %12.6f %10.4f\n", static_cast<unsigned long long>(s + 1), schedule(s), window / double(n),
-                        evaluate(model, test, ws), norm);
+                        last_test, norm);
             window = 0;
         }
     }
@@ -150,5 +153,10 @@ int main(int argc, char** argv) {
     vlat::io::load_checkpoint(path, restored, opt2);
     std::printf("checkpoint %s reloaded: test mse %.6f\n", path.c_str(), evaluate(restored, test, ws));
     std::remove(path.c_str());
+    // Exit status for the ctest run: the test loss must have fallen by at least half.
+    if (!(last_test < 0.5f * first_test)) {
+        std::printf("test mse did not fall: first %.6f, last %.6f\n", first_test, last_test);
+        return 1;
+    }
     return 0;
 }

@@ -161,3 +161,25 @@ TEST_CASE("checkpoint: a malformed checkpoint is rejected and nothing is overwri
     CHECK(opt.slots()[0].step == 11);
     std::remove(path.c_str());
 }
+
+TEST_CASE("checkpoint: SGD momentum buffers round-trip under torch's state names", "[io]") {
+    net a;
+    a.w.value.fill(0.5f);
+    vlat::train::sgd opt_a(a, {.lr = 0.1, .momentum = 0.9, .dampening = 0, .weight_decay = 0, .nesterov = true});
+    for (int s = 0; s < 2; ++s) {
+        fake_grads(a, s);
+        opt_a.step(a);
+    }
+    const std::string path = temp_path("sgd");
+    vlat::io::save_checkpoint(path, a, {}, opt_a);
+    CHECK(vlat::io::safetensors_view::load(path).contains("optimizer.momentum_buffer.fc.weight"));
+    net b;
+    vlat::train::sgd opt_b(b, {.lr = 0.1, .momentum = 0.9, .dampening = 0, .weight_decay = 0, .nesterov = true});
+    vlat::io::load_checkpoint(path, b, opt_b);
+    fake_grads(a, 2);
+    fake_grads(b, 2);
+    opt_a.step(a);
+    opt_b.step(b);
+    CHECK(values(b) == values(a));
+    std::remove(path.c_str());
+}
