@@ -12,11 +12,13 @@
 // caller's base offset, so safetensors messages give absolute file offsets).
 #pragma once
 
+#include <charconv>
+#include <cmath>
 #include <cstddef>
 #include <cstdint>
 #include <cstdio>
-#include <cstdlib>
 #include <cstring>
+#include <system_error>
 #include <limits>
 #include <sstream>
 #include <string>
@@ -58,13 +60,13 @@ public:
     static value make_number_lexeme(std::string lexeme) { value v; v.kind_ = kind::number; v.text_ = std::move(lexeme); return v; }
     static value make_number(std::uint64_t u) { return make_number_lexeme(std::to_string(u)); }
     static value make_number(std::int64_t i) { return make_number_lexeme(std::to_string(i)); }
+    // Shortest text that reads back to the same double; locale-independent (std::to_chars).
     static value make_number(double d) {
         VLAT_CHECK(d == d && d - d == 0, "json: cannot represent a non-finite number (" << d << ")");
         char buf[32];
-        std::snprintf(buf, sizeof buf, "%.17g", d);
-        std::string s(buf);
-        // %.17g may print "1e+20" or "5": both are valid JSON numbers.
-        return make_number_lexeme(std::move(s));
+        const auto r = std::to_chars(buf, buf + sizeof buf, d);
+        // to_chars may print "1e+20" or "5": both are valid JSON numbers.
+        return make_number_lexeme(std::string(buf, r.ptr));
     }
 
     kind type() const noexcept { return kind_; }
@@ -80,7 +82,20 @@ public:
     bool as_bool() const { expect(kind::boolean); return bool_; }
     const std::string& as_string() const { expect(kind::string); return text_; }
     const std::string& lexeme() const { expect(kind::number); return text_; }
-    double as_double() const { expect(kind::number); return std::strtod(text_.c_str(), nullptr); }
+    // Nearest double (locale-independent std::from_chars).
+    double as_double() const {
+        expect(kind::number);
+        double d = 0;
+        const auto r = std::from_chars(text_.data(), text_.data() + text_.size(), d);
+        if (r.ec == std::errc::result_out_of_range) {
+            // Overflow gives +-Inf; underflow (a negative exponent) gives +-0.
+            const auto e = text_.find_first_of("eE");
+            const bool tiny = e != std::string::npos && e + 1 < text_.size() && text_[e + 1] == '-';
+            const double mag = tiny ? 0.0 : HUGE_VAL;
+            return text_[0] == '-' ? -mag : mag;
+        }
+        return d;
+    }
     // True when the lexeme is a plain non-negative integer that fits 64 bits.
     bool is_u64() const noexcept {
         if (kind_ != kind::number || text_.empty()) return false;
