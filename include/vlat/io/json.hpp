@@ -19,6 +19,7 @@
 #include <cstdio>
 #include <cstring>
 #include <system_error>
+#include <unordered_set>
 #include <limits>
 #include <sstream>
 #include <string>
@@ -313,6 +314,8 @@ private:
         check_depth(depth);
         ++pos_;  // '{'
         value obj = value::make_object();
+        // A hash set keeps duplicate detection linear: a 100 MB header can hold millions of keys.
+        std::unordered_set<std::string> seen;
         skip_ws();
         if (peek() == '}') { ++pos_; return obj; }
         for (;;) {
@@ -320,8 +323,7 @@ private:
             if (peek() != '"') fail(pos_, "expected a string key");
             const std::size_t key_at = pos_;
             std::string key = parse_string();
-            for (const auto& m : obj.members_)
-                if (m.first == key) fail(key_at, "duplicate key '" + key + "'");
+            if (!seen.insert(key).second) fail(key_at, "duplicate key '" + key + "'");
             skip_ws();
             if (peek() != ':') fail(pos_, "expected ':' after key '" + key + "'");
             ++pos_;
