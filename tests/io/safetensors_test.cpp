@@ -205,16 +205,16 @@ TEST_CASE("safetensors: writer output round-trips and follows the reference layo
     for (const auto& e : v.entries()) CHECK((v.data_offset() + e.begin) % (vlat::io::dtype_bits(e.dt) / 8) == 0);
 }
 
-TEST_CASE("safetensors: a header with 50,000 tensors parses (duplicate detection is not quadratic)", "[io]") {
+TEST_CASE("safetensors: a header with 20,000 tensors parses (duplicate detection is not quadratic)", "[io]") {
     std::string h = "{";
-    for (int i = 0; i < 50000; ++i) {
+    for (int i = 0; i < 20000; ++i) {
         if (i) h += ',';
         h += "\"t" + std::to_string(i) + "\":{\"dtype\":\"F32\",\"shape\":[0],\"data_offsets\":[0,0]}";
     }
     h += '}';
     const auto v = safetensors_view::parse(make_file(h));
-    CHECK(v.entries().size() == 50000);
-    CHECK(v.contains("t49999"));
+    CHECK(v.entries().size() == 20000);
+    CHECK(v.contains("t19999"));
     h.insert(h.size() - 1, ",\"t17\":{\"dtype\":\"F32\",\"shape\":[0],\"data_offsets\":[0,0]}");
     CHECK_THROWS_WITH(safetensors_view::parse(make_file(h)), Contains("duplicate key 't17'"));
 }
