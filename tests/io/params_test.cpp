@@ -3,6 +3,7 @@
 #include <catch2/catch.hpp>
 
 #include <cstdio>
+#include <fstream>
 #include <string>
 #include <string_view>
 #include <unistd.h>
@@ -152,4 +153,43 @@ TEST_CASE("params: a prefix loads a sub-module out of a larger file", "[io]") {
     CHECK(flat(dst) == flat(src));
     CHECK(r.unexpected.empty());  // tensors outside the prefix are not this module's business
     CHECK(r.loaded.front() == "policy.backbone.0.weight");
+}
+
+TEST_CASE("params: sharded checkpoints load through model.safetensors.index.json", "[io]") {
+    tiny_model src, dst;
+    fill(src, 2.f);
+    const std::string dir = "/tmp";
+    const std::string tag = "vlat_shard_" + std::to_string(::getpid());
+    const std::string s1 = tag + "-00001-of-00002.safetensors", s2 = tag + "-00002-of-00002.safetensors";
+    {
+        vlat::io::safetensors_writer a, b;
+        a.add("0.weight", {3, 4}, src.weight.value.data());
+        a.add("0.bias", {3}, src.bias.value.data());
+        b.add("emb.weight", {2, 5}, src.table.value.data());
+        a.write(dir + "/" + s1);
+        b.write(dir + "/" + s2);
+    }
+    const std::string index = dir + "/" + tag + ".index.json";
+    auto write_index = [&](const std::string& text) { std::ofstream(index) << text; };
+    write_index(R"({"metadata":{"total_size":100},"weight_map":{"0.weight":")" + s1 + R"(","0.bias":")" + s1 +
+                R"(","emb.weight":")" + s2 + R"("}})");
+    const auto r = vlat::io::load_sharded_params(index, dst);
+    CHECK(r.loaded.size() == 3);
+    CHECK(flat(dst) == flat(src));
+
+    tiny_model untouched;
+    fill(untouched, -1.f);
+    const auto before = flat(untouched);
+    write_index(R"({"weight_map":{"0.weight":")" + s1 + R"(","0.bias":")" + s2 + R"(","emb.weight":")" + s2 + R"("}})");
+    CHECK_THROWS_WITH(vlat::io::load_sharded_params(index, untouched), Contains("tensor '0.bias' of " + s1 + " is listed under " + s2));
+    write_index(R"({"weight_map":{"0.weight":"../etc/passwd"}})");
+    CHECK_THROWS_WITH(vlat::io::load_sharded_params(index, untouched), Contains("is not a plain file name"));
+    write_index(R"({"weight_map":{"0.weight":")" + s1 + R"(","0.bias":")" + s1 + R"("}})");
+    CHECK_THROWS_WITH(vlat::io::load_sharded_params(index, untouched), Contains("'emb.weight' missing from file"));
+    write_index(R"({"weight_map": 3})");
+    CHECK_THROWS_WITH(vlat::io::load_sharded_params(index, untouched), Contains("expected an object with a \"weight_map\" object"));
+    CHECK(flat(untouched) == before);
+    std::remove((dir + "/" + s1).c_str());
+    std::remove((dir + "/" + s2).c_str());
+    std::remove(index.c_str());
 }

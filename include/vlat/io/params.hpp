@@ -15,6 +15,7 @@
 // Values are stored as F32; F16/BF16/F64/integer files are converted on load (io/safetensors.hpp).
 #pragma once
 
+#include <algorithm>
 #include <cstddef>
 #include <functional>
 #include <map>
@@ -29,6 +30,8 @@
 
 #include "vlat/core/assert.hpp"
 #include "vlat/core/concepts.hpp"
+#include "vlat/io/file.hpp"
+#include "vlat/io/json.hpp"
 #include "vlat/io/safetensors.hpp"
 
 namespace vlat::io {
@@ -76,18 +79,33 @@ inline bool starts_with(std::string_view s, std::string_view p) { return s.subst
 
 // Validates `slots` against `file` and converts every matching tensor; throws in strict mode on
 // any problem. Nothing is stored.
-inline staged_load stage(const safetensors_view& file, const std::vector<load_slot>& slots, const load_options& opt,
-                         const char* what = "load") {
+// `files` are the shards of one checkpoint (one file for an unsharded one); a name must not appear
+// in two of them.
+inline staged_load stage(std::span<const safetensors_view* const> files, const std::vector<load_slot>& slots,
+                         const load_options& opt, const char* what = "load") {
     staged_load st;
+    if (files.size() > 1) {
+        std::set<std::string> listed;
+        for (const safetensors_view* f : files)
+            for (const tensor_entry& e : f->entries())
+                VLAT_CHECK(listed.insert(e.name).second, what << ": tensor '" << e.name << "' appears in two shards");
+    }
     std::set<std::string> claimed;
+    auto find = [&](const std::string& name) -> const safetensors_view* {
+        for (const safetensors_view* f : files)
+            if (f->contains(name)) return f;
+        return nullptr;
+    };
     for (std::size_t i = 0; i < slots.size(); ++i) {
         const load_slot& s = slots[i];
         VLAT_CHECK(claimed.insert(s.file_name).second, what << ": two parameters map to the same name '" << s.file_name << "'");
-        if (!file.contains(s.file_name)) {
+        const safetensors_view* fp = find(s.file_name);
+        if (!fp) {
             st.report.missing.push_back(s.file_name);
             st.report.problems.push_back("'" + s.file_name + "' missing from file (model expects " + shape_string(s.shape) + ")");
             continue;
         }
+        const safetensors_view& file = *fp;
         const tensor_entry& e = file.entry(s.file_name);
         if (e.shape != s.shape || !safetensors_view::convertible_to_f32(e.dt)) {
             st.report.skipped.push_back(s.file_name);
@@ -99,14 +117,16 @@ inline staged_load stage(const safetensors_view& file, const std::vector<load_sl
         st.values.emplace_back(i, file.to_f32(s.file_name));
         st.report.loaded.push_back(s.file_name);
     }
-    for (const tensor_entry& e : file.entries()) {
-        if (!starts_with(e.name, opt.prefix) || claimed.count(e.name)) continue;
-        bool ignored = false;
-        for (const auto& p : opt.ignore_prefixes) ignored = ignored || starts_with(e.name, p);
-        if (ignored) continue;
-        st.report.unexpected.push_back(e.name);
-        st.report.problems.push_back("unexpected tensor '" + e.name + "' " + dtype_name(e.dt) + " " + shape_string(e.shape) +
-                                     " (no parameter of that name)");
+    for (const safetensors_view* f : files) {
+        for (const tensor_entry& e : f->entries()) {
+            if (!starts_with(e.name, opt.prefix) || claimed.count(e.name)) continue;
+            bool ignored = false;
+            for (const auto& p : opt.ignore_prefixes) ignored = ignored || starts_with(e.name, p);
+            if (ignored) continue;
+            st.report.unexpected.push_back(e.name);
+            st.report.problems.push_back("unexpected tensor '" + e.name + "' " + dtype_name(e.dt) + " " + shape_string(e.shape) +
+                                         " (no parameter of that name)");
+        }
     }
     if (opt.strict && !st.report.problems.empty()) {
         std::ostringstream os;
@@ -115,6 +135,12 @@ inline staged_load stage(const safetensors_view& file, const std::vector<load_sl
         throw vlat::error(os.str());
     }
     return st;
+}
+
+inline staged_load stage(const safetensors_view& file, const std::vector<load_slot>& slots, const load_options& opt,
+                         const char* what = "load") {
+    const safetensors_view* one[1] = {&file};
+    return stage(std::span<const safetensors_view* const>(one, 1), slots, opt, what);
 }
 
 inline void commit(const std::vector<load_slot>& slots, const staged_load& st) {
@@ -175,6 +201,57 @@ load_report load_params(const std::string& path, Model& m, const load_options& o
         return load_params(file, m, opt);
     } catch (const vlat::error& e) {
         throw vlat::error(path + ": " + e.what());
+    }
+}
+
+// Loads a checkpoint sharded the Hugging Face way: `index_path` is a JSON file
+//   {"metadata": {...}, "weight_map": {"tensor.name": "model-00001-of-00002.safetensors", ...}}
+// whose shard names are plain file names in the index's directory. Every shard is parsed and the
+// index checked against them (each listed tensor is in its shard, each shard tensor is listed)
+// before the usual transactional load over all shards.
+template <class Model>
+load_report load_sharded_params(const std::string& index_path, Model& m, const load_options& opt = {}) {
+    try {
+        const std::vector<std::byte> raw = read_file(index_path);
+        json::parse_options po;
+        po.what = "JSON in shard index";
+        po.max_depth = 8;
+        const json::value index = json::parse(std::string_view(reinterpret_cast<const char*>(raw.data()), raw.size()), po);
+        VLAT_CHECK(index.is_object() && index.find("weight_map") && index.at("weight_map").is_object(),
+                   "shard index: expected an object with a \"weight_map\" object");
+        std::vector<std::string> shard_names;
+        std::map<std::string, std::string> owner;  // tensor -> shard
+        for (const auto& [tensor, shard] : index.at("weight_map").as_object()) {
+            VLAT_CHECK(shard.is_string(), "shard index: weight_map['" << tensor << "'] must be a string");
+            const std::string& f = shard.as_string();
+            VLAT_CHECK(!f.empty() && f != "." && f != ".." && f.find('/') == std::string::npos && f.find('\\') == std::string::npos,
+                       "shard index: weight_map['" << tensor << "'] = '" << f << "' is not a plain file name");
+            owner.emplace(tensor, f);
+            if (std::find(shard_names.begin(), shard_names.end(), f) == shard_names.end()) shard_names.push_back(f);
+        }
+        const std::string dir = detail::parent_directory(index_path);
+        std::vector<safetensors_view> shards;
+        for (const auto& f : shard_names) shards.push_back(safetensors_view::load(dir + "/" + f));
+        std::vector<const safetensors_view*> ptrs;
+        for (std::size_t k = 0; k < shards.size(); ++k) {
+            ptrs.push_back(&shards[k]);
+            for (const tensor_entry& e : shards[k].entries()) {
+                const auto it = owner.find(e.name);
+                VLAT_CHECK(it != owner.end() && it->second == shard_names[k],
+                           "shard index: tensor '" << e.name << "' of " << shard_names[k] << " is "
+                                                   << (it == owner.end() ? "not listed" : "listed under " + it->second));
+            }
+        }
+        for (const auto& [tensor, f] : owner) {
+            const std::size_t k = std::size_t(std::find(shard_names.begin(), shard_names.end(), f) - shard_names.begin());
+            VLAT_CHECK(shards[k].contains(tensor), "shard index: tensor '" << tensor << "' is listed under " << f << ", which does not contain it");
+        }
+        const auto slots = detail::model_slots(m, opt.prefix);
+        detail::staged_load st = detail::stage(std::span<const safetensors_view* const>(ptrs), slots, opt);
+        detail::commit(slots, st);
+        return std::move(st.report);
+    } catch (const vlat::error& e) {
+        throw vlat::error(index_path + ": " + e.what());
     }
 }
 
