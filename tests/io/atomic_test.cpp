@@ -4,6 +4,7 @@
 #include <catch2/catch.hpp>
 
 #include <csignal>
+#include <filesystem>
 #include <cstdio>
 #include <string>
 #include <vector>
@@ -74,7 +75,11 @@ TEST_CASE("atomic save: a writer killed mid-write leaves the old file loadable",
     CHECK(WTERMSIG(status) == SIGKILL);
 
     // The temporary holds the partial write; the target is untouched.
-    const std::string tmp = path + ".tmp." + std::to_string(child);
+    // The child's temporary is "<path>.tmp.<child pid>.<n>" (io/file.hpp).
+    std::string tmp;
+    for (const auto& e : std::filesystem::directory_iterator(std::filesystem::path(path).parent_path()))
+        if (e.path().string().rfind(path + ".tmp." + std::to_string(child) + ".", 0) == 0) tmp = e.path().string();
+    REQUIRE(!tmp.empty());
     struct stat st {};
     REQUIRE(::stat(tmp.c_str(), &st) == 0);
     CHECK(std::size_t(st.st_size) >= signal_after);
@@ -94,6 +99,9 @@ TEST_CASE("atomic save: a writer killed mid-write leaves the old file loadable",
     big.w.value[15] = 42.f;
     vlat::io::save_params(path, big);
     CHECK(vlat::io::safetensors_view::load(path).entry("w").shape == std::vector<std::size_t>{8, 2});
-    CHECK(::access((path + ".tmp." + std::to_string(::getpid())).c_str(), F_OK) != 0);
+    std::size_t leftovers = 0;  // a completed save leaves no temporary behind
+    for (const auto& e : std::filesystem::directory_iterator(std::filesystem::path(path).parent_path()))
+        leftovers += e.path().string().rfind(path + ".tmp.", 0) == 0;
+    CHECK(leftovers == 0);
     std::remove(path.c_str());
 }

@@ -1,13 +1,14 @@
 // vlat/io/file.hpp -- whole-file reads and crash-safe (atomic) whole-file writes, POSIX.
 //
 // atomic_write_file(path, bytes) never leaves `path` half-written: the bytes go to a sibling
-// temporary "<path>.tmp.<pid>" in the same directory (so rename(2) cannot cross file systems),
-// which is fsync'ed, renamed over `path` (atomic replacement on POSIX), and the directory is
-// fsync'ed so the new name itself survives a power loss. A process killed at any point leaves
-// either the old file or the new one at `path`, at worst plus a stale temporary.
+// temporary "<path>.tmp.<pid>.<n>" in the same directory (so rename(2) cannot cross file
+// systems), which is fsync'ed and renamed over `path` (atomic replacement on POSIX); then the
+// directory is fsync'ed so the new name itself survives a power loss. A process killed at any
+// point leaves either the old file or the new one at `path`, at worst plus a stale temporary.
 #pragma once
 
 #include <algorithm>
+#include <atomic>
 #include <cerrno>
 #include <cstddef>
 #include <cstring>
@@ -68,7 +69,10 @@ inline std::string parent_directory(const std::string& path) {
 inline void atomic_write_file(const std::string& path, std::span<const std::byte> bytes, const atomic_write_options& opt = {}) {
     VLAT_CHECK(!path.empty(), "atomic_write_file: empty path");
     VLAT_CHECK(opt.chunk_bytes > 0, "atomic_write_file: chunk_bytes must be > 0");
-    const std::string tmp = path + ".tmp." + std::to_string(::getpid());
+    // pid + a per-process counter: concurrent saves from several threads or processes to the
+    // same path never share a temporary.
+    static std::atomic<unsigned long> counter{0};
+    const std::string tmp = path + ".tmp." + std::to_string(::getpid()) + "." + std::to_string(counter.fetch_add(1));
     const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
     VLAT_CHECK(fd >= 0, tmp << ": cannot create temporary file: " << std::strerror(errno));
     auto fail = [&](const char* what, std::size_t at) {
