@@ -17,7 +17,12 @@
 
 namespace {
 const char* reader_py = R"PY(
-import json, math, struct, sys, torch
+import json, struct, sys
+try:
+    import torch
+except ImportError:
+    print('no-torch')
+    sys.exit(0)
 data = open(sys.argv[1], 'rb').read()
 n = struct.unpack('<Q', data[:8])[0]
 header = json.loads(data[8:8 + n])
@@ -47,10 +52,6 @@ print('torch-ok', len(t))
 }  // namespace
 
 TEST_CASE("pytorch interop: a written file loads in torch via a json + frombuffer reader", "[io]") {
-    if (std::system("/usr/bin/python3 -c 'import torch' >/dev/null 2>&1") != 0) {
-        WARN("skipped: /usr/bin/python3 cannot import torch (install python3-torch to run this check)");
-        return;
-    }
     vlat::io::safetensors_writer w;
     std::vector<float> wt(12), bias{0.5f, -0.5f, 2.f};
     for (std::size_t i = 0; i < wt.size(); ++i) wt[i] = float(i) * 0.25f - 1.5f;
@@ -71,8 +72,12 @@ TEST_CASE("pytorch interop: a written file loads in torch via a json + frombuffe
     std::ifstream in(out);
     const std::string log((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
     INFO("python output:\n" << log);
-    CHECK(rc == 0);
-    CHECK(log.find("torch-ok 5") != std::string::npos);
+    if (log.find("no-torch") != std::string::npos || ::access("/usr/bin/python3", X_OK) != 0) {
+        WARN("skipped: /usr/bin/python3 cannot import torch (install python3-torch to run this check)");
+    } else {
+        CHECK(rc == 0);
+        CHECK(log.find("torch-ok 5") != std::string::npos);
+    }
     std::remove(path.c_str());
     std::remove(script.c_str());
     std::remove(out.c_str());
