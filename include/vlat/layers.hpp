@@ -9,3 +9,6 @@
 #include "vlat/layers/attention.hpp"
 #include "vlat/layers/lora.hpp"
 #include "vlat/layers/transformer_block.hpp"
+#include "vlat/layers/conv.hpp"
+#include "vlat/layers/number_embedding.hpp"
+#include "vlat/layers/time_embedding.hpp"

@@ -13,6 +13,7 @@
 #include "support/test_util.hpp"
 #include "vlat/core/assert.hpp"
 #include "vlat/core/rng.hpp"
+#include "vlat/core/workspace.hpp"
 #include "vlat/train/grad_check.hpp"
 
 namespace vlat::test {
@@ -66,6 +67,29 @@ void check_round_trip(M& a, M& b) {
     auto s = state_dict(a);
     load_state_dict(b, s);
     CHECK(state_dict(b) == s);
+}
+
+// Gradient check of an arbitrary forward/backward pair with loss L = <dy, y>:
+// fwd(cache&, ws) writes y; bwd(const cache&, ws) writes the input grads named in `in`.
+template <class Cache, class M, class Fwd, class Bwd>
+vlat::grad_check_report check_with(M& m, std::vector<float>& y, const std::vector<float>& dy, Fwd fwd, Bwd bwd,
+                                   const std::vector<vlat::grad_input>& in, const vlat::grad_check_options& o = {}) {
+    vlat::workspace ws;
+    auto loss = [&] {
+        ws.reset();
+        Cache c;
+        fwd(c, ws);
+        double s = 0;
+        for (std::size_t i = 0; i < y.size(); ++i) s += double(dy[i]) * y[i];
+        return s;
+    };
+    auto backward = [&] {
+        ws.reset();
+        Cache c;
+        fwd(c, ws);
+        bwd(c, ws);
+    };
+    return vlat::check_gradients(m, loss, backward, std::span<const vlat::grad_input>(in), o);
 }
 
 inline void require_passed(const vlat::grad_check_report& rep) {

@@ -86,6 +86,7 @@ struct grad_input {
     std::string name;
     std::span<float> value;
     std::span<const float> grad;
+    double eps = 0;  // step for this input; 0 = options.eps (inputs entering high-frequency terms need less)
 };
 
 namespace detail {
@@ -103,12 +104,12 @@ inline std::vector<std::size_t> sample_indices(std::size_t n, std::size_t max_en
 
 template <class Loss>
 grad_check_result compare_tensor(std::string name, float* value, const std::vector<float>& analytic, Loss& loss,
-                                 const grad_check_options& o, rng& r) {
+                                 const grad_check_options& o, double eps, rng& r) {
     grad_check_result res;
     res.name = std::move(name);
     for (std::size_t i : sample_indices(analytic.size(), o.max_entries, r)) {
         const float v = value[i];
-        const float vp = static_cast<float>(v + o.eps), vm = static_cast<float>(v - o.eps);
+        const float vp = static_cast<float>(v + eps), vm = static_cast<float>(v - eps);
         value[i] = vp;
         const double lp = loss();
         value[i] = vm;
@@ -159,8 +160,9 @@ grad_check_report check_gradients(M& model, Loss&& loss, Backward&& backward, st
     rep.tolerance = o.tolerance;
     rng r(o.seed);
     for (std::size_t k = 0; k < inputs.size(); ++k)
-        rep.results.push_back(detail::compare_tensor(inputs[k].name, inputs[k].value.data(), input_grads[k], loss, o, r));
-    for (auto& p : params) rep.results.push_back(detail::compare_tensor(p.name, p.value, p.grad, loss, o, r));
+        rep.results.push_back(detail::compare_tensor(inputs[k].name, inputs[k].value.data(), input_grads[k], loss, o,
+                                                      inputs[k].eps > 0 ? inputs[k].eps : o.eps, r));
+    for (auto& p : params) rep.results.push_back(detail::compare_tensor(p.name, p.value, p.grad, loss, o, o.eps, r));
     return rep;
 }
 
