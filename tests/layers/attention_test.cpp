@@ -7,6 +7,7 @@
 
 #include "layer_test_util.hpp"
 #include "vlat/layers/attention.hpp"
+#include "vlat/layers/lora.hpp"
 
 using namespace vlat;
 using vlat::test::param_names;
@@ -210,6 +211,14 @@ TEST_CASE("multi_head_attention: names, torch in_proj packing, round trip, shape
     CHECK(test::state_dict(a) == test::state_dict(b));
     multi_head_attention<D, 2> c;
     test::check_round_trip(a, c);
+    // LoRA-wrapped projections exchange their base layers' weights.
+    multi_head_attention<D, 2, D, lora_dense<lora_config{.rank = 2, .alpha = 2}>::type> la;
+    split_in_proj(w.data(), bias.data(), la);
+    CHECK(std::equal(w.begin() + D * D, w.begin() + 2 * D * D, la.k_proj.base_layer.weight.value.begin()));
+    std::vector<float> w2(w.size()), b2(bias.size());
+    join_in_proj(la, w2.data(), b2.data());
+    CHECK(w2 == w);
+    CHECK(b2 == bias);
     float x[12] = {}, y[12] = {};
     workspace ws;
     decltype(a)::cache cc;

@@ -240,17 +240,26 @@ private:
 // in_proj_weight: (3D, D) rows [Wq; Wk; Wv]; in_proj_bias: (3D) = [bq; bk; bv] (may be null when
 // the attention has no bias).
 namespace detail {
+// A LoRA-wrapped projection exchanges its base layer's weights.
 template <class Lin>
 void copy_proj_in(const float* w, const float* b, Lin& l) {
-    std::memcpy(l.weight.value.data(), w, l.weight.size() * sizeof(float));
-    if constexpr (Lin::has_bias)
-        if (b) std::memcpy(l.bias.value.data(), b, l.bias.size() * sizeof(float));
+    if constexpr (requires { l.base_layer; }) {
+        copy_proj_in(w, b, l.base_layer);
+    } else {
+        std::memcpy(l.weight.value.data(), w, l.weight.size() * sizeof(float));
+        if constexpr (Lin::has_bias)
+            if (b) std::memcpy(l.bias.value.data(), b, l.bias.size() * sizeof(float));
+    }
 }
 template <class Lin>
 void copy_proj_out(const Lin& l, float* w, float* b) {
-    std::memcpy(w, l.weight.value.data(), l.weight.size() * sizeof(float));
-    if constexpr (Lin::has_bias)
-        if (b) std::memcpy(b, l.bias.value.data(), l.bias.size() * sizeof(float));
+    if constexpr (requires { l.base_layer; }) {
+        copy_proj_out(l.base_layer, w, b);
+    } else {
+        std::memcpy(w, l.weight.value.data(), l.weight.size() * sizeof(float));
+        if constexpr (Lin::has_bias)
+            if (b) std::memcpy(b, l.bias.value.data(), l.bias.size() * sizeof(float));
+    }
 }
 }  // namespace detail
 
