@@ -137,3 +137,20 @@ TEST_CASE("dembedding: runtime vocabulary", "[layers][embedding]") {
     dembedding<2> unset;
     REQUIRE_THROWS_WITH(unset.forward(ids, matrix_view<float, 2>(y, 2), c, ws), Catch::Contains("vocabulary not set"));
 }
+
+TEST_CASE("embedding, dembedding: gradient check of the table", "[layers][embedding][grad]") {
+    const std::int32_t ids[] = {3, 1, 3, 0};
+    auto dy = test::random_vector(4 * 3, 390);
+    std::vector<float> y(12);
+    embedding<5, 3> e;
+    rng r(391);
+    e.init(r);
+    test::require_passed(test::check_with<embedding<5, 3>::cache>(
+        e, y, dy, [&](auto& c, workspace& ws) { e.forward(ids, matrix_view<float, 3>(y.data(), 4), c, ws); },
+        [&](const auto& c, workspace& ws) { e.backward(c, matrix_view<const float, 3>(dy.data(), 4), ws); }, {}));
+    dembedding<3> d(6);
+    d.init(r);
+    test::require_passed(test::check_with<dembedding<3>::cache>(
+        d, y, dy, [&](auto& c, workspace& ws) { d.forward(ids, matrix_view<float, 3>(y.data(), 4), c, ws); },
+        [&](const auto& c, workspace& ws) { d.backward(c, matrix_view<const float, 3>(dy.data(), 4), ws); }, {}));
+}
