@@ -164,3 +164,25 @@ TEST_CASE("transformer_block: KV-cache inference equals the full forward", "[lay
         CHECK(test::max_abs_diff(y1, y2) == 0.0);
     }
 }
+
+TEST_CASE("transformer_block: cached inference allocates nothing after the first call", "[layers][block]") {
+    using cfg = block_config<16, 4, 32, gelu_tanh, norm_kind::rms_norm, true, 12, conditioning::ada_rms, 6>;
+    transformer_block<cfg> b;
+    rng r(160);
+    b.init(r);
+    constexpr std::size_t B = 1, T = 8, Tc = 20;
+    auto src = test::random_vector(B * Tc * 12, 161), cond = test::random_vector(B * 6, 162), x = test::random_vector(B * T * 16, 163);
+    std::vector<float> y(x.size());
+    decltype(b)::context ctx;
+    ctx.batch = B;
+    ctx.cond = matrix_view<const float, 6>(cond.data(), B);
+    workspace ws;
+    decltype(b)::cross_t::kv_cache kv;
+    b.project_cross(matrix_view<const float, 12>(src.data(), B * Tc), B, kv, ws);
+    b.forward_cached(matrix_view<const float, 16>(x.data(), B * T), ctx, kv, matrix_view<float, 16>(y.data(), B * T), ws);
+    ws.reset();
+    const auto allocs = ws.block_allocations();
+    for (int step = 0; step < 10; ++step)  // a flow head's 10 Euler steps
+        b.forward_cached(matrix_view<const float, 16>(x.data(), B * T), ctx, kv, matrix_view<float, 16>(y.data(), B * T), ws);
+    CHECK(ws.block_allocations() == allocs);
+}
