@@ -3,6 +3,7 @@
 
 #include "layer_test_util.hpp"
 #include "vlat/layers/linear.hpp"
+#include "vlat/layers/norm.hpp"
 #include "vlat/layers/sequential.hpp"
 
 using namespace vlat;
@@ -84,6 +85,19 @@ TEST_CASE("sequential: torch.nn.Sequential names and gradient check", "[layers][
     vlat::test::require_passed(check_layer_gradients(m, 3, 9));
     mlp_seq copy;
     vlat::test::check_round_trip(m, copy);
+}
+
+TEST_CASE("sequential: norms and activations compose; init reaches every layer", "[layers][sequential][grad]") {
+    sequential<linear<4, 6>, layer_norm<6>, activation_layer<6, silu>, linear<6, 3, false>, rms_norm<3>> m;
+    rng r(5);
+    m.init(r);
+    CHECK(param_names(m) == std::vector<std::string>{"0.weight", "0.bias", "1.weight", "1.bias", "3.weight", "4.weight"});
+    CHECK(m.get<1>().weight.value[0] == 1.f);
+    // Unit-scale pre-activations: with torch's U(-1/2, 1/2) init the norms would divide by a
+    // spread of ~0.3 over 3-6 features, and that curvature is not what this test is about.
+    fill_uniform(m.get<0>().weight, r, 1.5f);
+    fill_uniform(m.get<3>().weight, r, 1.5f);
+    vlat::test::require_passed(check_layer_gradients(m, 3, 10));
 }
 
 TEST_CASE("sequential: equals the layers applied by hand", "[layers][sequential]") {

@@ -8,6 +8,7 @@
 
 #include "vlat/core/concepts.hpp"
 #include "vlat/core/param.hpp"
+#include "vlat/core/rng.hpp"
 #include "vlat/core/tensor.hpp"
 #include "vlat/core/workspace.hpp"
 #include "vlat/kernels/norm.hpp"
@@ -27,6 +28,11 @@ struct layer_norm {
     float eps = 1e-5f;       // torch default
 
     layer_norm() { fill_value(weight, 1.f); }
+    // torch's initialisation (weight 1, bias 0); the rng is unused.
+    void init(rng&) {
+        fill_value(weight, 1.f);
+        fill_value(bias, 0.f);
+    }
 
     struct cache {
         matrix_view<const float, D> x;  // input, kept alive by the caller
@@ -75,6 +81,7 @@ struct rms_norm {
     float eps = 1e-6f;
 
     rms_norm() { fill_value(weight, 1.f); }
+    void init(rng&) { fill_value(weight, 1.f); }  // torch's initialisation; the rng is unused
 
     struct cache {
         matrix_view<const float, D> x;

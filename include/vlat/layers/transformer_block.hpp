@@ -80,7 +80,7 @@ struct modulated_norm {
     };
 
     void init(rng& r) {
-        if constexpr (affine) norm = norm_t{};
+        if constexpr (affine) norm.init(r);
         if constexpr (n_mod != 0) {
             mod.init(r);
             mod.weight.value.fill(0.f);
