@@ -19,6 +19,7 @@
 #include <span>
 #include <string_view>
 
+#include "vlat/core/rng.hpp"
 #include "vlat/core/tensor.hpp"
 #include "vlat/core/workspace.hpp"
 
@@ -71,15 +72,42 @@ concept trainable = layer<L> && parameterized<L> &&
                         l.backward(c, dy, dx, ws);
                     };
 
-// An action head (heads/): conditioned on backbone tokens cond: (N_cond, cond_dim) and/or a
-// pooled vector, it predicts a chunk (chunk_len, action_dim) into caller-owned memory without
-// heap allocation, and has a training loss whose backward reaches the conditioning.
-// The full member signatures are documented with each head; the common compile-time surface is:
+// An action head (heads/): conditioned on backbone tokens and/or a pooled vector, it has a
+// training loss whose backward reaches the conditioning, and a prediction that writes a chunk
+// into caller-owned memory with workspace scratch only (no heap allocation after warm-up).
+// Shapes (B batch, N_cond conditioning tokens per sample, C = chunk_len, A = action_dim):
+//   cond:   (B * N_cond, cond_dim)   rows of sample b are [b N_cond, (b + 1) N_cond); a pooled
+//                                    vector is N_cond = 1
+//   target: (B * C, A)               ground-truth chunk (normalized actions)
+//   chunk:  (B * C, A)               prediction
+//   dcond:  (B * N_cond, cond_dim)   gradient of scale * loss with respect to cond
+// B is target.rows() / C (chunk.rows() / C in predict); N_cond is cond.rows() / B.
+//   float loss(cond, target, cache&, workspace&, rng&) const
+//       forward + loss; everything backward needs goes into the cache (views into the workspace,
+//       which must not be reset before backward); rng draws the head's training noise (flow
+//       time and noise, diffusion masks); deterministic heads ignore it
+//   void backward(const cache&, dcond, workspace&, float scale = 1)
+//       parameter grads += scale * dloss/dparam; dcond = scale * dloss/dcond (overwritten)
+//   void predict(cond, chunk, workspace&, rng&) const
+//       inference; stochastic heads (flow noise, Gumbel decoding) draw from rng, so a seed fixes
+//       the output
 template <class H>
 concept action_head_traits = requires {
     { H::chunk_len } -> std::convertible_to<std::size_t>;
     { H::action_dim } -> std::convertible_to<std::size_t>;
     { H::cond_dim } -> std::convertible_to<std::size_t>;
 } && parameterized<H>;
+
+template <class H>
+concept action_head = action_head_traits<H> && requires {
+    typename H::cache;
+} && requires(const H& h, H& hm, matrix_view<const float, H::cond_dim> cond, matrix_view<const float, H::action_dim> target,
+              matrix_view<float, H::action_dim> chunk, matrix_view<float, H::cond_dim> dcond, typename H::cache& c,
+              const typename H::cache& cc, workspace& ws, rng& r) {
+    { h.loss(cond, target, c, ws, r) } -> std::convertible_to<float>;
+    hm.backward(cc, dcond, ws);
+    hm.backward(cc, dcond, ws, 1.f);
+    h.predict(cond, chunk, ws, r);
+};
 
 }  // namespace vlat
