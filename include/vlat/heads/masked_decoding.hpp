@@ -10,6 +10,7 @@
 //              computed in double as LLaDA insists)
 //   confidence c_i = softmax(z_i)[x_i]          (low_confidence remasking)
 //   max prob   m_i = max_v softmax(z_i)_v       (DIVA's M_c; used for group scores)
+//   (random_order: both replaced by U(0, 1) draws, LLaDA's remasking='random')
 // Strategies:
 //   parallel (PD): every masked token in one step (OFT / StarVLA use_simple_max).
 //   token    (STU): per step, commit the k most confident masked tokens; k from the schedule:
@@ -45,7 +46,11 @@ struct decode_options {
     std::size_t groups = 4;   // group strategy: G (DIVA: L = 8, G = 4)
     unmask_schedule schedule = unmask_schedule::linear;
     float temperature = 0.f;  // Gumbel temperature on the candidate; 0 = argmax
-    std::uint64_t seed = 0;   // Gumbel noise seed (ignored when temperature == 0)
+    std::uint64_t seed = 0;   // noise seed (Gumbel candidates, random order)
+    // LLaDA remasking='random': confidences are U(0, 1) draws instead of probabilities, so the
+    // commit order is random; with temperature 1 this samples the model's joint exactly (no
+    // confidence-first bias toward the majority mode).
+    bool random_order = false;
 };
 
 // Number of masked tokens to commit at step `step` of `steps` (token strategy), given the number
@@ -136,8 +141,8 @@ std::size_t masked_decode(std::span<std::int32_t> tokens, std::size_t vocab, std
                 }
             }
             cand[i] = static_cast<std::int32_t>(best);
-            conf[i] = static_cast<float>(std::exp(double(z[best]) - mx) / zsum);
-            maxp[i] = static_cast<float>(1.0 / zsum);  // exp(max - max) / sum
+            conf[i] = opt.random_order ? noise.uniform() : static_cast<float>(std::exp(double(z[best]) - mx) / zsum);
+            maxp[i] = opt.random_order ? conf[i] : static_cast<float>(1.0 / zsum);  // exp(max - max) / sum
         }
         auto commit = [&](std::size_t i) {
             tokens[i] = cand[i];
