@@ -1,0 +1,316 @@
+// vlat/kernels/gemm/driver.hpp -- blocked GEMM over the generic micro-kernels (Goto/BLIS scheme).
+//   C (M, N) = alpha * op(A) (M, K) * op(B) (K, N) + beta * C, row-major, leading dimensions.
+//
+// Paths, chosen from the shape alone (never from the thread count):
+//   packed   jc (nc cols) -> pc (kc) -> pack B block -> ic (mc rows) -> pack A block
+//            -> jr (nr) -> ir (mr): tile_kernel. B micro-panels are k-major (kc x nr); A panels
+//            are row-major (mr x KC) when A is not transposed (a plain row copy) and k-major
+//            (kc x mr) when it is (again a plain copy).
+//   small-M  M <= small_m and op(B) = B: A read in place, B rows read in place (outer products).
+//   dot      M <= small_m and op(B) = B^T: rows of A and B are both contiguous along k, so each
+//            output is a vector dot product (y = x W^T for torch's (out, in) weight layout).
+//   N == 1   the transposed problem C^T = op(B)^T op(A)^T on the small-M / dot paths (GEMV).
+// Threads split only the M or N extent of C (never K): every element of C is computed by the
+// same sequence of operations whatever the thread count, so results are bitwise identical.
+#pragma once
+
+#include <algorithm>
+#include <cstddef>
+#include <cstring>
+#include <utility>
+
+#include "vlat/core/tensor.hpp"
+#include "vlat/kernels/gemm/micro_kernel.hpp"
+#include "vlat/kernels/gemm/traits.hpp"
+#include "vlat/kernels/ref/gemm_ref.hpp"
+#include "vlat/kernels/thread_pool.hpp"
+
+namespace vlat::kernels {
+
+// Row and column cache blocks in elements (kc is compile-time: gemm_traits<Abi>::kc).
+struct gemm_blocking {
+    std::size_t mc, nc;
+};
+
+namespace gemm_detail {
+
+// Per-thread packing buffers, grown on demand: after the first call of a given size the
+// kernels allocate nothing.
+inline float* scratch(std::size_t slot, std::size_t n) {
+    thread_local aligned_buffer<float> bufs[4];  // A block, B block, tail panel, caller copies
+    if (bufs[slot].size() < n) bufs[slot].resize(n);
+    return bufs[slot].data();
+}
+
+inline std::size_t round_up(std::size_t x, std::size_t m) { return (x + m - 1) / m * m; }
+
+// Calls f(std::integral_constant<size_t, m>) for a runtime m in [1, sizeof...(Is)].
+template <class F, std::size_t... Is>
+inline void dispatch_rows(std::size_t m, F&& f, std::index_sequence<Is...>) {
+    (void)((m == Is + 1 ? (f(std::integral_constant<std::size_t, Is + 1>{}), true) : false) || ...);
+}
+
+// C (m, n) = beta * C; beta == 0 writes zeros without reading C.
+inline void scale_c(std::size_t m, std::size_t n, float beta, float* c, std::size_t ldc) {
+    for (std::size_t i = 0; i < m; ++i) {
+        float* r = c + i * ldc;
+        if (beta == 0.f)
+            std::fill(r, r + n, 0.f);
+        else if (beta != 1.f)
+            for (std::size_t j = 0; j < n; ++j) r[j] *= beta;
+    }
+}
+
+template <class Traits>
+struct engine {
+    using V = typename Traits::vec_type;
+    static constexpr std::size_t L = V::lanes;
+    static constexpr std::size_t MR = Traits::mr;
+    static constexpr std::size_t NV = Traits::nr_vecs;
+    static constexpr std::size_t NR = NV * L;
+    static constexpr std::size_t KC = Traits::kc;  // k block, and row stride of row-major packed A panels
+    static_assert(Traits::nr == NR, "gemm_traits: nr must equal nr_vecs * lanes");
+    static_assert(MR * NV + NV + 1 <= 32, "gemm_traits: the mr x nr_vecs tile does not fit a register file");
+
+    // Small-M tiles: rows per chunk and vectors per row that fill acc_regs accumulators.
+    static constexpr std::size_t SM = std::min<std::size_t>(8, Traits::acc_regs / 2);
+    static constexpr std::size_t small_nv(std::size_t mr) {
+        return std::clamp<std::size_t>(Traits::acc_regs / mr, 1, 8);
+    }
+    static constexpr std::size_t small_nb = 24 * L;  // column block shared by all row chunks
+    // Dot tiles: up to 4 rows; columns fill acc_regs accumulators (at most 12).
+    static constexpr std::size_t DM = 4;
+    static constexpr std::size_t dot_nr(std::size_t mr) {
+        return std::clamp<std::size_t>(Traits::acc_regs / mr, 1, 12);
+    }
+    static constexpr std::size_t dot_nb = 96;
+
+    // ---------------------------------------------------------------------------------------
+    // Packing. A block rows [i0, i0 + m), k [p0, p0 + k) -> ceil(m / MR) panels; rows past m are 0.
+    static void pack_a(bool ta, const float* A, std::size_t lda, std::size_t i0, std::size_t m, std::size_t p0,
+                       std::size_t k, float* dst) {
+        for (std::size_t r = 0; r < m; r += MR, dst += MR * KC) {
+            const std::size_t mr = std::min(MR, m - r);
+            if (!ta) {  // row-major panel (MR x KC): row copies
+                for (std::size_t i = 0; i < mr; ++i) std::memcpy(dst + i * KC, A + (i0 + r + i) * lda + p0, k * sizeof(float));
+                for (std::size_t i = mr; i < MR; ++i) std::memset(dst + i * KC, 0, k * sizeof(float));
+            } else {  // k-major panel (k x MR): A stored (K, M), op(A)(i, p) = A[p * lda + i]
+                for (std::size_t p = 0; p < k; ++p) {
+                    const float* s = A + (p0 + p) * lda + i0 + r;
+                    float* d = dst + p * MR;
+                    for (std::size_t i = 0; i < mr; ++i) d[i] = s[i];
+                    for (std::size_t i = mr; i < MR; ++i) d[i] = 0.f;
+                }
+            }
+        }
+    }
+    // B block k [p0, p0 + k), cols [j0, j0 + n) -> ceil(n / NR) k-major panels (k x NR); cols past n are 0.
+    static void pack_b(bool tb, const float* B, std::size_t ldb, std::size_t p0, std::size_t k, std::size_t j0,
+                       std::size_t n, float* dst) {
+        for (std::size_t s = 0; s < n; s += NR, dst += NR * k) {
+            const std::size_t nr = std::min(NR, n - s);
+            if (!tb) {
+                for (std::size_t p = 0; p < k; ++p) {
+                    const float* src = B + (p0 + p) * ldb + j0 + s;
+                    float* d = dst + p * NR;
+                    if (nr == NR) {
+                        for (std::size_t v = 0; v < NV; ++v) V::loadu(src + v * L).storeu(d + v * L);
+                    } else {
+                        for (std::size_t j = 0; j < nr; ++j) d[j] = src[j];
+                        for (std::size_t j = nr; j < NR; ++j) d[j] = 0.f;
+                    }
+                }
+            } else {  // B stored (N, K): op(B)(p, j) = B[j * ldb + p]; transpose 8 k at a time
+                constexpr std::size_t KB = 8;
+                std::size_t p = 0;
+                for (; p + KB <= k; p += KB) {
+                    float* d = dst + p * NR;
+                    for (std::size_t j = 0; j < nr; ++j) {
+                        const float* src = B + (j0 + s + j) * ldb + p0 + p;
+                        for (std::size_t q = 0; q < KB; ++q) d[q * NR + j] = src[q];
+                    }
+                    for (std::size_t j = nr; j < NR; ++j)
+                        for (std::size_t q = 0; q < KB; ++q) d[q * NR + j] = 0.f;
+                }
+                for (; p < k; ++p) {
+                    float* d = dst + p * NR;
+                    for (std::size_t j = 0; j < nr; ++j) d[j] = B[(j0 + s + j) * ldb + p0 + p];
+                    for (std::size_t j = nr; j < NR; ++j) d[j] = 0.f;
+                }
+            }
+        }
+    }
+
+    // ---------------------------------------------------------------------------------------
+    // Packed path on the sub-block C[i0:i1, j0:j1] (all of K).
+    template <bool TA>
+    static void packed_block(bool tb, std::size_t K, float alpha, const float* A, std::size_t lda, const float* B,
+                             std::size_t ldb, float beta, float* C, std::size_t ldc, std::size_t i0, std::size_t i1,
+                             std::size_t j0, std::size_t j1, const gemm_blocking& bk) {
+        const std::size_t mc_max = round_up(std::min(bk.mc, i1 - i0), MR);
+        const std::size_t nc_max = round_up(std::min(bk.nc, j1 - j0), NR);
+        float* abuf = scratch(0, mc_max * KC);
+        float* bbuf = scratch(1, nc_max * KC);
+        // a(i, p) in a packed panel: row-major (stride KC) or k-major (stride MR).
+        constexpr std::size_t a_rs = TA ? 1 : KC, a_cs = TA ? MR : 1;
+        for (std::size_t jc = j0; jc < j1; jc += bk.nc) {
+            const std::size_t nc = std::min(bk.nc, j1 - jc);
+            for (std::size_t pc = 0; pc < K; pc += KC) {
+                const std::size_t kc = std::min(KC, K - pc);
+                const float beta_k = pc == 0 ? beta : 1.f;
+                pack_b(tb, B, ldb, pc, kc, jc, nc, bbuf);
+                for (std::size_t ic = i0; ic < i1; ic += bk.mc) {
+                    const std::size_t mc = std::min(bk.mc, i1 - ic);
+                    pack_a(TA, A, lda, ic, mc, pc, kc, abuf);
+                    for (std::size_t jr = 0; jr < nc; jr += NR) {
+                        const float* bp = bbuf + jr * kc;
+                        const std::size_t n = std::min(NR, nc - jr);
+                        for (std::size_t ir = 0; ir < mc; ir += MR) {
+                            tile_kernel<V, MR, NV>(kc, abuf + ir * KC, a_rs, a_cs, bp, NR, C + (ic + ir) * ldc + jc + jr,
+                                                   ldc, std::min(MR, mc - ir), n, alpha, beta_k);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    // ---------------------------------------------------------------------------------------
+    // Small-M path, op(B) = B (K, N) read in place: columns [j0, j1), all M rows.
+    // a(i, p) = A[i * a_rs + p * a_cs].
+    static void small_m_block(std::size_t M, std::size_t N, std::size_t K, float alpha, const float* A,
+                              std::size_t a_rs, std::size_t a_cs, const float* B, std::size_t ldb, float beta,
+                              float* C, std::size_t ldc, std::size_t j0, std::size_t j1) {
+        for (std::size_t jb = j0; jb < j1; jb += small_nb) {
+            const std::size_t je = std::min(j1, jb + small_nb);
+            for (std::size_t r = 0; r < M; r += SM) {
+                dispatch_rows(std::min(SM, M - r), [&](auto mr_c) {
+                    constexpr std::size_t mr = decltype(mr_c)::value;
+                    constexpr std::size_t nv = small_nv(mr), nr = nv * L;
+                    const float* a = A + r * a_rs;
+                    for (std::size_t j = jb; j < je; j += nr) {
+                        const std::size_t n = std::min(nr, je - j);
+                        float* c = C + r * ldc + j;
+                        if (j + nr <= N) {
+                            tile_kernel<V, mr, nv>(K, a, a_rs, a_cs, B + j, ldb, c, ldc, mr, n, alpha, beta);
+                        } else {  // global N tail: the last columns, zero-padded to nr
+                            const std::size_t w = N - j;
+                            float* t = scratch(2, K * nr);
+                            for (std::size_t p = 0; p < K; ++p) {
+                                for (std::size_t q = 0; q < w; ++q) t[p * nr + q] = B[p * ldb + j + q];
+                                for (std::size_t q = w; q < nr; ++q) t[p * nr + q] = 0.f;
+                            }
+                            tile_kernel<V, mr, nv>(K, a, a_rs, a_cs, t, nr, c, ldc, mr, n, alpha, beta);
+                        }
+                    }
+                }, std::make_index_sequence<SM>{});
+            }
+        }
+    }
+
+    // Dot path: C (M, N) = alpha * A (M, K) * Bt (N, K)^T + beta * C, columns [j0, j1);
+    // C(i, j) at C[i * ldc + j * csc].
+    static void dot_block(std::size_t M, std::size_t K, float alpha, const float* A, std::size_t lda,
+                          const float* Bt, std::size_t ldb, float beta, float* C, std::size_t ldc, std::size_t csc,
+                          std::size_t j0, std::size_t j1) {
+        for (std::size_t jb = j0; jb < j1; jb += dot_nb) {
+            const std::size_t je = std::min(j1, jb + dot_nb);
+            for (std::size_t r = 0; r < M; r += DM) {
+                dispatch_rows(std::min(DM, M - r), [&](auto mr_c) {
+                    constexpr std::size_t mr = decltype(mr_c)::value;
+                    constexpr std::size_t nr = dot_nr(mr);
+                    for (std::size_t j = jb; j < je; j += nr)
+                        dot_tile<V, mr, nr>(K, A + r * lda, lda, Bt + j * ldb, ldb, C + r * ldc + j * csc, ldc, csc,
+                                            mr, std::min(nr, je - j), alpha, beta);
+                }, std::make_index_sequence<DM>{});
+            }
+        }
+    }
+
+    // Splits [0, extent) into `parts` ranges on multiples of `unit`; part t is [lo, hi).
+    static std::pair<std::size_t, std::size_t> split(std::size_t extent, std::size_t unit, std::size_t parts,
+                                                     std::size_t t) {
+        const std::size_t units = (extent + unit - 1) / unit;
+        const std::size_t lo = units * t / parts * unit, hi = units * (t + 1) / parts * unit;
+        return {std::min(lo, extent), std::min(hi, extent)};
+    }
+
+    // ---------------------------------------------------------------------------------------
+    static void run(transpose ta_, transpose tb_, std::size_t M, std::size_t N, std::size_t K, float alpha,
+                    const float* A, std::size_t lda, const float* B, std::size_t ldb, float beta, float* C,
+                    std::size_t ldc, thread_pool& pool, const gemm_blocking& bk) {
+        const bool ta = ta_ == transpose::yes, tb = tb_ == transpose::yes;
+        if (M == 0 || N == 0) return;
+        if (K == 0 || alpha == 0.f) {
+            scale_c(M, N, beta, C, ldc);
+            return;
+        }
+        // Threads only when each gets a few microseconds of work (~2^20 multiply-adds).
+        const double macs = double(M) * double(N) * double(K);
+        const std::size_t want = macs < double(1u << 20) ? 1 : std::min<std::size_t>(pool.size(), std::size_t(macs / double(1u << 19)));
+
+        if (N == 1 && M > 1 && (ldc == 1 || !ta)) {
+            // C^T (1, M) = b^T (1, K) op(A)^T (K, M), with b = op(B) (K, 1) made contiguous.
+            const float* b = B;
+            if (!tb && ldb != 1 && K > 1) {
+                float* t = scratch(3, K);
+                for (std::size_t p = 0; p < K; ++p) t[p] = B[p * ldb];
+                b = t;
+            }
+            const std::size_t tasks = std::min(want, (M + dot_nb - 1) / dot_nb);
+            pool.run(tasks, [&](std::size_t t) {
+                if (!ta) {  // op(A)^T = A^T: rows of A are the dot-product partners of b
+                    const auto [lo, hi] = split(M, dot_nb, tasks, t);
+                    if (lo < hi) dot_block(1, K, alpha, b, K, A, lda, beta, C, 0, ldc, lo, hi);
+                } else {  // op(A)^T = A (K, M) read in place; C is contiguous (ldc == 1)
+                    const auto [lo, hi] = split(M, small_nb, tasks, t);
+                    if (lo < hi) small_m_block(1, M, K, alpha, b, 0, 1, A, lda, beta, C, M, lo, hi);
+                }
+            });
+            return;
+        }
+        if (M <= Traits::small_m) {
+            if (!tb) {
+                const std::size_t a_rs = ta ? 1 : lda, a_cs = ta ? lda : 1;
+                const std::size_t tasks = std::min(want, (N + small_nb - 1) / small_nb);
+                pool.run(tasks, [&](std::size_t t) {
+                    const auto [lo, hi] = split(N, small_nb, tasks, t);
+                    if (lo < hi) small_m_block(M, N, K, alpha, A, a_rs, a_cs, B, ldb, beta, C, ldc, lo, hi);
+                });
+            } else {
+                const float* a = A;
+                std::size_t a_ld = lda;
+                if (ta) {  // rows of op(A) = columns of A: copy them out once (M x K, small)
+                    float* t = scratch(3, M * K);
+                    for (std::size_t p = 0; p < K; ++p)
+                        for (std::size_t i = 0; i < M; ++i) t[i * K + p] = A[p * lda + i];
+                    a = t;
+                    a_ld = K;
+                }
+                const std::size_t tasks = std::min(want, (N + dot_nb - 1) / dot_nb);
+                pool.run(tasks, [&](std::size_t t) {
+                    const auto [lo, hi] = split(N, dot_nb, tasks, t);
+                    if (lo < hi) dot_block(M, K, alpha, a, a_ld, B, ldb, beta, C, ldc, 1, lo, hi);
+                });
+            }
+            return;
+        }
+        // Packed path: split the extent with more tiles.
+        const std::size_t mt = (M + MR - 1) / MR, nt = (N + NR - 1) / NR;
+        const bool split_n = nt >= mt;
+        const std::size_t tasks = std::min(want, split_n ? nt : mt);
+        pool.run(tasks, [&](std::size_t t) {
+            const auto [lo, hi] = split_n ? split(N, NR, tasks, t) : split(M, MR, tasks, t);
+            if (lo >= hi) return;
+            const std::size_t i0 = split_n ? 0 : lo, i1 = split_n ? M : hi;
+            const std::size_t j0 = split_n ? lo : 0, j1 = split_n ? hi : N;
+            if (ta)
+                packed_block<true>(tb, K, alpha, A, lda, B, ldb, beta, C, ldc, i0, i1, j0, j1, bk);
+            else
+                packed_block<false>(tb, K, alpha, A, lda, B, ldb, beta, C, ldc, i0, i1, j0, j1, bk);
+        });
+    }
+};
+
+}  // namespace gemm_detail
+}  // namespace vlat::kernels

@@ -1,0 +1,307 @@
+// Tests for kernels/gemm.hpp against the double-accumulating ref::gemm twin (and Eigen).
+//
+// Tolerance: the blocked float GEMM satisfies the classic forward-error bound of a float sum of
+// K products, |c - c_exact| <= (K + 2) u (|alpha| sum_k |a_ik| |b_kj| + |beta| |c_ij|) with
+// u = 2^-24, and ref::gemm (double accumulation) is exact to well below that; the tests check
+// every element against this bound, computed from |A|, |B| and |C| by the same ref twin.
+#include <catch2/catch.hpp>
+
+// GCC 12 warns falsely inside its own AVX-512 headers as Eigen's kernels inline them (GCC bug
+// 105593); the headers must be first included under the pragma for it to apply.
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wuninitialized"
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#endif
+#include <Eigen/Core>
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic pop
+#endif
+
+#include <array>
+#include <atomic>
+#include <cmath>
+#include <cstring>
+#include <span>
+#include <cstdint>
+#include <limits>
+#include <string>
+#include <vector>
+
+#include "support/test_util.hpp"
+#include "vlat/core/rng.hpp"
+#include "vlat/kernels/gemm.hpp"
+#include "vlat/kernels/thread_pool.hpp"
+
+namespace {
+
+using vlat::kernels::transpose;
+constexpr float sentinel = -12345.f;  // fills the C padding between N and ldc; must survive
+
+struct problem {
+    transpose ta, tb;
+    std::size_t M, N, K, lda, ldb, ldc;
+    float alpha, beta;
+    std::vector<float> A, B, C;
+
+    problem(transpose ta_, transpose tb_, std::size_t m, std::size_t n, std::size_t k, std::size_t pad,
+            float alpha_, float beta_, std::uint64_t seed)
+        : ta(ta_), tb(tb_), M(m), N(n), K(k), alpha(alpha_), beta(beta_) {
+        const bool at = ta == transpose::yes, bt = tb == transpose::yes;
+        lda = (at ? M : K) + pad;
+        ldb = (bt ? K : N) + pad;
+        ldc = N + pad;
+        A = vlat::test::random_vector((at ? K : M) * lda, seed);
+        B = vlat::test::random_vector((bt ? N : K) * ldb, seed + 1);
+        C = vlat::test::random_vector(M * ldc, seed + 2);
+        for (std::size_t i = 0; i < M; ++i)
+            for (std::size_t j = N; j < ldc; ++j) C[i * ldc + j] = sentinel;
+    }
+};
+
+// Runs `gemm_fn(p, C)` and checks it element by element against ref::gemm with the error bound.
+template <class GemmFn>
+void check_against_ref(const problem& p, GemmFn&& gemm_fn) {
+    std::vector<float> got = p.C, want = p.C;
+    gemm_fn(p, got);
+    vlat::kernels::ref::gemm(p.ta, p.tb, p.M, p.N, p.K, p.alpha, p.A.data(), p.lda, p.B.data(), p.ldb, p.beta,
+                             want.data(), p.ldc);
+    // Bound: (K + 2) u (|alpha| |A||B| + |beta| |C|), from the ref twin on absolute values.
+    std::vector<float> absA(p.A.size()), absB(p.B.size()), bound(p.C.size());
+    for (std::size_t i = 0; i < p.A.size(); ++i) absA[i] = std::fabs(p.A[i]);
+    for (std::size_t i = 0; i < p.B.size(); ++i) absB[i] = std::fabs(p.B[i]);
+    for (std::size_t i = 0; i < p.C.size(); ++i) bound[i] = std::isnan(p.C[i]) ? 0.f : std::fabs(p.C[i]);
+    vlat::kernels::ref::gemm(p.ta, p.tb, p.M, p.N, p.K, std::fabs(p.alpha), absA.data(), p.lda, absB.data(), p.ldb,
+                             std::fabs(p.beta), bound.data(), p.ldc);
+    const double u = std::ldexp(1.0, -24);
+    std::size_t bad = 0;
+    double worst = 0;
+    for (std::size_t i = 0; i < p.M; ++i) {
+        for (std::size_t j = 0; j < p.ldc; ++j) {
+            const std::size_t e = i * p.ldc + j;
+            if (j >= p.N) {
+                bad += got[e] != sentinel;  // padding never written
+                continue;
+            }
+            const double err = std::fabs(double(got[e]) - double(want[e]));
+            const double tol = double(p.K + 2) * u * double(bound[e]) + 1e-30;
+            if (!(err <= tol)) ++bad;  // also catches NaN
+            worst = std::max(worst, err / tol);
+        }
+    }
+    INFO("M " << p.M << " N " << p.N << " K " << p.K << " ta " << int(p.ta) << " tb " << int(p.tb) << " lda " << p.lda
+              << " ldb " << p.ldb << " ldc " << p.ldc << " alpha " << p.alpha << " beta " << p.beta
+              << " worst err/bound " << worst << " nmse " << vlat::test::nmse(got, want));
+    REQUIRE(bad == 0);
+}
+
+void run_gemm(const problem& p, std::vector<float>& c) {
+    vlat::kernels::gemm(p.ta, p.tb, p.M, p.N, p.K, p.alpha, p.A.data(), p.lda, p.B.data(), p.ldb, p.beta, c.data(),
+                        p.ldc);
+}
+
+const transpose both[] = {transpose::no, transpose::yes};
+
+}  // namespace
+
+TEST_CASE("gemm: NN, NT, TN, TT match ref on tail sizes with padded leading dims", "[kernels][gemm]") {
+    const auto& sizes = vlat::test::tail_sizes();
+    std::uint64_t salt = 0;
+    for (transpose ta : both)
+        for (transpose tb : both)
+            for (std::size_t M : sizes)
+                for (std::size_t N : sizes)
+                    for (std::size_t K : sizes) {
+                        const problem p(ta, tb, M, N, K, 3, 0.75f, -0.5f, vlat::test::test_seed(salt++));
+                        check_against_ref(p, run_gemm);
+                    }
+}
+
+TEST_CASE("gemm: random shapes, transposes, leading dims, alpha and beta", "[kernels][gemm]") {
+    const std::uint64_t seed = vlat::test::test_seed(1000);
+    INFO("seed " << seed);
+    vlat::rng r(seed);
+    const float alphas[] = {1.f, -0.5f, 2.f, 0.3f};
+    const float betas[] = {0.f, 1.f, -0.5f, 2.f};
+    for (int t = 0; t < 40; ++t) {
+        const std::size_t M = 1 + r.below(180), N = 1 + r.below(180), K = 1 + r.below(600);  // K > kc
+        const problem p(both[r.below(2)], both[r.below(2)], M, N, K, r.below(20), alphas[r.below(4)],
+                        betas[r.below(4)], seed + 10 * std::uint64_t(t));
+        check_against_ref(p, run_gemm);
+    }
+}
+
+TEST_CASE("gemm: small cache blocks exercise every block loop", "[kernels][gemm]") {
+    using traits = vlat::kernels::gemm_traits<vlat::simd::abi::native>;
+    vlat::kernels::thread_pool pool(1);
+    const vlat::kernels::gemm_blocking small{2 * traits::mr + 1, 2 * traits::nr + 3};  // also not multiples
+    for (transpose ta : both)
+        for (transpose tb : both) {
+            const problem p(ta, tb, 5 * traits::mr + 3, 7 * traits::nr + 5, 2 * traits::kc + 17, 1, 1.f, 1.f,
+                            vlat::test::test_seed(2000));
+            check_against_ref(p, [&](const problem& q, std::vector<float>& c) {
+                vlat::kernels::gemm_tiled<traits>(q.ta, q.tb, q.M, q.N, q.K, q.alpha, q.A.data(), q.lda, q.B.data(),
+                                                  q.ldb, q.beta, c.data(), q.ldc, pool, small);
+            });
+        }
+}
+
+namespace {
+template <class Abi>
+void check_abi() {
+    vlat::kernels::thread_pool pool(1);
+    std::uint64_t salt = 3000;
+    for (transpose ta : both)
+        for (transpose tb : both)
+            for (std::size_t M : {1u, 7u, 17u, 65u})
+                for (std::size_t N : {1u, 15u, 17u, 65u})
+                    for (std::size_t K : {1u, 16u, 63u, 300u}) {
+                        const problem p(ta, tb, M, N, K, 2, 1.5f, 0.5f, vlat::test::test_seed(salt++));
+                        check_against_ref(p, [&](const problem& q, std::vector<float>& c) {
+                            vlat::kernels::gemm_tiled<vlat::kernels::gemm_traits<Abi>>(
+                                q.ta, q.tb, q.M, q.N, q.K, q.alpha, q.A.data(), q.lda, q.B.data(), q.ldb, q.beta,
+                                c.data(), q.ldc, pool);
+                        });
+                    }
+}
+template <class... A>
+void check_abis(vlat::simd::abi_list<A...>) {
+    (check_abi<A>(), ...);
+}
+}  // namespace
+
+TEST_CASE("gemm: every ABI this build can run matches ref", "[kernels][gemm]") {
+    check_abis(vlat::simd::available_abis{});
+}
+
+TEST_CASE("gemm: beta = 0 never reads C, alpha = 0 and K = 0 never read A or B", "[kernels][gemm]") {
+    const float nan = std::numeric_limits<float>::quiet_NaN();
+    for (transpose ta : both)
+        for (transpose tb : both)
+            for (std::size_t M : {1u, 8u, 16u, 17u, 100u})
+                for (std::size_t N : {1u, 33u, 100u}) {
+                    problem p(ta, tb, M, N, 70, 2, 1.f, 0.f, vlat::test::test_seed(4000 + M * N));
+                    for (std::size_t i = 0; i < M; ++i)
+                        for (std::size_t j = 0; j < N; ++j) p.C[i * p.ldc + j] = nan;
+                    check_against_ref(p, run_gemm);  // the bound check rejects any NaN
+
+                    std::vector<float> c = p.C, nanA(p.A.size(), nan), nanB(p.B.size(), nan);
+                    // K = 0: C = beta * C, here 0 (NaN in C must not survive).
+                    vlat::kernels::gemm(ta, tb, M, N, 0, 1.f, nanA.data(), p.lda, nanB.data(), p.ldb, 0.f, c.data(),
+                                        p.ldc);
+                    for (std::size_t i = 0; i < M; ++i)
+                        for (std::size_t j = 0; j < N; ++j) REQUIRE(c[i * p.ldc + j] == 0.f);
+                    // alpha = 0: C = beta * C without touching the NaN-filled A and B.
+                    std::vector<float> c2 = vlat::test::random_vector(M * p.ldc, 7), c2_0 = c2;
+                    vlat::kernels::gemm(ta, tb, M, N, 50, 0.f, nanA.data(), p.lda, nanB.data(), p.ldb, -2.f,
+                                        c2.data(), p.ldc);
+                    for (std::size_t i = 0; i < M; ++i)
+                        for (std::size_t j = 0; j < p.ldc; ++j) {
+                            const std::size_t e = i * p.ldc + j;
+                            REQUIRE(c2[e] == (j < N ? -2.f * c2_0[e] : c2_0[e]));  // padding untouched
+                        }
+                }
+    // M = 0 or N = 0: nothing is written.
+    std::vector<float> c(10, 3.f), a(10, 1.f);
+    vlat::kernels::gemm(transpose::no, transpose::no, 0, 5, 2, 1.f, a.data(), 2, a.data(), 5, 0.f, c.data(), 5);
+    vlat::kernels::gemm(transpose::no, transpose::no, 2, 0, 2, 1.f, a.data(), 2, a.data(), 1, 0.f, c.data(), 1);
+    for (float x : c) REQUIRE(x == 3.f);
+}
+
+TEST_CASE("gemm: 1 and 2 threads give bitwise identical results on every path", "[kernels][gemm][threads]") {
+    vlat::kernels::thread_pool one(1), two(2);
+    struct shape {
+        transpose ta, tb;
+        std::size_t M, N, K;
+        const char* path;
+    };
+    const shape shapes[] = {
+        {transpose::no, transpose::no, 200, 300, 300, "packed NN, split N"},
+        {transpose::no, transpose::yes, 600, 40, 300, "packed NT, split M"},
+        {transpose::yes, transpose::no, 150, 260, 270, "packed TN"},
+        {transpose::yes, transpose::yes, 90, 200, 100, "packed TT"},
+        {transpose::no, transpose::no, 8, 1000, 256, "small-M NN"},
+        {transpose::yes, transpose::no, 13, 700, 300, "small-M TN"},
+        {transpose::no, transpose::yes, 16, 1000, 100, "dot NT"},
+        {transpose::no, transpose::yes, 1, 4000, 600, "GEMV NT"},
+        {transpose::no, transpose::no, 1, 4000, 600, "GEMV NN"},
+        {transpose::no, transpose::no, 4000, 1, 600, "N = 1, A not transposed"},
+        {transpose::yes, transpose::no, 4000, 1, 600, "N = 1, A transposed"},
+    };
+    for (const shape& s : shapes) {
+        INFO(s.path);
+        const problem p(s.ta, s.tb, s.M, s.N, s.K, 1, 0.9f, 0.5f, vlat::test::test_seed(5000 + s.M));
+        std::vector<float> c1 = p.C, c2 = p.C;
+        vlat::kernels::gemm(p.ta, p.tb, p.M, p.N, p.K, p.alpha, p.A.data(), p.lda, p.B.data(), p.ldb, p.beta,
+                            c1.data(), p.ldc, one);
+        vlat::kernels::gemm(p.ta, p.tb, p.M, p.N, p.K, p.alpha, p.A.data(), p.lda, p.B.data(), p.ldb, p.beta,
+                            c2.data(), p.ldc, two);
+        REQUIRE(std::memcmp(c1.data(), c2.data(), c1.size() * sizeof(float)) == 0);
+        check_against_ref(p, [&](const problem& q, std::vector<float>& c) {
+            vlat::kernels::gemm(q.ta, q.tb, q.M, q.N, q.K, q.alpha, q.A.data(), q.lda, q.B.data(), q.ldb, q.beta,
+                                c.data(), q.ldc, two);
+        });
+    }
+}
+
+TEST_CASE("thread_pool: every task runs once; nested runs execute serially", "[kernels][threads]") {
+    vlat::kernels::thread_pool pool(2);
+    REQUIRE(pool.size() == 2);
+    for (int rep = 0; rep < 50; ++rep) {
+        std::vector<std::atomic<int>> hits(37);
+        pool.run(hits.size(), [&](std::size_t t) {
+            hits[t].fetch_add(1);
+            pool.run(3, [&](std::size_t) {});  // busy pool: runs inline instead of deadlocking
+        });
+        for (auto& h : hits) REQUIRE(h.load() == 1);
+    }
+    REQUIRE_THROWS_AS(vlat::kernels::thread_pool(0), vlat::error);
+    vlat::kernels::set_default_threads(2);
+    REQUIRE(vlat::kernels::default_thread_pool().size() == 2);
+    vlat::kernels::set_default_threads(1);
+    REQUIRE(vlat::kernels::default_thread_pool().size() == 1);
+}
+
+TEST_CASE("gemm: agrees with Eigen on A B, A B^T and A^T B", "[kernels][gemm][eigen]") {
+    using rmat = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+    for (auto [M, N, K] : {std::array<std::size_t, 3>{64, 64, 64}, {37, 129, 300}, {256, 96, 512}, {8, 1024, 256}}) {
+        const Eigen::Index m = Eigen::Index(M), n = Eigen::Index(N), k = Eigen::Index(K);
+        const auto a = vlat::test::random_vector(M * K, 6000), b = vlat::test::random_vector(K * N, 6001);
+        const Eigen::Map<const rmat> A(a.data(), m, k), B(b.data(), k, n);
+        const Eigen::Map<const rmat> At(a.data(), k, m), Bt(b.data(), n, k);  // same storage, other shape
+        const rmat nn = A * B, nt = A * Bt.transpose(), tn = At.transpose() * B;
+        std::vector<float> c(M * N);
+        const std::span<const float> ref_nn(nn.data(), M * N), ref_nt(nt.data(), M * N), ref_tn(tn.data(), M * N);
+        // Eigen accumulates in float too (another order): both are within ~sqrt(K) u of exact, so
+        // NMSE ~ K u^2 ~ 1e-12; 1e-10 leaves room and still catches any wrong element.
+        vlat::kernels::gemm(transpose::no, transpose::no, M, N, K, 1.f, a.data(), K, b.data(), N, 0.f, c.data(), N);
+        CHECK(vlat::test::nmse(c, ref_nn) < 1e-10);
+        vlat::kernels::gemm(transpose::no, transpose::yes, M, N, K, 1.f, a.data(), K, b.data(), K, 0.f, c.data(), N);
+        CHECK(vlat::test::nmse(c, ref_nt) < 1e-10);
+        vlat::kernels::gemm(transpose::yes, transpose::no, M, N, K, 1.f, a.data(), M, b.data(), N, 0.f, c.data(), N);
+        CHECK(vlat::test::nmse(c, ref_tn) < 1e-10);
+    }
+}
+
+TEST_CASE("gemm views: shapes are checked and errors name the dims", "[kernels][gemm]") {
+    std::vector<float> a(6 * 4), b(4 * 5), c(6 * 5);
+    using vlat::dmatrix_view;
+    const dmatrix_view<const float> A(a.data(), 6, 4), B(b.data(), 4, 5), Bbad(b.data(), 5, 4);
+    const dmatrix_view<float> C(c.data(), 6, 5);
+    REQUIRE_NOTHROW(vlat::kernels::gemm_nn(A, B, C));
+    try {
+        vlat::kernels::gemm_nn(A, Bbad, C);
+        FAIL("gemm_nn accepted mismatched shapes");
+    } catch (const vlat::error& e) {
+        const std::string msg = e.what();
+        CHECK(msg.find("gemm_nn: A (6, 4) * B (5, 4) -> C (6, 5)") != std::string::npos);
+    }
+    REQUIRE_THROWS_AS(vlat::kernels::gemm_nt(A, B, C), vlat::error);
+    REQUIRE_THROWS_AS(vlat::kernels::gemm_tn(A, B, C), vlat::error);
+    try {
+        vlat::kernels::gemm(transpose::no, transpose::no, 6, 5, 4, 1.f, a.data(), 3, b.data(), 5, 0.f, c.data(), 5);
+        FAIL("gemm accepted lda < K");
+    } catch (const vlat::error& e) {
+        CHECK(std::string(e.what()).find("lda 3 < K 4") != std::string::npos);
+    }
+}
