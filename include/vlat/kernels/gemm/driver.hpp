@@ -69,6 +69,9 @@ struct engine {
     static constexpr std::size_t NV = Traits::nr_vecs;
     static constexpr std::size_t NR = NV * L;
     static constexpr std::size_t KC = Traits::kc;  // k block, and row stride of row-major packed A panels
+    // Inner loop order: true keeps one (mr x kc) A panel in L1 and streams the B block from L2
+    // (for tiles whose kc x nr B panel exceeds L1); false keeps the B panel in L1 (BLIS order).
+    static constexpr bool a_resident = Traits::a_resident;
     static_assert(Traits::nr == NR, "gemm_traits: nr must equal nr_vecs * lanes");
     static_assert(MR * NV + NV + 1 <= 32, "gemm_traits: the mr x nr_vecs tile does not fit a register file");
 
@@ -162,13 +165,18 @@ struct engine {
                 for (std::size_t ic = i0; ic < i1; ic += bk.mc) {
                     const std::size_t mc = std::min(bk.mc, i1 - ic);
                     pack_a(TA, A, lda, ic, mc, pc, kc, abuf);
-                    for (std::size_t jr = 0; jr < nc; jr += NR) {
-                        const float* bp = bbuf + jr * kc;
-                        const std::size_t n = std::min(NR, nc - jr);
-                        for (std::size_t ir = 0; ir < mc; ir += MR) {
-                            tile_kernel<V, MR, NV>(kc, abuf + ir * KC, a_rs, a_cs, bp, NR, C + (ic + ir) * ldc + jc + jr,
-                                                   ldc, std::min(MR, mc - ir), n, alpha, beta_k);
-                        }
+                    if constexpr (a_resident) {
+                        for (std::size_t ir = 0; ir < mc; ir += MR)
+                            for (std::size_t jr = 0; jr < nc; jr += NR)
+                                tile_kernel<V, MR, NV>(kc, abuf + ir * KC, a_rs, a_cs, bbuf + jr * kc, NR,
+                                                       C + (ic + ir) * ldc + jc + jr, ldc, std::min(MR, mc - ir),
+                                                       std::min(NR, nc - jr), alpha, beta_k);
+                    } else {
+                        for (std::size_t jr = 0; jr < nc; jr += NR)
+                            for (std::size_t ir = 0; ir < mc; ir += MR)
+                                tile_kernel<V, MR, NV>(kc, abuf + ir * KC, a_rs, a_cs, bbuf + jr * kc, NR,
+                                                       C + (ic + ir) * ldc + jc + jr, ldc, std::min(MR, mc - ir),
+                                                       std::min(NR, nc - jr), alpha, beta_k);
                     }
                 }
             }

@@ -7,6 +7,7 @@
 //   nr_vecs   vectors per micro-tile row, nr = nr_vecs * lanes columns (streamed operand, op(B))
 //   mc, kc, nc  cache blocks: a packed (mc x kc) block of op(A) lives in L2, a packed (kc x nr)
 //               micro-panel of op(B) in L1, a packed (kc x nc) block of op(B) in L2/L3.
+//   a_resident  inner loop order: A micro-panel held in L1 (true) or B micro-panel (false).
 //   acc_regs  vector registers the small-M and dot tiles may spend on accumulators.
 //   small_m   M at or below which op(A) is read in place (no packing): batch-1 inference shapes.
 #pragma once
@@ -30,6 +31,7 @@ struct gemm_traits_generic {
     static constexpr std::size_t nc = 1024;
     static constexpr std::size_t acc_regs = 8;
     static constexpr std::size_t small_m = 16;
+    static constexpr bool a_resident = false;  // inner loop order, see gemm/driver.hpp
 };
 
 // Specialised in arch/<isa>/gemm_traits.hpp; the scalar ABI keeps the generic numbers.

@@ -1,0 +1,268 @@
+// bench_gemm -- SGEMM: vlat beside Eigen, OpenBLAS and oneDNN (when found) in one binary, with a
+// measured FMA peak so "% of peak" comes from this machine in this run.
+// Names: <op>/<impl>/<M>/<N>/<K>/threads:<t>, op in gemm_nn, gemm_nt, gemm_tn; impl in vlat,
+// eigen, openblas, onednn, naive (ref::gemm); fma_peak/vlat/threads:<t> is the register-only peak.
+// Counters: GFLOP/s (2 M N K per call), pct_peak (of the fma_peak measured at start-up with the
+// same thread count), GB/s of weights (op(B), N x K floats) for M = 1.
+// OpenBLAS reads OPENBLAS_CORETYPE / OPENBLAS_L2_SIZE at load time; for its own best kernel run
+//   env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE ./bench_gemm
+#include <benchmark/benchmark.h>
+
+// GCC 12 warns falsely inside its own AVX-512 headers as Eigen's kernels inline them (GCC bug
+// 105593); the headers must be first included under the pragma for it to apply.
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wuninitialized"
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#endif
+#include <Eigen/Core>
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic pop
+#endif
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "vlat/core/rng.hpp"
+#include "vlat/core/tensor.hpp"
+#include "vlat/kernels/gemm.hpp"
+#include "vlat/kernels/simd/vec.hpp"
+#include "vlat/kernels/thread_pool.hpp"
+
+#if defined(VLAT_HAVE_OPENBLAS)
+#include <cblas.h>
+#if !defined(OPENBLAS_VERSION)
+#error "bench_gemm: cblas.h is not OpenBLAS's (openblas_set_num_threads is needed)"
+#endif
+#endif
+#if defined(VLAT_HAVE_ONEDNN)
+#include <oneapi/dnnl/dnnl.h>
+#endif
+#if defined(_OPENMP)
+#include <omp.h>
+#endif
+
+namespace {
+
+using vlat::kernels::transpose;
+
+// ------------------------------------------------------------------------------------------------
+// FMA peak: 24 independent accumulator chains (> 2 ports x 4 cycles latency) of register-only
+// FMAs, x = x * m + s, no loads or stores in the loop.
+using V = vlat::simd::vec<float>;
+constexpr int peak_chains = 24;
+
+[[gnu::noinline]] float fma_loop(long iters, float seed) {
+    V acc[peak_chains];
+    for (int i = 0; i < peak_chains; ++i) acc[i] = V::broadcast(seed + float(i));
+    const V m = V::broadcast(0.9999f), s = V::broadcast(1e-4f);
+    for (long it = 0; it < iters; ++it) {
+#pragma GCC unroll 24
+        for (int i = 0; i < peak_chains; ++i) acc[i] = fma(acc[i], m, s);
+    }
+    V t = acc[0];
+    for (int i = 1; i < peak_chains; ++i) t = t + acc[i];
+    return reduce_add(t);
+}
+constexpr double flops_per_iter = 2.0 * peak_chains * V::lanes;
+
+vlat::kernels::thread_pool& pool(int threads) {
+    static std::unique_ptr<vlat::kernels::thread_pool> pools[3];
+    if (!pools[threads]) pools[threads] = std::make_unique<vlat::kernels::thread_pool>(std::size_t(threads));
+    return *pools[threads];
+}
+
+// One timed round of `iters` loop iterations on every thread; returns FLOP/s.
+double fma_round(int threads, long iters) {
+    std::vector<float> sink(static_cast<std::size_t>(threads));
+    const auto t0 = std::chrono::steady_clock::now();
+    pool(threads).run(std::size_t(threads), [&](std::size_t t) { sink[t] = fma_loop(iters, float(t)); });
+    const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    benchmark::DoNotOptimize(sink.data());
+    return flops_per_iter * double(iters) * threads / s;
+}
+
+double measured_peak[3] = {0, 0, 0};  // FLOP/s, measured in main() before the benchmarks
+
+void measure_peaks() {
+    for (int t : {1, 2}) {
+        fma_round(t, 1'000'000);  // warm-up (clocks, thread start)
+        for (int r = 0; r < 5; ++r) measured_peak[t] = std::max(measured_peak[t], fma_round(t, 4'000'000));
+    }
+}
+
+void bm_fma_peak(benchmark::State& st, int threads) {
+    const long iters = 200'000;
+    for (auto _ : st) benchmark::DoNotOptimize(fma_round(threads, iters));
+    st.counters["GFLOP/s"] = benchmark::Counter(flops_per_iter * double(iters) * threads * 1e-9,
+                                                benchmark::Counter::kIsIterationInvariantRate);
+}
+
+// ------------------------------------------------------------------------------------------------
+enum class impl { vlat, eigen, openblas, onednn, naive };
+const char* impl_name(impl i) {
+    switch (i) {
+        case impl::vlat: return "vlat";
+        case impl::eigen: return "eigen";
+        case impl::openblas: return "openblas";
+        case impl::onednn: return "onednn";
+        case impl::naive: return "naive";
+    }
+    return "?";
+}
+
+struct shape {
+    transpose ta, tb;
+    std::size_t M, N, K;
+};
+const char* op_name(const shape& s) {
+    if (s.ta == transpose::no) return s.tb == transpose::no ? "gemm_nn" : "gemm_nt";
+    return s.tb == transpose::no ? "gemm_tn" : "gemm_tt";
+}
+
+void set_threads(impl i, int threads) {
+    switch (i) {
+        case impl::eigen: Eigen::setNbThreads(threads); break;
+#if defined(VLAT_HAVE_OPENBLAS)
+        case impl::openblas: openblas_set_num_threads(threads); break;
+#endif
+#if defined(_OPENMP)
+        case impl::onednn: omp_set_num_threads(threads); break;
+#endif
+        default: break;
+    }
+}
+
+using rmat = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+
+// C = op(A) op(B) with beta = 0 through the chosen implementation.
+void call(impl i, const shape& s, const float* A, std::size_t lda, const float* B, std::size_t ldb, float* C,
+          int threads) {
+    const auto m = Eigen::Index(s.M), n = Eigen::Index(s.N), k = Eigen::Index(s.K);
+    const bool at = s.ta == transpose::yes, bt = s.tb == transpose::yes;
+    switch (i) {
+        case impl::vlat:
+            vlat::kernels::gemm(s.ta, s.tb, s.M, s.N, s.K, 1.f, A, lda, B, ldb, 0.f, C, s.N, pool(threads));
+            break;
+        case impl::naive: vlat::kernels::ref::gemm(s.ta, s.tb, s.M, s.N, s.K, 1.f, A, lda, B, ldb, 0.f, C, s.N); break;
+        case impl::eigen: {
+            Eigen::Map<rmat> c(C, m, n);
+            const Eigen::Map<const rmat> a(A, at ? k : m, at ? m : k), b(B, bt ? n : k, bt ? k : n);
+            if (!at && !bt) c.noalias() = a * b;
+            else if (!at && bt) c.noalias() = a * b.transpose();
+            else if (at && !bt) c.noalias() = a.transpose() * b;
+            else c.noalias() = a.transpose() * b.transpose();
+            break;
+        }
+#if defined(VLAT_HAVE_OPENBLAS)
+        case impl::openblas:
+            cblas_sgemm(CblasRowMajor, at ? CblasTrans : CblasNoTrans, bt ? CblasTrans : CblasNoTrans, int(s.M),
+                        int(s.N), int(s.K), 1.f, A, int(lda), B, int(ldb), 0.f, C, int(s.N));
+            break;
+#endif
+#if defined(VLAT_HAVE_ONEDNN)
+        case impl::onednn:
+            dnnl_sgemm(at ? 'T' : 'N', bt ? 'T' : 'N', dnnl_dim_t(s.M), dnnl_dim_t(s.N), dnnl_dim_t(s.K), 1.f, A,
+                       dnnl_dim_t(lda), B, dnnl_dim_t(ldb), 0.f, C, dnnl_dim_t(s.N));
+            break;
+#endif
+        default: break;
+    }
+}
+
+void bm_gemm(benchmark::State& st, impl which, shape s, int threads) {
+    const bool at = s.ta == transpose::yes, bt = s.tb == transpose::yes;
+    const std::size_t lda = at ? s.M : s.K, ldb = bt ? s.K : s.N;
+    vlat::rng r(42);
+    vlat::aligned_buffer<float> A(s.M * s.K), B(s.K * s.N), C(s.M * s.N);
+    for (float& x : A) x = r.uniform(-1.f, 1.f);
+    for (float& x : B) x = r.uniform(-1.f, 1.f);
+    set_threads(which, threads);
+
+    // Validate once, outside the timed loop: 64 sampled entries against a double dot product;
+    // float accumulation over K terms of |a b| <= 1 stays within (K + 2) 2^-24 K.
+    call(which, s, A.data(), lda, B.data(), ldb, C.data(), threads);
+    for (int t = 0; t < 64; ++t) {
+        const std::size_t i = r.below(std::uint32_t(s.M)), j = r.below(std::uint32_t(s.N));
+        double want = 0;
+        for (std::size_t p = 0; p < s.K; ++p)
+            want += double(at ? A[p * lda + i] : A[i * lda + p]) * double(bt ? B[j * ldb + p] : B[p * ldb + j]);
+        if (std::fabs(want - double(C[i * s.N + j])) > double(s.K + 2) * std::ldexp(1.0, -24) * double(s.K)) {
+            st.SkipWithError("result does not match the double-precision reference");
+            return;
+        }
+    }
+
+    for (auto _ : st) {
+        call(which, s, A.data(), lda, B.data(), ldb, C.data(), threads);
+        benchmark::DoNotOptimize(C.data());
+        benchmark::ClobberMemory();
+    }
+    const double flops = 2.0 * double(s.M) * double(s.N) * double(s.K);
+    st.counters["GFLOP/s"] = benchmark::Counter(flops * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
+    st.counters["pct_peak"] =
+        benchmark::Counter(100.0 * flops / measured_peak[threads], benchmark::Counter::kIsIterationInvariantRate);
+    if (s.M == 1) st.SetBytesProcessed(int64_t(st.iterations()) * int64_t(s.N * s.K * sizeof(float)));
+}
+
+std::vector<impl> peers() {
+    std::vector<impl> v{impl::vlat, impl::eigen};
+#if defined(VLAT_HAVE_OPENBLAS)
+    v.push_back(impl::openblas);
+#endif
+#if defined(VLAT_HAVE_ONEDNN)
+    v.push_back(impl::onednn);
+#endif
+    return v;
+}
+
+void add(impl i, const shape& s, int threads) {
+#if !defined(_OPENMP)
+    if (threads > 1 && (i == impl::eigen || i == impl::onednn)) return;  // no OpenMP: no thread control
+#endif
+    const std::string name = std::string(op_name(s)) + "/" + impl_name(i) + "/" + std::to_string(s.M) + "/" +
+                             std::to_string(s.N) + "/" + std::to_string(s.K) + "/threads:" + std::to_string(threads);
+    benchmark::RegisterBenchmark(name.c_str(), bm_gemm, i, s, threads)->UseRealTime()->Unit(benchmark::kMicrosecond);
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+    for (int t : {1, 2})
+        benchmark::RegisterBenchmark(("fma_peak/vlat/threads:" + std::to_string(t)).c_str(), bm_fma_peak, t)
+            ->UseRealTime();
+    const transpose N = transpose::no, T = transpose::yes;
+    // Square shapes, every op.
+    for (std::size_t n : {64u, 128u, 256u, 512u, 1024u, 2048u})
+        for (auto [ta, tb] : {std::pair{N, N}, {N, T}, {T, N}})
+            for (int t : {1, 2}) {
+                for (impl i : peers()) add(i, {ta, tb, n, n, n}, t);
+                if (n <= 256 && t == 1 && ta == N && tb == N) add(impl::naive, {ta, tb, n, n, n}, t);
+            }
+    // Policy shapes: M rows (batch x tokens) through a (K -> N) layer, forward (NT: x W^T) and NN.
+    for (std::size_t m : {1u, 8u, 16u, 80u, 640u, 2560u})
+        for (std::size_t n : {256u, 1024u})
+            for (std::size_t k : {256u, 1024u})
+                for (auto [ta, tb] : {std::pair{N, T}, {N, N}})
+                    for (int t : {1, 2})
+                        for (impl i : peers()) add(i, {ta, tb, m, n, k}, t);
+
+    measure_peaks();
+    benchmark::AddCustomContext("vlat_simd_abi", vlat::simd::abi::name(vlat::simd::abi::native{}));
+    benchmark::AddCustomContext("fma_peak_gflops_1thread", std::to_string(measured_peak[1] * 1e-9));
+    benchmark::AddCustomContext("fma_peak_gflops_2threads", std::to_string(measured_peak[2] * 1e-9));
+#if defined(VLAT_HAVE_OPENBLAS)
+    benchmark::AddCustomContext("openblas_config", openblas_get_config());
+    benchmark::AddCustomContext("openblas_corename", openblas_get_corename());
+#endif
+    benchmark::Initialize(&argc, argv);
+    if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
+    benchmark::RunSpecifiedBenchmarks();
+    benchmark::Shutdown();
+    return 0;
+}
