@@ -1,25 +1,510 @@
-// vlat/kernels/attention.hpp -- fused scaled-dot-product attention entry points.
+// vlat/kernels/attention.hpp -- fused scaled-dot-product attention (flash style), written once over
+// simd::vec<float, Abi>.
 //   attention_forward:  o = softmax(scale * q k^T + mask) v, and the row log-sum-exp for backward
 //   attention_backward: dq, dk, dv from dO, recomputing probabilities from lse (flash style)
-// Shapes, operand strides and mask semantics: kernels/attention_types.hpp.
+// Shapes, operand strides and mask semantics: kernels/attention_types.hpp. Oracle: ref/attention_ref.hpp.
+//
+// Algorithm (forward, per batch b and head h; Dao et al., FlashAttention, 2022, Alg. 1):
+//   * every mask is reduced to a per-query key limit lim[i] (keys j >= lim[i] are hidden) plus an
+//     additive key bias (0 or -inf, from key padding): causal gives lim[i] = i + 1 + Tk - Tq, and
+//     prefix-LM gives lim[i] = #{j : cum[j] <= cum[i]} because cum is non-decreasing;
+//   * K is packed transposed (Dh, Tk) and V row-major (Tk, Dh), zero-padded to whole vectors, so
+//     the score tile S = Q K^T is vectorised over keys and the update O += P V over Dh;
+//   * queries go in micro-tiles of 4 rows, grouped in blocks of 16 rows that share each key tile
+//     (4 vectors of keys: 64 keys with AVX-512) while it is in L1; the row max m, the row sum l
+//     and O are rescaled by exp(m_old - m_new) as tiles arrive (online softmax);
+//   * key tiles at or beyond every row's limit are skipped (causal does about half the work);
+//   * o = O / l and lse = m + log l at the end; a row with no visible key gives o = 0, lse = -inf.
+// Backward (FlashAttention-2, Alg. 2): per 4-row micro-tile and key tile, P = exp(S - lse),
+//   dP = dO V^T, dS = P * (dP - rowsum(dO * O)), dV += P^T dO, dK += scale dS^T Q, dQ += scale dS K.
+//
+// Dh = 32, 64 and 128 run compile-time-width kernels (the runtime Dh is switched onto them); any
+// other Dh runs the same kernels with a runtime width. Scratch (packed K and V, tiles, dK/dV
+// accumulators) lives in a thread_local buffer that grows to the largest problem seen on the
+// thread and is then reused: steady-state calls allocate nothing. The kernels are single-threaded
+// and deterministic (fixed reduction order).
 #pragma once
 
+#include <algorithm>
+#include <cmath>
+#include <cstddef>
+#include <cstdint>
+#include <limits>
+
+#include "vlat/core/assert.hpp"
+#include "vlat/core/tensor.hpp"
 #include "vlat/kernels/attention_types.hpp"
 #include "vlat/kernels/ref/attention_ref.hpp"
+#include "vlat/kernels/simd/vec.hpp"
 
 namespace vlat::kernels {
 
+namespace detail::attn {
+
+inline constexpr std::size_t mr = 4;           // query rows per micro-tile
+inline constexpr std::size_t block_tiles = 4;  // micro-tiles per query block sharing a key tile
+inline constexpr float neg_inf = -std::numeric_limits<float>::infinity();
+
+inline constexpr std::size_t round_up(std::size_t n, std::size_t m) noexcept { return (n + m - 1) / m * m; }
+
+// 0, 1, ..., 63: lane indices for the key-limit compare (a key tile is at most 4 x 16 lanes).
+alignas(64) inline constexpr float iota64[64] = {
+    0,  1,  2,  3,  4,  5,  6,  7,  8,  9,  10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21,
+    22, 23, 24, 25, 26, 27, 28, 29, 30, 31, 32, 33, 34, 35, 36, 37, 38, 39, 40, 41, 42, 43,
+    44, 45, 46, 47, 48, 49, 50, 51, 52, 53, 54, 55, 56, 57, 58, 59, 60, 61, 62, 63};
+
+// Per-thread scratch: grows, never shrinks.
+struct scratch {
+    aligned_buffer<float> f;
+    aligned_buffer<std::int32_t> i;
+    float* floats(std::size_t n) {
+        if (f.size() < n) f.resize(n);
+        return f.data();
+    }
+    std::int32_t* ints(std::size_t n) {
+        if (i.size() < n) i.resize(n);
+        return i.data();
+    }
+};
+inline scratch& thread_scratch() {
+    thread_local scratch s;
+    return s;
+}
+
+inline void check_operands(const char* what, const attention_shape& s, const attention_mask& m) {
+    VLAT_CHECK(s.Dh > 0 || s.B * s.H * s.Tq == 0, what << ": Dh = 0 with B " << s.B << ", H " << s.H << ", Tq " << s.Tq);
+    VLAT_CHECK(m.kind != mask_kind::prefix_lm || s.Tq == s.Tk,
+               what << ": prefix_lm mask needs Tq == Tk, got Tq " << s.Tq << ", Tk " << s.Tk);
+}
+
+// lim (Tq) for batch row b: keys [0, lim[i]) pass the kind rule for query i. cum_tmp: (Tk) scratch.
+inline void key_limits(const char* what, const attention_shape& s, const attention_mask& m, std::size_t b,
+                       std::int32_t* lim, std::int32_t* cum_tmp) {
+    const auto Tk = static_cast<std::int64_t>(s.Tk), Tq = static_cast<std::int64_t>(s.Tq);
+    switch (m.kind) {
+        case mask_kind::none:
+            for (std::size_t i = 0; i < s.Tq; ++i) lim[i] = static_cast<std::int32_t>(Tk);
+            return;
+        case mask_kind::causal:
+            for (std::size_t i = 0; i < s.Tq; ++i)
+                lim[i] = static_cast<std::int32_t>(std::clamp<std::int64_t>(std::int64_t(i) + 1 + Tk - Tq, 0, Tk));
+            return;
+        case mask_kind::prefix_lm: {
+            const std::int32_t* cum = m.cum ? m.cum + b * s.Tk : cum_tmp;
+            if (!m.cum) {
+                std::int32_t c = 0;
+                for (std::size_t t = 0; t < s.Tk; ++t) {
+                    c += m.ar_flags ? m.ar_flags[b * s.Tk + t] : 0;
+                    cum_tmp[t] = c;
+                }
+            }
+            for (std::size_t t = 1; t < s.Tk; ++t)
+                VLAT_CHECK(cum[t] >= cum[t - 1], what << ": prefix_lm cum decreases at batch " << b << ", token " << t
+                                                      << " (" << cum[t - 1] << " -> " << cum[t] << ")");
+            // cum is non-decreasing, so {j : cum[j] <= cum[i]} = [0, lim[i]) and lim is non-decreasing.
+            std::size_t j = 0;
+            for (std::size_t i = 0; i < s.Tq; ++i) {
+                while (j < s.Tk && cum[j] <= cum[i]) ++j;
+                lim[i] = static_cast<std::int32_t>(j);
+            }
+            return;
+        }
+    }
+}
+
+// bias (Tkp): 0 for a visible key of batch row b, -inf for padding and for j >= Tk.
+inline void key_bias(const attention_shape& s, const attention_mask& m, std::size_t b, std::size_t Tkp, float* bias) {
+    for (std::size_t j = 0; j < Tkp; ++j)
+        bias[j] = (j < s.Tk && (!m.key_valid || m.key_valid[b * s.Tk + j])) ? 0.f : neg_inf;
+}
+
+template <class V, std::size_t DH>
+struct fused {
+    static constexpr std::size_t L = V::lanes;
+    static constexpr std::size_t bk = 4 * L;  // keys per tile
+    static_assert(bk <= 64, "attention: key tile exceeds the iota table");
+
+    // s (mr x NK vectors) = a (mr x dh, ld lda) * bt[:, 0 : NK L] (bt: dh x *, ld ldb, aligned).
+    template <std::size_t NK>
+    static void scores(const float* a, std::size_t lda, const float* bt, std::size_t ldb, std::size_t dh_rt,
+                       V (&s)[mr][4]) noexcept {
+        const std::size_t dh = DH ? DH : dh_rt;
+        for (std::size_t r = 0; r < mr; ++r)
+            for (std::size_t c = 0; c < NK; ++c) s[r][c] = V::zero();
+        for (std::size_t d = 0; d < dh; ++d) {
+            V kv[NK];
+            for (std::size_t c = 0; c < NK; ++c) kv[c] = V::load(bt + d * ldb + c * L);
+            for (std::size_t r = 0; r < mr; ++r) {
+                const V qv = V::broadcast(a[r * lda + d]);
+                for (std::size_t c = 0; c < NK; ++c) s[r][c] = fma(qv, kv[c], s[r][c]);
+            }
+        }
+    }
+
+    // s[r] += bias; keys at or beyond lim[r] (absolute index j0 + lane) become -inf.
+    template <std::size_t NK>
+    static void apply_mask(V (&s)[mr][4], const float* bias, std::size_t j0, const std::int32_t* lim) noexcept {
+        for (std::size_t c = 0; c < NK; ++c) {
+            const V bv = V::load(bias + j0 + c * L);
+            for (std::size_t r = 0; r < mr; ++r) s[r][c] = s[r][c] + bv;
+        }
+        for (std::size_t r = 0; r < mr; ++r) {
+            if (std::size_t(lim[r]) >= j0 + NK * L) continue;
+            const V lv = V::broadcast(float(lim[r]) - float(j0) - 0.5f);
+            for (std::size_t c = 0; c < NK; ++c)
+                s[r][c] = select_gt(V::load(iota64 + c * L), lv, V::broadcast(neg_inf), s[r][c]);
+        }
+    }
+
+    // acc (mr x CH vectors at y, ld ldy) = alpha[r] * acc + p (mr x nk, ld bk) * x (nk x CH L, ld ldx).
+    template <std::size_t CH>
+    static void rank_update(float* y, std::size_t ldy, const float* alpha, const float* p, const float* x,
+                            std::size_t ldx, std::size_t nk) noexcept {
+        V acc[mr][CH];
+        for (std::size_t r = 0; r < mr; ++r) {
+            const V a = V::broadcast(alpha ? alpha[r] : 1.f);
+            for (std::size_t c = 0; c < CH; ++c) acc[r][c] = V::load(y + r * ldy + c * L) * a;
+        }
+        for (std::size_t j = 0; j < nk; ++j) {
+            V xv[CH];
+            for (std::size_t c = 0; c < CH; ++c) xv[c] = V::load(x + j * ldx + c * L);
+            for (std::size_t r = 0; r < mr; ++r) {
+                const V pv = V::broadcast(p[r * bk + j]);
+                for (std::size_t c = 0; c < CH; ++c) acc[r][c] = fma(pv, xv[c], acc[r][c]);
+            }
+        }
+        for (std::size_t r = 0; r < mr; ++r)
+            for (std::size_t c = 0; c < CH; ++c) acc[r][c].store(y + r * ldy + c * L);
+    }
+
+    // y[j] (nk rows x CH vectors, ld ldy) += sum_r p[r][j] * x[r] (x: mr x CH L, ld ldx).
+    template <std::size_t CH>
+    static void outer_update(float* y, std::size_t ldy, const float* p, const float* x, std::size_t ldx,
+                             std::size_t nk) noexcept {
+        V xv[mr][CH];
+        for (std::size_t r = 0; r < mr; ++r)
+            for (std::size_t c = 0; c < CH; ++c) xv[r][c] = V::load(x + r * ldx + c * L);
+        for (std::size_t j = 0; j < nk; ++j) {
+            V acc[CH];
+            for (std::size_t c = 0; c < CH; ++c) acc[c] = V::load(y + j * ldy + c * L);
+            for (std::size_t r = 0; r < mr; ++r) {
+                const V pv = V::broadcast(p[r * bk + j]);
+                for (std::size_t c = 0; c < CH; ++c) acc[c] = fma(pv, xv[r][c], acc[c]);
+            }
+            for (std::size_t c = 0; c < CH; ++c) acc[c].store(y + j * ldy + c * L);
+        }
+    }
+
+    // Splits the Dh vectors into chunks of at most 4 (the register budget) and runs F<CH> on each.
+    template <class F>
+    static void for_chunks(std::size_t dhv, F&& f) {
+        for (std::size_t c0 = 0; c0 < dhv; c0 += 4) {
+            switch (std::min<std::size_t>(4, dhv - c0)) {
+                case 4: f.template operator()<4>(c0 * L); break;
+                case 3: f.template operator()<3>(c0 * L); break;
+                case 2: f.template operator()<2>(c0 * L); break;
+                default: f.template operator()<1>(c0 * L); break;
+            }
+        }
+    }
+
+    template <class F>
+    static void with_nk(std::size_t nkv, F&& f) {
+        switch (nkv) {
+            case 4: f.template operator()<4>(); break;
+            case 3: f.template operator()<3>(); break;
+            case 2: f.template operator()<2>(); break;
+            default: f.template operator()<1>(); break;
+        }
+    }
+
+    // ---------------------------------------------------------------------------------------------
+    static void forward(const attention_shape& s, strided4<const float> q, strided4<const float> k,
+                        strided4<const float> v, strided4<float> o, float* lse, const attention_mask& m, float scale) {
+        const std::size_t dh = DH ? DH : s.Dh;
+        const std::size_t dhp = round_up(dh, L), dhv = dhp / L;
+        const std::size_t tkp = round_up(std::max<std::size_t>(s.Tk, 1), L);
+        const std::size_t qbr = mr * block_tiles;  // rows per query block
+
+        scratch& sc = thread_scratch();
+        std::size_t off = 0;
+        auto carve = [&](std::size_t n) {
+            const std::size_t at = off;
+            off += round_up(n, 16);
+            return at;
+        };
+        const std::size_t o_kt = carve(dh * tkp), o_vp = carve(tkp * dhp), o_bias = carve(tkp),
+                          o_qb = carve(qbr * dhp), o_ob = carve(qbr * dhp), o_pb = carve(mr * bk),
+                          o_ml = carve(2 * qbr), o_alpha = carve(mr);
+        float* base = sc.floats(off);
+        float *kt = base + o_kt, *vp = base + o_vp, *bias = base + o_bias, *qb = base + o_qb, *ob = base + o_ob,
+              *pb = base + o_pb, *mrow = base + o_ml, *lrow = base + o_ml + qbr, *alpha = base + o_alpha;
+        std::int32_t* ib = sc.ints(round_up(s.Tq, 16) + s.Tk + qbr);
+        std::int32_t *lim_all = ib, *cum_tmp = ib + round_up(s.Tq, 16), *lim_pad = cum_tmp + s.Tk;
+
+        // Zero padding of the packed operands is written once; the packs below overwrite the rest.
+        for (std::size_t i = 0; i < dh * tkp; ++i) kt[i] = 0.f;
+        for (std::size_t i = 0; i < tkp * dhp; ++i) vp[i] = 0.f;
+        for (std::size_t i = 0; i < qbr * dhp; ++i) qb[i] = 0.f;
+
+        for (std::size_t b = 0; b < s.B; ++b) {
+            key_limits("attention_forward", s, m, b, lim_all, cum_tmp);
+            key_bias(s, m, b, tkp, bias);
+            for (std::size_t h = 0; h < s.H; ++h) {
+                for (std::size_t j = 0; j < s.Tk; ++j) {
+                    const float* kj = k.at(b, h, j);
+                    const float* vj = v.at(b, h, j);
+                    for (std::size_t d = 0; d < dh; ++d) {
+                        kt[d * tkp + j] = kj[d];
+                        vp[j * dhp + d] = vj[d];
+                    }
+                }
+                for (std::size_t i0 = 0; i0 < s.Tq; i0 += qbr) {
+                    const std::size_t nr = std::min(qbr, s.Tq - i0);
+                    std::int32_t kend = 0;
+                    for (std::size_t r = 0; r < qbr; ++r) {
+                        lim_pad[r] = r < nr ? lim_all[i0 + r] : 0;
+                        kend = std::max(kend, lim_pad[r]);
+                        mrow[r] = neg_inf;
+                        lrow[r] = 0.f;
+                        float* qr = qb + r * dhp;
+                        float* orow = ob + r * dhp;
+                        for (std::size_t d = 0; d < dhp; ++d) orow[d] = 0.f;
+                        if (r < nr) {
+                            const float* qi = q.at(b, h, i0 + r);
+                            for (std::size_t d = 0; d < dh; ++d) qr[d] = qi[d] * scale;
+                        } else {
+                            for (std::size_t d = 0; d < dh; ++d) qr[d] = 0.f;
+                        }
+                    }
+                    for (std::size_t j0 = 0; j0 < std::size_t(kend); j0 += bk) {
+                        const std::size_t nk = std::min(bk, std::size_t(kend) - j0);
+                        for (std::size_t t = 0; t < block_tiles; ++t) {
+                            const std::int32_t* lim = lim_pad + t * mr;
+                            if (std::size_t(*std::max_element(lim, lim + mr)) <= j0) continue;
+                            with_nk((nk + L - 1) / L, [&]<std::size_t NK>() {
+                                V sv[mr][4];
+                                scores<NK>(qb + t * mr * dhp, dhp, kt + j0, tkp, dh, sv);
+                                apply_mask<NK>(sv, bias, j0, lim);
+                                online_softmax<NK>(sv, mrow + t * mr, lrow + t * mr, alpha, pb);
+                            });
+                            for_chunks(dhv, [&]<std::size_t CH>(std::size_t d0) {
+                                rank_update<CH>(ob + t * mr * dhp + d0, dhp, alpha, pb, vp + j0 * dhp + d0, dhp, nk);
+                            });
+                        }
+                    }
+                    for (std::size_t r = 0; r < nr; ++r) {
+                        float* oi = o.at(b, h, i0 + r);
+                        const std::size_t row = (b * s.H + h) * s.Tq + i0 + r;
+                        if (lrow[r] == 0.f) {
+                            for (std::size_t d = 0; d < dh; ++d) oi[d] = 0.f;
+                            if (lse) lse[row] = neg_inf;
+                            continue;
+                        }
+                        const float inv = 1.f / lrow[r];
+                        const float* orow = ob + r * dhp;
+                        for (std::size_t d = 0; d < dh; ++d) oi[d] = orow[d] * inv;
+                        if (lse) lse[row] = mrow[r] + std::log(lrow[r]);
+                    }
+                }
+            }
+        }
+    }
+
+    // Online softmax over one key tile: new row max, rescale factor alpha = exp(m_old - m_new),
+    // p = exp(s - m_new) stored to pb (mr x bk), l = alpha l + sum p.
+    template <std::size_t NK>
+    static void online_softmax(V (&sv)[mr][4], float* mrow, float* lrow, float* alpha, float* pb) noexcept {
+        for (std::size_t r = 0; r < mr; ++r) {
+            V mx = sv[r][0];
+            for (std::size_t c = 1; c < NK; ++c) mx = max(mx, sv[r][c]);
+            const float mnew = std::max(mrow[r], reduce_max(mx));
+            if (mnew == neg_inf) {  // nothing visible yet: p = 0, O and l stay 0
+                alpha[r] = 1.f;
+                for (std::size_t c = 0; c < NK; ++c) V::zero().store(pb + r * bk + c * L);
+                continue;
+            }
+            alpha[r] = mrow[r] == neg_inf ? 0.f : std::exp(mrow[r] - mnew);
+            const V mb = V::broadcast(mnew);
+            V sum = V::zero();
+            for (std::size_t c = 0; c < NK; ++c) {
+                const V p = simd::exp(sv[r][c] - mb);
+                p.store(pb + r * bk + c * L);
+                sum = sum + p;
+            }
+            lrow[r] = lrow[r] * alpha[r] + reduce_add(sum);
+            mrow[r] = mnew;
+        }
+    }
+
+    // ---------------------------------------------------------------------------------------------
+    static void backward(const attention_shape& s, strided4<const float> q, strided4<const float> k,
+                         strided4<const float> v, strided4<const float> o, const float* lse,
+                         strided4<const float> dout, strided4<float> dq, strided4<float> dk, strided4<float> dv,
+                         const attention_mask& m, float scale) {
+        const std::size_t dh = DH ? DH : s.Dh;
+        const std::size_t dhp = round_up(dh, L), dhv = dhp / L;
+        const std::size_t tkp = round_up(std::max<std::size_t>(s.Tk, 1), L);
+
+        scratch& sc = thread_scratch();
+        std::size_t off = 0;
+        auto carve = [&](std::size_t n) {
+            const std::size_t at = off;
+            off += round_up(n, 16);
+            return at;
+        };
+        const std::size_t o_kt = carve(dh * tkp), o_vt = carve(dh * tkp), o_kp = carve(tkp * dhp),
+                          o_dk = carve(tkp * dhp), o_dv = carve(tkp * dhp), o_bias = carve(tkp),
+                          o_qb = carve(mr * dhp), o_dob = carve(mr * dhp), o_dqb = carve(mr * dhp),
+                          o_pb = carve(mr * bk), o_dsb = carve(mr * bk);
+        float* base = sc.floats(off);
+        float *kt = base + o_kt, *vt = base + o_vt, *kp = base + o_kp, *dka = base + o_dk, *dva = base + o_dv,
+              *bias = base + o_bias, *qb = base + o_qb, *dob = base + o_dob, *dqb = base + o_dqb, *pb = base + o_pb,
+              *dsb = base + o_dsb;
+        std::int32_t* ib = sc.ints(round_up(s.Tq, 16) + s.Tk + mr);
+        std::int32_t *lim_all = ib, *cum_tmp = ib + round_up(s.Tq, 16), *lim = cum_tmp + s.Tk;
+
+        for (std::size_t i = 0; i < dh * tkp; ++i) kt[i] = vt[i] = 0.f;
+        for (std::size_t i = 0; i < tkp * dhp; ++i) kp[i] = 0.f;
+        for (std::size_t i = 0; i < mr * dhp; ++i) qb[i] = dob[i] = 0.f;
+
+        for (std::size_t b = 0; b < s.B; ++b) {
+            key_limits("attention_backward", s, m, b, lim_all, cum_tmp);
+            key_bias(s, m, b, tkp, bias);
+            for (std::size_t h = 0; h < s.H; ++h) {
+                for (std::size_t j = 0; j < s.Tk; ++j) {
+                    const float* kj = k.at(b, h, j);
+                    const float* vj = v.at(b, h, j);
+                    for (std::size_t d = 0; d < dh; ++d) {
+                        kt[d * tkp + j] = kj[d];
+                        vt[d * tkp + j] = vj[d];
+                        kp[j * dhp + d] = kj[d];
+                    }
+                }
+                for (std::size_t i = 0; i < tkp * dhp; ++i) dka[i] = dva[i] = 0.f;
+                for (std::size_t i0 = 0; i0 < s.Tq; i0 += mr) {
+                    const std::size_t nr = std::min(mr, s.Tq - i0);
+                    float lrow[mr], delta[mr];
+                    std::int32_t kend = 0;
+                    for (std::size_t r = 0; r < mr; ++r) {
+                        float* qr = qb + r * dhp;
+                        float* dor = dob + r * dhp;
+                        for (std::size_t d = 0; d < dhp; ++d) dqb[r * dhp + d] = 0.f;
+                        const std::size_t row = (b * s.H + h) * s.Tq + i0 + r;
+                        // A fully masked row (lse = -inf) and a padding row get lse = +inf, so p = 0.
+                        if (r < nr && lse[row] != neg_inf) {
+                            lim[r] = lim_all[i0 + r];
+                            lrow[r] = lse[row];
+                            const float* qi = q.at(b, h, i0 + r);
+                            const float* di = dout.at(b, h, i0 + r);
+                            for (std::size_t d = 0; d < dh; ++d) {
+                                qr[d] = qi[d] * scale;
+                                dor[d] = di[d];
+                            }
+                            // delta = rowsum(dO * O): O(Dh) per row, accumulated in double.
+                            const float* oi = o.at(b, h, i0 + r);
+                            double dl = 0;
+                            for (std::size_t d = 0; d < dh; ++d) dl += double(di[d]) * double(oi[d]);
+                            delta[r] = static_cast<float>(dl);
+                        } else {
+                            lim[r] = 0;
+                            lrow[r] = std::numeric_limits<float>::infinity();
+                            delta[r] = 0.f;
+                            for (std::size_t d = 0; d < dh; ++d) qr[d] = dor[d] = 0.f;
+                        }
+                        kend = std::max(kend, lim[r]);
+                    }
+                    for (std::size_t j0 = 0; j0 < std::size_t(kend); j0 += bk) {
+                        const std::size_t nk = std::min(bk, std::size_t(kend) - j0);
+                        with_nk((nk + L - 1) / L, [&]<std::size_t NK>() {
+                            V sv[mr][4], dp[mr][4];
+                            scores<NK>(qb, dhp, kt + j0, tkp, dh, sv);
+                            apply_mask<NK>(sv, bias, j0, lim);
+                            scores<NK>(dob, dhp, vt + j0, tkp, dh, dp);
+                            for (std::size_t r = 0; r < mr; ++r) {
+                                const V lv = V::broadcast(lrow[r]), dl = V::broadcast(delta[r]);
+                                for (std::size_t c = 0; c < NK; ++c) {
+                                    const V p = simd::exp(sv[r][c] - lv);
+                                    p.store(pb + r * bk + c * L);
+                                    (p * (dp[r][c] - dl)).store(dsb + r * bk + c * L);
+                                }
+                            }
+                        });
+                        for_chunks(dhv, [&]<std::size_t CH>(std::size_t d0) {
+                            outer_update<CH>(dva + j0 * dhp + d0, dhp, pb, dob + d0, dhp, nk);
+                            outer_update<CH>(dka + j0 * dhp + d0, dhp, dsb, qb + d0, dhp, nk);
+                            rank_update<CH>(dqb + d0, dhp, nullptr, dsb, kp + j0 * dhp + d0, dhp, nk);
+                        });
+                    }
+                    for (std::size_t r = 0; r < nr; ++r) {
+                        float* dqi = dq.at(b, h, i0 + r);
+                        for (std::size_t d = 0; d < dh; ++d) dqi[d] = dqb[r * dhp + d] * scale;
+                    }
+                }
+                for (std::size_t j = 0; j < s.Tk; ++j) {
+                    float* dkj = dk.at(b, h, j);
+                    float* dvj = dv.at(b, h, j);
+                    for (std::size_t d = 0; d < dh; ++d) {
+                        dkj[d] = dka[j * dhp + d];
+                        dvj[d] = dva[j * dhp + d];
+                    }
+                }
+            }
+        }
+    }
+};
+
+// Runtime Dh -> compile-time kernel width.
+template <class Abi, class F>
+void dispatch_dh(std::size_t dh, F&& f) {
+    using V = simd::vec<float, Abi>;
+    switch (dh) {
+        case 32: f(fused<V, 32>{}); break;
+        case 64: f(fused<V, 64>{}); break;
+        case 128: f(fused<V, 128>{}); break;
+        default: f(fused<V, 0>{}); break;
+    }
+}
+
+}  // namespace detail::attn
+
+// The fused kernels for an explicit ABI (tests run every available ABI; the entry points below use
+// the native one).
+template <class Abi>
+void attention_forward_fused(const attention_shape& s, strided4<const float> q, strided4<const float> k,
+                             strided4<const float> v, strided4<float> o, float* lse, const attention_mask& m,
+                             float scale) {
+    detail::attn::check_operands("attention_forward", s, m);
+    if (s.B * s.H * s.Tq == 0) return;
+    detail::attn::dispatch_dh<Abi>(s.Dh, [&](auto kern) { kern.forward(s, q, k, v, o, lse, m, scale); });
+}
+
+template <class Abi>
+void attention_backward_fused(const attention_shape& s, strided4<const float> q, strided4<const float> k,
+                              strided4<const float> v, strided4<const float> o, const float* lse,
+                              strided4<const float> dout, strided4<float> dq, strided4<float> dk, strided4<float> dv,
+                              const attention_mask& m, float scale) {
+    detail::attn::check_operands("attention_backward", s, m);
+    VLAT_CHECK(lse != nullptr || s.B * s.H * s.Tq == 0, "attention_backward: lse (B, H, Tq) is null");
+    if (s.B * s.H * s.Tk == 0 && s.B * s.H * s.Tq == 0) return;
+    detail::attn::dispatch_dh<Abi>(
+        s.Dh, [&](auto kern) { kern.backward(s, q, k, v, o, lse, dout, dq, dk, dv, m, scale); });
+}
+
+// q (B, H, Tq, Dh), k and v (B, H, Tk, Dh) -> o (B, H, Tq, Dh), lse (B, H, Tq) (may be null).
 inline void attention_forward(const attention_shape& s, strided4<const float> q, strided4<const float> k,
                               strided4<const float> v, strided4<float> o, float* lse, const attention_mask& m,
                               float scale) {
-    ref::attention_forward(s, q, k, v, o, lse, m, scale);
+    attention_forward_fused<simd::abi::native>(s, q, k, v, o, lse, m, scale);
 }
 
+// dout (B, H, Tq, Dh) -> dq (B, H, Tq, Dh), dk and dv (B, H, Tk, Dh), all OVERWRITTEN; o and lse
+// come from attention_forward on the same inputs.
 inline void attention_backward(const attention_shape& s, strided4<const float> q, strided4<const float> k,
                                strided4<const float> v, strided4<const float> o, const float* lse,
                                strided4<const float> dout, strided4<float> dq, strided4<float> dk, strided4<float> dv,
                                const attention_mask& m, float scale) {
-    ref::attention_backward(s, q, k, v, o, lse, dout, dq, dk, dv, m, scale);
+    attention_backward_fused<simd::abi::native>(s, q, k, v, o, lse, dout, dq, dk, dv, m, scale);
 }
 
 }  // namespace vlat::kernels

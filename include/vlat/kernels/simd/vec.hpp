@@ -7,9 +7,13 @@
 //   a + b, a - b, a * b, a / b, fma(a, b, c) = a*b + c, fnma(a, b, c) = c - a*b, max, min, abs, neg
 //   reduce_add(v), reduce_max(v), round_nearest(v), pow2i(v) = 2^v for integral v in [-126, 127]
 //   select_gt(a, b, x, y) = a > b ? x : y lane-wise
-// Generic functions built on those: exp (below), and the kernels in kernels/.
+//   frexp(x, e) = m with x = m * 2^e, m in [0.5, 1), for finite x > 0
+// Generic functions built on those (below): exp, log, tanh, erf, sigmoid; and the kernels in kernels/.
+// Accuracy, measured against double-precision libm by tests/kernels/vecmath_test.cpp, is listed
+// beside each function and in docs/kernels_attention.md.
 #pragma once
 
+#include <cmath>
 #include <cstddef>
 #include <cstring>
 
@@ -65,6 +69,12 @@ inline vf1 pow2i(vf1 n) noexcept {
     return {r};
 }
 inline vf1 select_gt(vf1 a, vf1 b, vf1 x, vf1 y) noexcept { return {a.v > b.v ? x.v : y.v}; }
+inline vf1 frexp(vf1 x, vf1& e) noexcept {
+    int ei = 0;
+    const float m = std::frexp(x.v, &ei);
+    e.v = static_cast<float>(ei);
+    return {m};
+}
 
 }  // namespace vlat::simd
 
@@ -96,13 +106,14 @@ using available_abis = abi_list<abi::scalar>;
 #endif
 
 // exp(x), lane-wise. Cody-Waite range reduction x = n ln2 + r, |r| <= ln2/2, then the degree-7
-// Taylor polynomial for e^r (Horner, FMA), scaled by 2^n built from the exponent
-// bits. Inputs are clamped to [-87.33, 88.72] (the float range): exp(-inf) -> ~1e-38 rather than
-// 0 exactly, exp(+large) -> FLT_MAX-ish; NaN is not propagated. Max relative error measured
-// against std::exp in double over [-87, 88]: under 2 ulp (tests/kernels/simd_test.cpp).
+// Taylor polynomial for e^r (Horner, FMA), scaled by 2^n built from the exponent bits. Inputs
+// above 88.72 are clamped (result ~FLT_MAX); inputs below -87.34 (where e^x leaves the normal
+// range) return exactly 0, so exp(-inf) = 0 and masked scores vanish. NaN is not propagated.
+// Max relative error vs std::exp in double over [-87, 88]: 2 ulp (tests/kernels/vecmath_test.cpp).
 template <class V>
 inline V exp(V x) noexcept {
     const V hi = V::broadcast(88.72283f), lo = V::broadcast(-87.33654f);
+    const V xin = x;
     x = min(max(x, lo), hi);
     const V n = round_nearest(x * V::broadcast(1.44269504088896341f));
     V r = fnma(n, V::broadcast(0.693359375f), x);    // ln2 high part (exact in float)
@@ -117,7 +128,91 @@ inline V exp(V x) noexcept {
     p = fma(p, r, V::broadcast(1.0f));
     // n in [-126, 128]; split 2^n = 2^(n/2) * 2^(n - n/2) keeps both factors normal.
     const V half = round_nearest(n * V::broadcast(0.5f));
-    return p * pow2i(half) * pow2i(n - half);
+    return select_gt(lo, xin, V::zero(), p * pow2i(half) * pow2i(n - half));
+}
+
+// log(x), lane-wise, natural log (Cephes logf): x = m 2^e with m in [sqrt(1/2), sqrt 2), then
+// log(m) = f - f^2/2 + f^3 P(f), f = m - 1, degree-8 P, and e ln2 added in two parts.
+// Domain: finite x >= FLT_MIN (AVX-512 also handles denormals); x <= 0 returns -inf.
+// Max error vs std::log in double over [1e-37, 1e38]: 2 ulp of the result
+// (tests/kernels/vecmath_test.cpp).
+template <class V>
+inline V log(V x) noexcept {
+    V e;
+    V m = frexp(x, e);
+    // m < sqrt(1/2): use 2m and e - 1 so that f = m - 1 is in [-0.293, 0.414].
+    const V small = select_gt(V::broadcast(0.707106781186547524f), m, V::broadcast(1.f), V::zero());
+    e = e - small;
+    m = fma(m, small, m);
+    const V f = m - V::broadcast(1.f);
+    const V z = f * f;
+    V y = V::broadcast(7.0376836292e-2f);
+    y = fma(y, f, V::broadcast(-1.1514610310e-1f));
+    y = fma(y, f, V::broadcast(1.1676998740e-1f));
+    y = fma(y, f, V::broadcast(-1.2420140846e-1f));
+    y = fma(y, f, V::broadcast(1.4249322787e-1f));
+    y = fma(y, f, V::broadcast(-1.6668057665e-1f));
+    y = fma(y, f, V::broadcast(2.0000714765e-1f));
+    y = fma(y, f, V::broadcast(-2.4999993993e-1f));
+    y = fma(y, f, V::broadcast(3.3333331174e-1f));
+    y = y * f * z;
+    y = fma(e, V::broadcast(-2.12194440e-4f), y);  // ln2 low part
+    y = fnma(V::broadcast(0.5f), z, y);
+    V r = f + y;
+    r = fma(e, V::broadcast(0.693359375f), r);     // ln2 high part (exact in float)
+    return select_gt(x, V::zero(), r, V::broadcast(-HUGE_VALF));
+}
+
+// tanh(x), lane-wise: the 13/6-degree odd/even rational interpolant of Eigen 3.4
+// (generic_fast_tanh_float) on x clamped to +-7.99881 (beyond which fl(tanh) = +-1), and x itself
+// for |x| < 4e-4. Max error vs std::tanh in double over [-10, 10]: measured in vecmath_test.cpp
+// (a few ulp).
+template <class V>
+inline V tanh(V x_in) noexcept {
+    const V c = V::broadcast(7.99881172180175781f);
+    const V x = min(max(x_in, neg(c)), c);
+    const V x2 = x * x;
+    V p = fma(x2, V::broadcast(-2.76076847742355e-16f), V::broadcast(2.00018790482477e-13f));
+    p = fma(x2, p, V::broadcast(-8.60467152213735e-11f));
+    p = fma(x2, p, V::broadcast(5.12229709037114e-08f));
+    p = fma(x2, p, V::broadcast(1.48572235717979e-05f));
+    p = fma(x2, p, V::broadcast(6.37261928875436e-04f));
+    p = fma(x2, p, V::broadcast(4.89352455891786e-03f));
+    p = x * p;
+    V q = fma(x2, V::broadcast(1.19825839466702e-06f), V::broadcast(1.18534705686654e-04f));
+    q = fma(x2, q, V::broadcast(2.26843463243900e-03f));
+    q = fma(x2, q, V::broadcast(4.89352518554385e-03f));
+    return select_gt(V::broadcast(4e-4f), abs(x_in), x_in, p / q);
+}
+
+// erf(x), lane-wise: the 13/8-degree odd/even rational interpolant of Eigen 3.4
+// (generic_fast_erf_float) on x clamped to [-4, 4] (beyond which fl(erf) = +-1). Max absolute
+// error vs std::erf in double over [-6, 6]: measured in vecmath_test.cpp (~1e-7).
+template <class V>
+inline V erf(V x_in) noexcept {
+    const V c = V::broadcast(4.f);
+    const V x = min(max(x_in, neg(c)), c);
+    const V x2 = x * x;
+    V p = fma(x2, V::broadcast(-2.72614225801306e-10f), V::broadcast(2.77068142495902e-08f));
+    p = fma(x2, p, V::broadcast(-2.10102402082508e-06f));
+    p = fma(x2, p, V::broadcast(-5.69250639462346e-05f));
+    p = fma(x2, p, V::broadcast(-7.34990630326855e-04f));
+    p = fma(x2, p, V::broadcast(-2.95459980854025e-03f));
+    p = fma(x2, p, V::broadcast(-1.60960333262415e-02f));
+    p = x * p;
+    V q = fma(x2, V::broadcast(-1.45660718464996e-05f), V::broadcast(-2.13374055278905e-04f));
+    q = fma(x2, q, V::broadcast(-1.68282697438203e-03f));
+    q = fma(x2, q, V::broadcast(-7.37332916720468e-03f));
+    q = fma(x2, q, V::broadcast(-1.42647390514189e-02f));
+    return p / q;
+}
+
+// sigmoid(x) = 1 / (1 + e^-x), lane-wise; inherits exp's accuracy plus one division (<= 3 ulp).
+// For x < -88.7 e^-x is clamped, giving ~1e-38 instead of a denormal.
+template <class V>
+inline V sigmoid(V x) noexcept {
+    const V one = V::broadcast(1.f);
+    return one / (one + exp(neg(x)));
 }
 
 }  // namespace vlat::simd

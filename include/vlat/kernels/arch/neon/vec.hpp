@@ -52,5 +52,13 @@ inline vf4n pow2i(vf4n n) noexcept {
     return {vreinterpretq_f32_s32(vshlq_n_s32(e, 23))};
 }
 inline vf4n select_gt(vf4n a, vf4n b, vf4n x, vf4n y) noexcept { return {vbslq_f32(vcgtq_f32(a.v, b.v), x.v, y.v)}; }
+// x = m * 2^e with m in [0.5, 1) for finite normal x > 0 (bit fields of the IEEE encoding).
+inline vf4n frexp(vf4n x, vf4n& e) noexcept {
+    const uint32x4_t bits = vreinterpretq_u32_f32(x.v);
+    const uint32x4_t be = vandq_u32(vshrq_n_u32(bits, 23), vdupq_n_u32(0xffu));
+    e.v = vcvtq_f32_s32(vsubq_s32(vreinterpretq_s32_u32(be), vdupq_n_s32(126)));
+    const uint32x4_t m = vorrq_u32(vandq_u32(bits, vdupq_n_u32(0x807fffffu)), vdupq_n_u32(0x3f000000u));
+    return {vreinterpretq_f32_u32(m)};
+}
 
 }  // namespace vlat::simd

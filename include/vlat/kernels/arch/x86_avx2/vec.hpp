@@ -62,6 +62,15 @@ inline vf8 pow2i(vf8 n) noexcept {
 inline vf8 select_gt(vf8 a, vf8 b, vf8 x, vf8 y) noexcept {
     return {_mm256_blendv_ps(y.v, x.v, _mm256_cmp_ps(a.v, b.v, _CMP_GT_OQ))};
 }
+// x = m * 2^e with m in [0.5, 1) for finite normal x > 0 (bit fields of the IEEE encoding).
+inline vf8 frexp(vf8 x, vf8& e) noexcept {
+    const __m256i bits = _mm256_castps_si256(x.v);
+    const __m256i be = _mm256_and_si256(_mm256_srli_epi32(bits, 23), _mm256_set1_epi32(0xff));
+    e.v = _mm256_cvtepi32_ps(_mm256_sub_epi32(be, _mm256_set1_epi32(126)));
+    const __m256i m = _mm256_or_si256(_mm256_and_si256(bits, _mm256_set1_epi32(int(0x807fffffu))),
+                                      _mm256_set1_epi32(0x3f000000));
+    return {_mm256_castsi256_ps(m)};
+}
 
 }  // namespace vlat::simd
 
