@@ -118,6 +118,37 @@ inline void key_bias(const attention_shape& s, const attention_mask& m, std::siz
         bias[j] = (j < s.Tk && (!m.key_valid || m.key_valid[b * s.Tk + j])) ? 0.f : neg_inf;
 }
 
+// xt (dh, ld) <- x(b, h, 0:T, 0:dh)^T, in blocks of 16 tokens: the 16 source rows stay in L1 while
+// their columns are written, 16 contiguous floats (one cache line) per destination row. ld is
+// padded off powers of two (packed_ld) so the destination lines do not all fall in the same L1 sets.
+inline void pack_transposed(strided4<const float> x, std::size_t b, std::size_t h, std::size_t T, std::size_t dh,
+                            float* xt, std::size_t ld) noexcept {
+    const float* base = x.at(b, h, 0);
+    for (std::size_t j0 = 0; j0 < T; j0 += 16) {
+        const std::size_t nj = std::min<std::size_t>(16, T - j0);
+        for (std::size_t d = 0; d < dh; ++d) {
+            float* row = xt + d * ld + j0;
+            const float* col = base + j0 * x.st + d;
+            for (std::size_t j = 0; j < nj; ++j) row[j] = col[j * x.st];
+        }
+    }
+}
+// Row stride of a packed (dh, T) operand: T rounded up to whole vectors, plus one vector when
+// that is a multiple of 64 floats, so consecutive rows map to different L1 sets.
+inline constexpr std::size_t packed_ld(std::size_t T, std::size_t L) noexcept {
+    const std::size_t t = round_up(T, L);
+    return t % 64 == 0 ? t + L : t;
+}
+// xp (T, ld) <- x(b, h, 0:T, 0:dh).
+inline void pack_rows(strided4<const float> x, std::size_t b, std::size_t h, std::size_t T, std::size_t dh, float* xp,
+                      std::size_t ld) noexcept {
+    for (std::size_t j = 0; j < T; ++j) {
+        const float* xj = x.at(b, h, j);
+        float* row = xp + j * ld;
+        for (std::size_t d = 0; d < dh; ++d) row[d] = xj[d];
+    }
+}
+
 template <class V, std::size_t DH>
 struct fused {
     static constexpr std::size_t L = V::lanes;
@@ -141,10 +172,10 @@ struct fused {
         }
     }
 
-    // s[r] += bias; keys at or beyond lim[r] (absolute index j0 + lane) become -inf.
+    // s[r] += bias (null: no padding); keys at or beyond lim[r] (absolute index j0 + lane) become -inf.
     template <std::size_t NK>
     static void apply_mask(V (&s)[mr][4], const float* bias, std::size_t j0, const std::int32_t* lim) noexcept {
-        for (std::size_t c = 0; c < NK; ++c) {
+        for (std::size_t c = 0; bias && c < NK; ++c) {
             const V bv = V::load(bias + j0 + c * L);
             for (std::size_t r = 0; r < mr; ++r) s[r][c] = s[r][c] + bv;
         }
@@ -223,7 +254,7 @@ struct fused {
                         strided4<const float> v, strided4<float> o, float* lse, const attention_mask& m, float scale) {
         const std::size_t dh = DH ? DH : s.Dh;
         const std::size_t dhp = round_up(dh, L), dhv = dhp / L;
-        const std::size_t tkp = round_up(std::max<std::size_t>(s.Tk, 1), L);
+        const std::size_t tkp = packed_ld(std::max<std::size_t>(s.Tk, 1), L);
         const std::size_t qbr = mr * block_tiles;  // rows per query block
 
         scratch& sc = thread_scratch();
@@ -251,14 +282,8 @@ struct fused {
             key_limits("attention_forward", s, m, b, lim_all, cum_tmp);
             key_bias(s, m, b, tkp, bias);
             for (std::size_t h = 0; h < s.H; ++h) {
-                for (std::size_t j = 0; j < s.Tk; ++j) {
-                    const float* kj = k.at(b, h, j);
-                    const float* vj = v.at(b, h, j);
-                    for (std::size_t d = 0; d < dh; ++d) {
-                        kt[d * tkp + j] = kj[d];
-                        vp[j * dhp + d] = vj[d];
-                    }
-                }
+                pack_transposed(k, b, h, s.Tk, dh, kt, tkp);
+                pack_rows(v, b, h, s.Tk, dh, vp, dhp);
                 for (std::size_t i0 = 0; i0 < s.Tq; i0 += qbr) {
                     const std::size_t nr = std::min(qbr, s.Tq - i0);
                     std::int32_t kend = 0;
@@ -285,7 +310,7 @@ struct fused {
                             with_nk((nk + L - 1) / L, [&]<std::size_t NK>() {
                                 V sv[mr][4];
                                 scores<NK>(qb + t * mr * dhp, dhp, kt + j0, tkp, dh, sv);
-                                apply_mask<NK>(sv, bias, j0, lim);
+                                apply_mask<NK>(sv, m.key_valid ? bias : nullptr, j0, lim);
                                 online_softmax<NK>(sv, mrow + t * mr, lrow + t * mr, alpha, pb);
                             });
                             for_chunks(dhv, [&]<std::size_t CH>(std::size_t d0) {
@@ -344,7 +369,7 @@ struct fused {
                          const attention_mask& m, float scale) {
         const std::size_t dh = DH ? DH : s.Dh;
         const std::size_t dhp = round_up(dh, L), dhv = dhp / L;
-        const std::size_t tkp = round_up(std::max<std::size_t>(s.Tk, 1), L);
+        const std::size_t tkp = packed_ld(std::max<std::size_t>(s.Tk, 1), L);
 
         scratch& sc = thread_scratch();
         std::size_t off = 0;
@@ -372,15 +397,9 @@ struct fused {
             key_limits("attention_backward", s, m, b, lim_all, cum_tmp);
             key_bias(s, m, b, tkp, bias);
             for (std::size_t h = 0; h < s.H; ++h) {
-                for (std::size_t j = 0; j < s.Tk; ++j) {
-                    const float* kj = k.at(b, h, j);
-                    const float* vj = v.at(b, h, j);
-                    for (std::size_t d = 0; d < dh; ++d) {
-                        kt[d * tkp + j] = kj[d];
-                        vt[d * tkp + j] = vj[d];
-                        kp[j * dhp + d] = kj[d];
-                    }
-                }
+                pack_transposed(k, b, h, s.Tk, dh, kt, tkp);
+                pack_transposed(v, b, h, s.Tk, dh, vt, tkp);
+                pack_rows(k, b, h, s.Tk, dh, kp, dhp);
                 for (std::size_t i = 0; i < tkp * dhp; ++i) dka[i] = dva[i] = 0.f;
                 for (std::size_t i0 = 0; i0 < s.Tq; i0 += mr) {
                     const std::size_t nr = std::min(mr, s.Tq - i0);
@@ -419,7 +438,7 @@ struct fused {
                         with_nk((nk + L - 1) / L, [&]<std::size_t NK>() {
                             V sv[mr][4], dp[mr][4];
                             scores<NK>(qb, dhp, kt + j0, tkp, dh, sv);
-                            apply_mask<NK>(sv, bias, j0, lim);
+                            apply_mask<NK>(sv, m.key_valid ? bias : nullptr, j0, lim);
                             scores<NK>(dob, dhp, vt + j0, tkp, dh, dp);
                             for (std::size_t r = 0; r < mr; ++r) {
                                 const V lv = V::broadcast(lrow[r]), dl = V::broadcast(delta[r]);

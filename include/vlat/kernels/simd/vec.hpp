@@ -8,6 +8,7 @@
 //   reduce_add(v), reduce_max(v), round_nearest(v), pow2i(v) = 2^v for integral v in [-126, 127]
 //   select_gt(a, b, x, y) = a > b ? x : y lane-wise
 //   frexp(x, e) = m with x = m * 2^e, m in [0.5, 1), for finite x > 0
+//   ldexp(x, n) = x * 2^n for integral n in [-252, 254] (generic below; AVX-512 uses scalef)
 // Generic functions built on those (below): exp, log, tanh, erf, sigmoid; and the kernels in kernels/.
 // Accuracy, measured against double-precision libm by tests/kernels/vecmath_test.cpp, is listed
 // beside each function and in docs/kernels_attention.md.
@@ -92,6 +93,14 @@ namespace vlat::simd {
 
 using native_vec = vec<float, abi::native>;
 
+// x * 2^n for integral n in [-252, 254]: 2^n = 2^(n/2) 2^(n - n/2) keeps both factors normal.
+// Chosen by overload resolution when the ABI has no single-instruction version.
+template <class V>
+inline V ldexp(V x, V n) noexcept {
+    const V half = round_nearest(n * V::broadcast(0.5f));
+    return x * pow2i(half) * pow2i(n - half);
+}
+
 // The ABIs this build can execute, scalar first (tests iterate over them).
 template <class... A>
 struct abi_list {};
@@ -126,9 +135,7 @@ inline V exp(V x) noexcept {
     p = fma(p, r, V::broadcast(0.5f));
     p = fma(p, r, V::broadcast(1.0f));
     p = fma(p, r, V::broadcast(1.0f));
-    // n in [-126, 128]; split 2^n = 2^(n/2) * 2^(n - n/2) keeps both factors normal.
-    const V half = round_nearest(n * V::broadcast(0.5f));
-    return select_gt(lo, xin, V::zero(), p * pow2i(half) * pow2i(n - half));
+    return select_gt(lo, xin, V::zero(), ldexp(p, n));  // n in [-126, 128]
 }
 
 // log(x), lane-wise, natural log (Cephes logf): x = m 2^e with m in [sqrt(1/2), sqrt 2), then

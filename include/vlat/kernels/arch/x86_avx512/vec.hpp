@@ -72,6 +72,8 @@ inline vf16 select_gt(vf16 a, vf16 b, vf16 x, vf16 y) noexcept {
     const __mmask16 m = _mm512_cmp_ps_mask(a.v, b.v, _CMP_GT_OQ);
     return {_mm512_mask_blend_ps(m, y.v, x.v)};
 }
+// x * 2^n for integral n (scalef: exact, with correct overflow to inf and underflow to 0).
+inline vf16 ldexp(vf16 x, vf16 n) noexcept { return {_mm512_scalef_ps(x.v, n.v)}; }
 // x = m * 2^e with m in [0.5, 1) for finite x > 0 (denormals included; getexp/getmant normalise).
 inline vf16 frexp(vf16 x, vf16& e) noexcept {
     e.v = _mm512_add_ps(_mm512_getexp_ps(x.v), _mm512_set1_ps(1.f));
