@@ -2,6 +2,7 @@
 #pragma once
 #include "vlat/kernels/activation.hpp"
 #include "vlat/kernels/attention.hpp"
+#include "vlat/kernels/codebook.hpp"
 #include "vlat/kernels/dot.hpp"
 #include "vlat/kernels/gemm.hpp"
 #include "vlat/kernels/norm.hpp"

@@ -1,10 +1,14 @@
 // vlat/kernels/ref/elementwise_ref.hpp -- reference row softmax, norms, activations and reductions:
-// plain loops with double accumulation. The oracles for kernels/{softmax,norm,activation,reduce}.hpp.
+// plain loops with double accumulation. The oracles for kernels/{softmax,norm,activation,reduce,dot,codebook}.hpp.
 // Shapes: x, y, dy, dx are (N, C) row-major views; gamma, beta are (C).
 #pragma once
 
+#include <algorithm>
 #include <cmath>
 #include <cstddef>
+#include <cstdint>
+#include <numeric>
+#include <vector>
 
 #include "vlat/core/tensor.hpp"
 
@@ -187,6 +191,61 @@ inline float dot(const float* a, const float* b, std::size_t n) {
     double s = 0;
     for (std::size_t i = 0; i < n; ++i) s += double(a[i]) * double(b[i]);
     return static_cast<float>(s);
+}
+
+inline void scale(float a, const float* x, float* y, std::size_t n) {
+    for (std::size_t i = 0; i < n; ++i) y[i] = a * x[i];
+}
+inline void add(const float* a, const float* b, float* y, std::size_t n) {
+    for (std::size_t i = 0; i < n; ++i) y[i] = a[i] + b[i];
+}
+inline void mul(const float* a, const float* b, float* y, std::size_t n) {
+    for (std::size_t i = 0; i < n; ++i) y[i] = a[i] * b[i];
+}
+
+// ---- selection ----------------------------------------------------------------------------------
+// idx (N) = first index of the row max of x (N, C); val (N) the max (may be null).
+inline void argmax_rows(dmatrix_view<const float> x, std::int32_t* idx, float* val = nullptr) {
+    for (std::size_t r = 0; r < x.rows(); ++r) {
+        std::size_t b = 0;
+        for (std::size_t c = 1; c < x.cols(); ++c)
+            if (x(r, c) > x(r, b)) b = c;
+        idx[r] = static_cast<std::int32_t>(b);
+        if (val) val[r] = x(r, b);
+    }
+}
+inline void argmin_rows(dmatrix_view<const float> x, std::int32_t* idx, float* val = nullptr) {
+    for (std::size_t r = 0; r < x.rows(); ++r) {
+        std::size_t b = 0;
+        for (std::size_t c = 1; c < x.cols(); ++c)
+            if (x(r, c) < x(r, b)) b = c;
+        idx[r] = static_cast<std::int32_t>(b);
+        if (val) val[r] = x(r, b);
+    }
+}
+// The k largest of values (n), descending, ties to the lower index: a stable sort of all indices.
+inline void topk_row(const float* values, std::size_t n, std::size_t k, std::int32_t* idx_out, float* val_out) {
+    std::vector<std::int32_t> order(n);
+    std::iota(order.begin(), order.end(), 0);
+    std::stable_sort(order.begin(), order.end(), [values](std::int32_t a, std::int32_t b) { return values[a] > values[b]; });
+    for (std::size_t i = 0; i < k; ++i) {
+        idx_out[i] = order[i];
+        if (val_out) val_out[i] = values[order[i]];
+    }
+}
+
+// ---- codebook -----------------------------------------------------------------------------------
+// dist (N, K) = sum_d (x(n, d) - codes(k, d))^2 in double, directly (no norm expansion).
+inline void codebook_sq_dist(dmatrix_view<const float> x, dmatrix_view<const float> codes, dmatrix_view<float> dist) {
+    for (std::size_t n = 0; n < x.rows(); ++n)
+        for (std::size_t k = 0; k < codes.rows(); ++k) {
+            double s = 0;
+            for (std::size_t d = 0; d < x.cols(); ++d) {
+                const double e = double(x(n, d)) - double(codes(k, d));
+                s += e * e;
+            }
+            dist(n, k) = static_cast<float>(s);
+        }
 }
 
 }  // namespace vlat::kernels::ref

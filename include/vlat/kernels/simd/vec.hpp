@@ -17,6 +17,7 @@
 #include <cmath>
 #include <cstddef>
 #include <cstring>
+#include <type_traits>
 
 #include "vlat/kernels/simd/abi.hpp"
 
@@ -118,7 +119,7 @@ using available_abis = abi_list<abi::scalar>;
 // Taylor polynomial for e^r (Horner, FMA), scaled by 2^n built from the exponent bits. Inputs
 // above 88.72 are clamped (result ~FLT_MAX); inputs below -87.34 (where e^x leaves the normal
 // range) return exactly 0, so exp(-inf) = 0 and masked scores vanish. NaN is not propagated.
-// Max relative error vs std::exp in double over [-87, 88]: 2 ulp (tests/kernels/vecmath_test.cpp).
+// Max error vs std::exp in double over [-87, 88]: 0.89 ulp measured, 2 ulp tested (vecmath_test.cpp).
 template <class V>
 inline V exp(V x) noexcept {
     const V hi = V::broadcast(88.72283f), lo = V::broadcast(-87.33654f);
@@ -141,8 +142,8 @@ inline V exp(V x) noexcept {
 // log(x), lane-wise, natural log (Cephes logf): x = m 2^e with m in [sqrt(1/2), sqrt 2), then
 // log(m) = f - f^2/2 + f^3 P(f), f = m - 1, degree-8 P, and e ln2 added in two parts.
 // Domain: finite x >= FLT_MIN (AVX-512 also handles denormals); x <= 0 returns -inf.
-// Max error vs std::log in double over [1e-37, 1e38]: 2 ulp of the result
-// (tests/kernels/vecmath_test.cpp).
+// Max error vs std::log in double over [1e-37, 1e38]: 0.75 ulp measured, 2 ulp tested; over
+// [0.5, 2] 3.9e-8 absolute (vecmath_test.cpp).
 template <class V>
 inline V log(V x) noexcept {
     V e;
@@ -171,12 +172,13 @@ inline V log(V x) noexcept {
 }
 
 // tanh(x), lane-wise: the 13/6-degree odd/even rational interpolant of Eigen 3.4
-// (generic_fast_tanh_float) on x clamped to +-7.99881 (beyond which fl(tanh) = +-1), and x itself
-// for |x| < 4e-4. Max error vs std::tanh in double over [-10, 10]: measured in vecmath_test.cpp
-// (a few ulp).
+// (generic_fast_tanh_float) on x clamped to +-7.99881 with FMA, +-7.90531 without (the scalar ABI's
+// fma is a*b + c, unfused): beyond that fl(tanh) = +-1; and x itself for |x| < 4e-4.
+// Max error vs std::tanh in double over [-10, 10]: 4.02 ulp (2.4e-7) measured, 5 ulp tested.
 template <class V>
 inline V tanh(V x_in) noexcept {
-    const V c = V::broadcast(7.99881172180175781f);
+    constexpr bool fused = !std::is_same_v<typename V::abi_type, abi::scalar>;
+    const V c = V::broadcast(fused ? 7.99881172180175781f : 7.90531110763549805f);
     const V x = min(max(x_in, neg(c)), c);
     const V x2 = x * x;
     V p = fma(x2, V::broadcast(-2.76076847742355e-16f), V::broadcast(2.00018790482477e-13f));
@@ -193,8 +195,8 @@ inline V tanh(V x_in) noexcept {
 }
 
 // erf(x), lane-wise: the 13/8-degree odd/even rational interpolant of Eigen 3.4
-// (generic_fast_erf_float) on x clamped to [-4, 4] (beyond which fl(erf) = +-1). Max absolute
-// error vs std::erf in double over [-6, 6]: measured in vecmath_test.cpp (~1e-7).
+// (generic_fast_erf_float) on x clamped to [-4, 4] (beyond which fl(erf) = +-1). Max error vs
+// std::erf in double over [-6, 6]: 5.5 ulp (3.3e-7 absolute) measured, 6 ulp / 4e-7 tested.
 template <class V>
 inline V erf(V x_in) noexcept {
     const V c = V::broadcast(4.f);
@@ -214,7 +216,7 @@ inline V erf(V x_in) noexcept {
     return p / q;
 }
 
-// sigmoid(x) = 1 / (1 + e^-x), lane-wise; inherits exp's accuracy plus one division (<= 3 ulp).
+// sigmoid(x) = 1 / (1 + e^-x), lane-wise: 2.13 ulp measured over [-80, 80], 4 ulp tested.
 // For x < -88.7 e^-x is clamped, giving ~1e-38 instead of a denormal.
 template <class V>
 inline V sigmoid(V x) noexcept {
