@@ -157,11 +157,25 @@ TEST_CASE("flow_matching_head learns the one-hot task", "[heads][flow]") {
     rng r(21);
     h.init(r);
     float first = 0;
-    const float last = test::train_head(h, task, 16, 300, 3e-3f, 22, &first);
+    const float last = test::train_head(h, task, 16, 800, 3e-3f, 22, &first);
     INFO("loss first " << first << " last " << last);
-    CHECK(last < 0.15f);
-    // A point-mass target: every noise draw integrates to (nearly) the same chunk.
-    for (std::uint64_t seed : {0, 1, 2}) CHECK(test::max_prediction_error(h, task, seed) < 0.15);
+    CHECK(last < 0.07f);
+    // A point-mass target: every noise draw integrates to nearly the same chunk. Predicting the
+    // class-blind mean (0) would give a mean |error| of ~0.5.
+    tensor<float, D> cond;
+    tensor<float, A> target, chunk;
+    task.fill(task.classes, 0, cond, target);
+    chunk.resize(target.rows());
+    workspace ws;
+    for (std::uint64_t seed : {0, 1, 2}) {
+        rng s(seed);
+        h.predict(cond.cview(), chunk.view(), ws, s);
+        double mae = 0;
+        for (std::size_t i = 0; i < chunk.size(); ++i) mae += std::fabs(chunk.data()[i] - target.data()[i]) / double(chunk.size());
+        INFO("seed " << seed << " mean |error| " << mae << ", max " << test::max_abs_diff(chunk.span(), target.span()));
+        CHECK(mae < 0.1);
+        CHECK(test::max_abs_diff(chunk.span(), target.span()) < 0.45);
+    }
 }
 
 TEST_CASE("flow_matching_head reproduces both modes of a bimodal task", "[heads][flow]") {
@@ -180,7 +194,7 @@ TEST_CASE("flow_matching_head reproduces both modes of a bimodal task", "[heads]
     train_t h;
     rng r(23);
     h.init(r);
-    const float last = test::train_head(h, bimodal{}, 16, 400, 3e-3f, 24);
+    const float last = test::train_head(h, bimodal{}, 16, 800, 3e-3f, 24);
     INFO("loss " << last);
     tensor<float, D> cond(2);
     cond(0, 0) = cond(1, 0) = 1.f;

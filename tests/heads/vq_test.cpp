@@ -26,12 +26,13 @@ tensor<float, 2> four_clusters(std::size_t per, std::uint64_t seed) {
 }
 }  // namespace
 
-TEST_CASE("codebook_sq_dist equals the direct double-precision distance", "[heads][vq]") {
+TEST_CASE("nearest-code distances (kernels::codebook_sq_dist) equal the direct double-precision distance", "[heads][vq]") {
     const std::size_t N = 17, K = 7, D = 5;
     auto zv = test::random_vector(N * D, test::test_seed(2));
     auto ev = test::random_vector(K * D, test::test_seed(3));
-    std::vector<float> d(N * K);
-    heads::codebook_sq_dist({zv.data(), N, D}, {ev.data(), K, D}, {d.data(), N, K});
+    std::vector<float> d(N * K), norms(K);
+    kernels::row_sq_norms({ev.data(), K, D}, norms.data());
+    kernels::codebook_sq_dist({zv.data(), N, D}, {ev.data(), K, D}, norms.data(), {d.data(), N, K});
     for (std::size_t n = 0; n < N; ++n)
         for (std::size_t k = 0; k < K; ++k) {
             double s = 0;

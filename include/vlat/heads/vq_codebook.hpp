@@ -2,7 +2,8 @@
 // residual VQ, with the options of lucidrains/vector-quantize-pytorch (v1.31.0).
 //
 // Codebook e: (K, Dim). For latents z: (N, Dim):
-//   id_n   = argmin_k ||z_n - e_k||^2, with ||z||^2 - 2 z.e_k + ||e_k||^2 (one GEMM z e^T)
+//   id_n   = argmin_k ||z_n - e_k||^2, with ||z||^2 - 2 z.e_k + ||e_k||^2 (one GEMM z e^T;
+//            kernels::nearest_code)
 //   z_q    = e_{id}; straight-through: forward z_q, backward dz = dz_q (x + sg(q - x))
 //   loss   = ||sg(z) - e||^2 / (N Dim)  (codebook; omitted when the codebook follows EMA)
 //          + beta ||z - sg(e)||^2 / (N Dim)  (commitment)
@@ -37,7 +38,7 @@
 #include "vlat/core/rng.hpp"
 #include "vlat/core/tensor.hpp"
 #include "vlat/core/workspace.hpp"
-#include "vlat/kernels/gemm.hpp"
+#include "vlat/kernels/codebook.hpp"
 
 namespace vlat::heads {
 
@@ -48,25 +49,6 @@ struct vq_config {
     float eps = 1e-5f;            // Laplace smoothing of cluster sizes
     float dead_threshold = 0.f;   // restart codes whose EMA usage falls below this (0 = off)
 };
-
-// Squared distances d (N, K) between rows of z (N, Dim) and codes e (K, Dim), via one GEMM.
-inline void codebook_sq_dist(dmatrix_view<const float> z, dmatrix_view<const float> e, dmatrix_view<float> d) {
-    VLAT_CHECK(z.cols() == e.cols() && d.rows() == z.rows() && d.cols() == e.rows(),
-               "codebook_sq_dist: z (" << z.rows() << ", " << z.cols() << "), codes (" << e.rows() << ", " << e.cols()
-                                       << "), distances (" << d.rows() << ", " << d.cols() << ")");
-    kernels::gemm_nt(z, e, d, 0.f, -2.f);
-    for (std::size_t k = 0; k < e.rows(); ++k) {
-        double s = 0;
-        for (std::size_t j = 0; j < e.cols(); ++j) s += double(e(k, j)) * e(k, j);
-        const float ek = static_cast<float>(s);
-        for (std::size_t n = 0; n < z.rows(); ++n) d(n, k) += ek;
-    }
-    for (std::size_t n = 0; n < z.rows(); ++n) {
-        double s = 0;
-        for (std::size_t j = 0; j < z.cols(); ++j) s += double(z(n, j)) * z(n, j);
-        for (std::size_t k = 0; k < e.rows(); ++k) d(n, k) += static_cast<float>(s);
-    }
-}
 
 struct vq_stats {
     double used_fraction = 0;  // codes hit at least once in the batch / K
@@ -136,19 +118,16 @@ struct vq_codebook {
         VLAT_CHECK(ids.size() == z.rows() && zq.rows() == z.rows(),
                    "vq_codebook: z has " << z.rows() << " rows, ids " << ids.size() << ", zq " << zq.rows());
         workspace_scope scope(ws);
-        constexpr std::size_t tile = 64;  // rows per GEMM tile: bounds scratch to 64 K floats
+        constexpr std::size_t tile = 64;  // rows per distance tile: bounds scratch to 64 K floats
         auto d = ws.alloc_dmatrix<float>(std::min(tile, z.rows()), K);
+        float* norms = ws.alloc<float>(K);
         const auto e = embed.view();
+        kernels::row_sq_norms(e, norms);
         for (std::size_t r0 = 0; r0 < z.rows(); r0 += tile) {
             const std::size_t n = std::min(tile, z.rows() - r0);
-            auto dn = d.middle_rows(0, n);
-            codebook_sq_dist(z.middle_rows(r0, n), e, dn);
+            kernels::nearest_code(z.middle_rows(r0, n), e, norms, d.middle_rows(0, n), ids.data() + r0);
             for (std::size_t i = 0; i < n; ++i) {
-                std::size_t best = 0;
-                for (std::size_t k = 1; k < K; ++k)
-                    if (dn(i, k) < dn(i, best)) best = k;
-                ids[r0 + i] = static_cast<std::int32_t>(best);
-                const float* src = embed.value.data() + best * Dim;
+                const float* src = embed.value.data() + std::size_t(ids[r0 + i]) * Dim;
                 float* dst = zq.row(r0 + i);
                 for (std::size_t j = 0; j < Dim; ++j) dst[j] = src[j];
             }
