@@ -176,7 +176,7 @@ struct vq_codebook {
             float* ge = embed.grad.data() + std::size_t(c.ids[n]) * Dim;
             for (std::size_t j = 0; j < Dim; ++j) {
                 const float diff = c.z(n, j) - c.zq(n, j);
-                if (!cfg.ema) ge[j] -= g * diff;
+                if (!cfg.ema && !embed.frozen) ge[j] -= g * diff;
                 dz(n, j) = dzq(n, j) + cfg.beta * g * diff;
             }
         }
