@@ -56,12 +56,13 @@ void BM_predict(benchmark::State& state) {
     rng r(3);
     h->predict(cond.cview(), chunk.view(), ws, r);  // warm-up: workspace and caches grow once
     ws.reset();
+    const auto blocks = ws.block_allocations();
     for (auto _ : state) {
         h->predict(cond.cview(), chunk.view(), ws, r);
         benchmark::DoNotOptimize(chunk.data());
         benchmark::ClobberMemory();
     }
-    state.counters["ws_block_allocs"] = double(ws.block_allocations());
+    state.counters["ws_allocs_in_loop"] = double(ws.block_allocations() - blocks);  // expected 0
 }
 
 template <class H>

@@ -11,7 +11,8 @@
 // cosine schedule, SGU with G groups; DIVA: L = 8, G = 4), then codec.decode. With a temperature
 // > 0 the Gumbel seed is drawn from the rng given to predict(), so a seed fixes the output.
 // Names: "cond_proj.*", "token_embed.weight" ((V + 1, D), row V = MASK), "pos_embed" (L, D),
-// "blocks.<i>.*", "final_norm.*", "lm_head.*".
+// "blocks.<i>.*", "final_norm.*", "lm_head.*", and "codec.*" when the codec has parameters
+// (action_tokenizer; freeze them to keep a pre-trained tokenizer fixed).
 #pragma once
 
 #include <array>
@@ -120,6 +121,7 @@ struct masked_diffusion_head {
         for (std::size_t i = 0; i < Blocks; ++i) visit_prefixed("blocks." + std::to_string(i), blocks[i], f);
         visit_prefixed("final_norm", final_norm, f);
         visit_prefixed("lm_head", lm_head, f);
+        if constexpr (parameterized<Codec>) visit_prefixed("codec", codec, f);  // a learned tokenizer
     }
 
     // cond (B * n_cond, CondDim), ids (B * L) with MASK = V -> logits (B * L, V).
