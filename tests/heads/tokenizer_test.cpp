@@ -65,6 +65,13 @@ TEST_CASE("action_tokenizer: decoder and codebook gradients match finite differe
     grad_check_options o;
     o.abs_floor = 1e-2;
     test::require_passed(check_gradients(t, loss, backward, std::span<const grad_input>{}, o));
+
+    SECTION("with the quantizer bypassed (z_q = z) the whole encoder-decoder chain matches") {
+        t.visit_params([](std::string_view, auto& p) { p.frozen = false; });
+        t.vq.embed.frozen = true;  // unused when bypassed
+        t.bypass_quantizer = true;
+        test::require_passed(check_gradients(t, loss, backward, std::span<const grad_input>{}, o));
+    }
 }
 
 TEST_CASE("action_tokenizer: encode/decode reproduce the training forward; save/load", "[heads][tokenizer]") {

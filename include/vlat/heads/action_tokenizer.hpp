@@ -49,6 +49,9 @@ struct action_tokenizer {
     linear<Dz, S * H> dec_expand;
     conv1d<H, H, 3, 1, 1> dec_conv;
     linear<H, A> dec_out;
+    // Autoencoder warm-up: z_q = z (ids still reported, no VQ loss terms); gradients then flow
+    // exactly, which is also how the encoder's backward is checked by finite differences.
+    bool bypass_quantizer = false;
 
     struct cache {
         typename linear<A, H, false>::cache type;
@@ -129,7 +132,11 @@ struct action_tokenizer {
         auto z = ws.alloc_matrix<float, Dz>(B * L);
         encode_latents(x, B, z, c, ws);
         auto zq = ws.alloc_matrix<float, Dz>(B * L);
-        const auto vl = vq.forward(z, zq, ids, c.q, ws);
+        auto vl = vq.forward(z, zq, ids, c.q, ws);
+        if (bypass_quantizer) {
+            for (std::size_t i = 0; i < B * L * Dz; ++i) zq.data()[i] = z.data()[i];
+            vl = {};
+        }
         auto xhat = ws.alloc_matrix<float, A>(B * C);
         decode_latents(zq, xhat, c, ws);
         float* t = ws.alloc<float>(B * C * A);
@@ -158,7 +165,10 @@ struct action_tokenizer {
         auto dzq = ws.alloc_matrix<float, Dz>(B * L);
         dec_expand.backward(c.dx, matrix_view<const float, S * H>(dg1.data(), B * L), dzq, ws);
         auto dz = ws.alloc_matrix<float, Dz>(B * L);
-        vq.backward(c.q, dzq, dz);  // straight-through + codebook/commitment terms
+        if (bypass_quantizer)
+            for (std::size_t i = 0; i < B * L * Dz; ++i) dz.data()[i] = dzq.data()[i];
+        else
+            vq.backward(c.q, dzq, dz);  // straight-through + codebook/commitment terms
         auto dh1 = ws.alloc_matrix<float, H>(n);
         enc_conv2.backward(c.e2, dz, dh1, ws);
         gelu_erf::backward(c.e1_pre.data(), dh1.data(), dh1.data(), n * H);
