@@ -5,6 +5,7 @@
 
 #include <cmath>
 #include <cstddef>
+#include <thread>
 #include <vector>
 
 #include "head_test_util.hpp"
@@ -115,6 +116,33 @@ TEST_CASE("flow_matching_head: the KV cache gives the recomputed result; predict
     const auto n = ws.block_allocations();
     h.predict(cond.cview(), a.view(), ws, r1);
     CHECK(ws.block_allocations() == n);
+}
+
+TEST_CASE("flow_matching_head: predict from two threads with one workspace each gives the serial result",
+          "[heads][flow]") {
+    small_mlp h;
+    test::randomize_params(h, 15, -0.3f, 0.3f);
+    tensor<float, D> cond;
+    tensor<float, A> target;
+    random_inputs<small_mlp>(cond, target, 1, 4, 16);
+    tensor<float, A> serial(C), t1(C), t2(C);
+    {
+        workspace ws;
+        rng r(17);
+        h.predict(cond.cview(), serial.view(), ws, r);
+    }
+    auto run = [&](tensor<float, A>* out) {
+        workspace ws;
+        for (int i = 0; i < 20; ++i) {
+            rng r(17);
+            h.predict(cond.cview(), out->view(), ws, r);
+        }
+    };
+    std::thread a(run, &t1), b(run, &t2);
+    a.join();
+    b.join();
+    CHECK(test::max_abs_diff(serial.span(), t1.span()) == 0.0);
+    CHECK(test::max_abs_diff(serial.span(), t2.span()) == 0.0);
 }
 
 TEST_CASE("flow_matching_head: parameter names, save/load round trip, shared decoder", "[heads][flow]") {
