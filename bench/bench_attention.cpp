@@ -9,7 +9,7 @@
 #include <benchmark/benchmark.h>
 
 #include <algorithm>
-#include <chrono>
+#include <ctime>
 #include <cmath>
 #include <cstdint>
 #include <limits>
@@ -43,15 +43,22 @@ float fma_loop(std::size_t n) {
 }
 constexpr double fma_loop_flops(std::size_t n) { return double(n) * 16 * 2 * V::lanes; }
 
+// Thread CPU time, the clock Google Benchmark's rates use by default: on a shared machine wall
+// time includes the time other processes held the core.
+double thread_seconds() {
+    timespec ts{};
+    clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+    return double(ts.tv_sec) + 1e-9 * double(ts.tv_nsec);
+}
+
 double measured_peak_gflops = 0;
 double measure_peak() {
     double best = 0;
     for (int rep = 0; rep < 5; ++rep) {
         const std::size_t n = 20'000'000;
-        const auto t0 = std::chrono::steady_clock::now();
+        const double t0 = thread_seconds();
         benchmark::DoNotOptimize(fma_loop(n));
-        const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-        best = std::max(best, fma_loop_flops(n) / s * 1e-9);
+        best = std::max(best, fma_loop_flops(n) / (thread_seconds() - t0) * 1e-9);
     }
     return best;
 }
@@ -131,10 +138,12 @@ struct naive {
     }
 };
 
-void counters(benchmark::State& st, double flops) {
+// GFLOP/s from Google Benchmark's CPU time; pct_peak from the same thread-CPU clock the peak was
+// measured with (t0: thread_seconds() before the timed loop).
+void counters(benchmark::State& st, double flops, double t0) {
+    const double secs = thread_seconds() - t0;
     st.counters["GFLOP/s"] = benchmark::Counter(flops * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
-    st.counters["pct_peak"] =
-        benchmark::Counter(flops * 1e-9 * 100.0 / measured_peak_gflops, benchmark::Counter::kIsIterationInvariantRate);
+    st.counters["pct_peak"] = 100.0 * flops * double(st.iterations()) * 1e-9 / secs / measured_peak_gflops;
 }
 
 }  // namespace
@@ -159,41 +168,45 @@ int main(int argc, char** argv) {
             const float scale = 1.f / std::sqrt(float(Dh));
             benchmark::RegisterBenchmark(("attention_fwd/vlat" + tail).c_str(), [=](benchmark::State& st) {
                 problem p = make(T, Dh, mask);
+                const double t0 = thread_seconds();
                 for (auto _ : st) {
                     attention_forward(p.s, p.view(p.q), p.view(p.k), p.view(p.v), p.view(p.o), p.lse.data(), p.mask,
                                       scale);
                     benchmark::ClobberMemory();
                 }
-                counters(st, fwd_flops);
+                counters(st, fwd_flops, t0);
             });
             benchmark::RegisterBenchmark(("attention_fwd/naive" + tail).c_str(), [=](benchmark::State& st) {
                 problem p = make(T, Dh, mask);
                 naive nv;
+                const double t0 = thread_seconds();
                 for (auto _ : st) {
                     nv.forward(p, scale);
                     benchmark::ClobberMemory();
                 }
-                counters(st, fwd_flops);
+                counters(st, fwd_flops, t0);
             });
             benchmark::RegisterBenchmark(("attention_bwd/vlat" + tail).c_str(), [=](benchmark::State& st) {
                 problem p = make(T, Dh, mask);
                 attention_forward(p.s, p.view(p.q), p.view(p.k), p.view(p.v), p.view(p.o), p.lse.data(), p.mask, scale);
+                const double t0 = thread_seconds();
                 for (auto _ : st) {
                     attention_backward(p.s, p.view(p.q), p.view(p.k), p.view(p.v), p.view(p.o), p.lse.data(),
                                        p.view(p.dout), p.view(p.dq), p.view(p.dk), p.view(p.dv), p.mask, scale);
                     benchmark::ClobberMemory();
                 }
-                counters(st, 2 * fwd_flops);
+                counters(st, 2 * fwd_flops, t0);
             });
             benchmark::RegisterBenchmark(("attention_bwd/naive" + tail).c_str(), [=](benchmark::State& st) {
                 problem p = make(T, Dh, mask);
                 naive nv;
                 nv.forward(p, scale);
+                const double t0 = thread_seconds();
                 for (auto _ : st) {
                     nv.backward(p, scale);
                     benchmark::ClobberMemory();
                 }
-                counters(st, 2 * fwd_flops);
+                counters(st, 2 * fwd_flops, t0);
             });
         }
     benchmark::AddCustomContext("vlat_simd_abi", vlat::simd::abi::name(vlat::simd::abi::native{}));

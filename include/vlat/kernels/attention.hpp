@@ -8,12 +8,14 @@
 //   * every mask is reduced to a per-query key limit lim[i] (keys j >= lim[i] are hidden) plus an
 //     additive key bias (0 or -inf, from key padding): causal gives lim[i] = i + 1 + Tk - Tq, and
 //     prefix-LM gives lim[i] = #{j : cum[j] <= cum[i]} because cum is non-decreasing;
-//   * K is packed transposed (Dh, Tk) and V row-major (Tk, Dh), zero-padded to whole vectors, so
-//     the score tile S = Q K^T is vectorised over keys and the update O += P V over Dh;
-//   * queries go in micro-tiles of 4 rows, grouped in blocks of 16 rows that share each key tile
-//     (4 vectors of keys: 64 keys with AVX-512) while it is in L1; the row max m, the row sum l
-//     and O are rescaled by exp(m_old - m_new) as tiles arrive (online softmax);
-//   * key tiles at or beyond every row's limit are skipped (causal does about half the work);
+//   * queries go in blocks of 2 vectors (32 with AVX-512), transposed and pre-scaled into Qt
+//     (Dh, 32); the score tile is computed transposed, S^T = K Qt, 8 keys x 2 vectors of queries
+//     per register tile, reading K rows in place; so the query index runs along the lanes and the
+//     online softmax (row max m, rescale exp(m_old - m_new), row sum l) is lane-wise over 64-key
+//     steps, without horizontal reductions;
+//   * V is packed row-major (Tk, Dh), zero-padded to whole vectors, and O += P V runs 4 query
+//     rows x up to 4 vectors of Dh per register tile, P broadcast from the stored P^T tile;
+//   * key steps at or beyond every query's limit are skipped (causal does about half the work);
 //   * o = O / l and lse = m + log l at the end; a row with no visible key gives o = 0, lse = -inf.
 // Backward (FlashAttention-2, Alg. 2): per 4-row micro-tile and key tile, P = exp(S - lse),
 //   dP = dO V^T, dS = P * (dP - rowsum(dO * O)), dV += P^T dO, dK += scale dS^T Q, dQ += scale dS K.
@@ -42,7 +44,6 @@ namespace vlat::kernels {
 namespace detail::attn {
 
 inline constexpr std::size_t mr = 4;           // query rows per micro-tile
-inline constexpr std::size_t block_tiles = 4;  // micro-tiles per query block sharing a key tile
 inline constexpr float neg_inf = -std::numeric_limits<float>::infinity();
 
 inline constexpr std::size_t round_up(std::size_t n, std::size_t m) noexcept { return (n + m - 1) / m * m; }
@@ -187,10 +188,11 @@ struct fused {
         }
     }
 
-    // acc (mr x CH vectors at y, ld ldy) = alpha[r] * acc + p (mr x nk, ld bk) * x (nk x CH L, ld ldx).
+    // acc (mr x CH vectors at y, ld ldy) = alpha[r] * acc + p (mr x nk) * x (nk x CH L, ld ldx), where
+    // p(r, j) = p[r * prs + j * pjs] (row-major P or P^T).
     template <std::size_t CH>
-    static void rank_update(float* y, std::size_t ldy, const float* alpha, const float* p, const float* x,
-                            std::size_t ldx, std::size_t nk) noexcept {
+    static void rank_update(float* y, std::size_t ldy, const float* alpha, const float* p, std::size_t prs,
+                            std::size_t pjs, const float* x, std::size_t ldx, std::size_t nk) noexcept {
         V acc[mr][CH];
         for (std::size_t r = 0; r < mr; ++r) {
             const V a = V::broadcast(alpha ? alpha[r] : 1.f);
@@ -200,7 +202,7 @@ struct fused {
             V xv[CH];
             for (std::size_t c = 0; c < CH; ++c) xv[c] = V::load(x + j * ldx + c * L);
             for (std::size_t r = 0; r < mr; ++r) {
-                const V pv = V::broadcast(p[r * bk + j]);
+                const V pv = V::broadcast(p[r * prs + j * pjs]);
                 for (std::size_t c = 0; c < CH; ++c) acc[r][c] = fma(pv, xv[c], acc[r][c]);
             }
         }
@@ -250,12 +252,34 @@ struct fused {
     }
 
     // ---------------------------------------------------------------------------------------------
+    // Forward. Scores are computed transposed, S^T (keys x queries), so the query index runs along
+    // the vector lanes: K rows are read in place (a broadcast per element, no transpose), and the
+    // online-softmax max, rescale and sum are lane-wise across keys (no horizontal reductions).
+    static constexpr std::size_t qv = L == 1 ? 4 : 2;  // query vectors per block (>= mr queries)
+    static constexpr std::size_t qbk = qv * L;   // queries per block (32 with AVX-512)
+    static constexpr std::size_t nj = 8;         // keys per S^T micro-tile: nj x qv accumulators
+    static constexpr std::size_t fbk = 64;       // keys per softmax step (a multiple of nj)
+
+    // acc (nj keys x qv vectors) = K rows kr[0..nj) (dh each) . qt (dh x qbk, aligned).
+    static void scores_t(const float* const* kr, const float* qt, std::size_t dh_rt, V (&acc)[nj][qv]) noexcept {
+        const std::size_t dh = DH ? DH : dh_rt;
+        for (std::size_t j = 0; j < nj; ++j)
+            for (std::size_t c = 0; c < qv; ++c) acc[j][c] = V::zero();
+        for (std::size_t d = 0; d < dh; ++d) {
+            V qd[qv];
+            for (std::size_t c = 0; c < qv; ++c) qd[c] = V::load(qt + d * qbk + c * L);
+            for (std::size_t j = 0; j < nj; ++j) {
+                const V kb = V::broadcast(kr[j][d]);
+                for (std::size_t c = 0; c < qv; ++c) acc[j][c] = fma(kb, qd[c], acc[j][c]);
+            }
+        }
+    }
+
     static void forward(const attention_shape& s, strided4<const float> q, strided4<const float> k,
                         strided4<const float> v, strided4<float> o, float* lse, const attention_mask& m, float scale) {
         const std::size_t dh = DH ? DH : s.Dh;
         const std::size_t dhp = round_up(dh, L), dhv = dhp / L;
-        const std::size_t tkp = packed_ld(std::max<std::size_t>(s.Tk, 1), L);
-        const std::size_t qbr = mr * block_tiles;  // rows per query block
+        const std::size_t tkr = round_up(std::max<std::size_t>(s.Tk, 1), nj);
 
         scratch& sc = thread_scratch();
         std::size_t off = 0;
@@ -264,59 +288,97 @@ struct fused {
             off += round_up(n, 16);
             return at;
         };
-        const std::size_t o_kt = carve(dh * tkp), o_vp = carve(tkp * dhp), o_bias = carve(tkp),
-                          o_qb = carve(qbr * dhp), o_ob = carve(qbr * dhp), o_pb = carve(mr * bk),
-                          o_ml = carve(2 * qbr), o_alpha = carve(mr);
+        const std::size_t o_vp = carve(tkr * dhp), o_qt = carve(dh * qbk), o_ob = carve(qbk * dhp),
+                          o_sb = carve(fbk * qbk), o_ml = carve(4 * qbk), o_zero = carve(dh);
         float* base = sc.floats(off);
-        float *kt = base + o_kt, *vp = base + o_vp, *bias = base + o_bias, *qb = base + o_qb, *ob = base + o_ob,
-              *pb = base + o_pb, *mrow = base + o_ml, *lrow = base + o_ml + qbr, *alpha = base + o_alpha;
-        std::int32_t* ib = sc.ints(round_up(s.Tq, 16) + s.Tk + qbr);
-        std::int32_t *lim_all = ib, *cum_tmp = ib + round_up(s.Tq, 16), *lim_pad = cum_tmp + s.Tk;
+        float *vp = base + o_vp, *qt = base + o_qt, *ob = base + o_ob, *sb = base + o_sb, *mrow = base + o_ml,
+              *lrow = mrow + qbk, *alpha = lrow + qbk, *limf = alpha + qbk, *zero_row = base + o_zero;
+        std::int32_t* ib = sc.ints(round_up(s.Tq, 16) + s.Tk);
+        std::int32_t *lim_all = ib, *cum_tmp = ib + round_up(s.Tq, 16);
 
-        // Zero padding of the packed operands is written once; the packs below overwrite the rest.
-        for (std::size_t i = 0; i < dh * tkp; ++i) kt[i] = 0.f;
-        for (std::size_t i = 0; i < tkp * dhp; ++i) vp[i] = 0.f;
-        for (std::size_t i = 0; i < qbr * dhp; ++i) qb[i] = 0.f;
+        for (std::size_t i = 0; i < tkr * dhp; ++i) vp[i] = 0.f;  // padding rows and columns stay 0
+        for (std::size_t d = 0; d < dh; ++d) zero_row[d] = 0.f;
+        const V ninf = V::broadcast(neg_inf);
 
         for (std::size_t b = 0; b < s.B; ++b) {
             key_limits("attention_forward", s, m, b, lim_all, cum_tmp);
-            key_bias(s, m, b, tkp, bias);
+            const std::uint8_t* valid = m.key_valid ? m.key_valid + b * s.Tk : nullptr;
             for (std::size_t h = 0; h < s.H; ++h) {
-                pack_transposed(k, b, h, s.Tk, dh, kt, tkp);
                 pack_rows(v, b, h, s.Tk, dh, vp, dhp);
-                for (std::size_t i0 = 0; i0 < s.Tq; i0 += qbr) {
-                    const std::size_t nr = std::min(qbr, s.Tq - i0);
+                for (std::size_t i0 = 0; i0 < s.Tq; i0 += qbk) {
+                    const std::size_t nr = std::min(qbk, s.Tq - i0);
                     std::int32_t kend = 0;
-                    for (std::size_t r = 0; r < qbr; ++r) {
-                        lim_pad[r] = r < nr ? lim_all[i0 + r] : 0;
-                        kend = std::max(kend, lim_pad[r]);
-                        mrow[r] = neg_inf;
-                        lrow[r] = 0.f;
-                        float* qr = qb + r * dhp;
-                        float* orow = ob + r * dhp;
-                        for (std::size_t d = 0; d < dhp; ++d) orow[d] = 0.f;
-                        if (r < nr) {
-                            const float* qi = q.at(b, h, i0 + r);
-                            for (std::size_t d = 0; d < dh; ++d) qr[d] = qi[d] * scale;
-                        } else {
-                            for (std::size_t d = 0; d < dh; ++d) qr[d] = 0.f;
-                        }
+                    for (std::size_t i = 0; i < qbk; ++i) {
+                        const std::int32_t li = i < nr ? lim_all[i0 + i] : 0;
+                        kend = std::max(kend, li);
+                        limf[i] = float(li);
+                        mrow[i] = neg_inf;
+                        lrow[i] = 0.f;
                     }
-                    for (std::size_t j0 = 0; j0 < std::size_t(kend); j0 += bk) {
-                        const std::size_t nk = std::min(bk, std::size_t(kend) - j0);
-                        for (std::size_t t = 0; t < block_tiles; ++t) {
-                            const std::int32_t* lim = lim_pad + t * mr;
-                            if (std::size_t(*std::max_element(lim, lim + mr)) <= j0) continue;
-                            with_nk((nk + L - 1) / L, [&]<std::size_t NK>() {
-                                V sv[mr][4];
-                                scores<NK>(qb + t * mr * dhp, dhp, kt + j0, tkp, dh, sv);
-                                apply_mask<NK>(sv, m.key_valid ? bias : nullptr, j0, lim);
-                                online_softmax<NK>(sv, mrow + t * mr, lrow + t * mr, alpha, pb);
-                            });
-                            for_chunks(dhv, [&]<std::size_t CH>(std::size_t d0) {
-                                rank_update<CH>(ob + t * mr * dhp + d0, dhp, alpha, pb, vp + j0 * dhp + d0, dhp, nk);
-                            });
+                    for (std::size_t i = 0; i < qbk * dhp; ++i) ob[i] = 0.f;
+                    for (std::size_t i = 0; i < qbk; ++i) {
+                        const float* qi = i < nr ? q.at(b, h, i0 + i) : zero_row;
+                        for (std::size_t d = 0; d < dh; ++d) qt[d * qbk + i] = qi[d] * scale;
+                    }
+                    V limv[qv];
+                    for (std::size_t c = 0; c < qv; ++c) limv[c] = V::load(limf + c * L);
+
+                    for (std::size_t j0 = 0; j0 < std::size_t(kend); j0 += fbk) {
+                        const std::size_t nk = std::min(fbk, std::size_t(kend) - j0);
+                        const std::size_t nkr = round_up(nk, nj);
+                        V mt[qv];
+                        for (std::size_t c = 0; c < qv; ++c) mt[c] = ninf;
+                        for (std::size_t jj = 0; jj < nkr; jj += nj) {
+                            const float* kr[nj];
+                            for (std::size_t t = 0; t < nj; ++t) {
+                                const std::size_t j = j0 + jj + t;
+                                kr[t] = j < s.Tk ? k.at(b, h, j) : zero_row;
+                            }
+                            V acc[nj][qv];
+                            scores_t(kr, qt, dh, acc);
+                            for (std::size_t t = 0; t < nj; ++t) {
+                                const std::size_t j = j0 + jj + t;
+                                // Key j is visible to query lane i iff lim[i] > j and j is not padding.
+                                const bool pad = valid && (j >= s.Tk || !valid[j]);
+                                const V jv = V::broadcast(pad ? 3e38f : float(j));
+                                for (std::size_t c = 0; c < qv; ++c) {
+                                    const V sv = select_gt(limv[c], jv, acc[t][c], ninf);
+                                    mt[c] = max(mt[c], sv);
+                                    sv.store(sb + (jj + t) * qbk + c * L);
+                                }
+                            }
                         }
+                        // Online softmax, lane-wise per query: m_new = max(m, tile max); a row that
+                        // has seen no visible key yet uses 0 as its shift so that exp(-inf - 0) = 0.
+                        for (std::size_t c = 0; c < qv; ++c) {
+                            const V mold = V::load(mrow + c * L);
+                            const V mnew = max(mold, mt[c]);
+                            const V shift = select_gt(mnew, ninf, mnew, V::zero());
+                            simd::exp(mold - shift).store(alpha + c * L);
+                            mnew.store(mrow + c * L);
+                            V sum0 = V::zero(), sum1 = V::zero();
+                            std::size_t j = 0;
+                            for (; j + 2 <= nkr; j += 2) {
+                                const V p0 = simd::exp(V::load(sb + j * qbk + c * L) - shift);
+                                const V p1 = simd::exp(V::load(sb + (j + 1) * qbk + c * L) - shift);
+                                p0.store(sb + j * qbk + c * L);
+                                p1.store(sb + (j + 1) * qbk + c * L);
+                                sum0 = sum0 + p0;
+                                sum1 = sum1 + p1;
+                            }
+                            for (; j < nkr; ++j) {
+                                const V p = simd::exp(V::load(sb + j * qbk + c * L) - shift);
+                                p.store(sb + j * qbk + c * L);
+                                sum0 = sum0 + p;
+                            }
+                            fma(V::load(lrow + c * L), V::load(alpha + c * L), sum0 + sum1).store(lrow + c * L);
+                        }
+                        // O[i] = alpha[i] O[i] + sum_j P[i][j] V[j], 4 query rows at a time.
+                        for (std::size_t r0 = 0; r0 < nr; r0 += mr)
+                            for_chunks(dhv, [&]<std::size_t CH>(std::size_t d0) {
+                                rank_update<CH>(ob + r0 * dhp + d0, dhp, alpha + r0, sb + r0, 1, qbk,
+                                                vp + j0 * dhp + d0, dhp, nk);
+                            });
                     }
                     for (std::size_t r = 0; r < nr; ++r) {
                         float* oi = o.at(b, h, i0 + r);
@@ -333,32 +395,6 @@ struct fused {
                     }
                 }
             }
-        }
-    }
-
-    // Online softmax over one key tile: new row max, rescale factor alpha = exp(m_old - m_new),
-    // p = exp(s - m_new) stored to pb (mr x bk), l = alpha l + sum p.
-    template <std::size_t NK>
-    static void online_softmax(V (&sv)[mr][4], float* mrow, float* lrow, float* alpha, float* pb) noexcept {
-        for (std::size_t r = 0; r < mr; ++r) {
-            V mx = sv[r][0];
-            for (std::size_t c = 1; c < NK; ++c) mx = max(mx, sv[r][c]);
-            const float mnew = std::max(mrow[r], reduce_max(mx));
-            if (mnew == neg_inf) {  // nothing visible yet: p = 0, O and l stay 0
-                alpha[r] = 1.f;
-                for (std::size_t c = 0; c < NK; ++c) V::zero().store(pb + r * bk + c * L);
-                continue;
-            }
-            alpha[r] = mrow[r] == neg_inf ? 0.f : std::exp(mrow[r] - mnew);
-            const V mb = V::broadcast(mnew);
-            V sum = V::zero();
-            for (std::size_t c = 0; c < NK; ++c) {
-                const V p = simd::exp(sv[r][c] - mb);
-                p.store(pb + r * bk + c * L);
-                sum = sum + p;
-            }
-            lrow[r] = lrow[r] * alpha[r] + reduce_add(sum);
-            mrow[r] = mnew;
         }
     }
 
@@ -452,7 +488,7 @@ struct fused {
                         for_chunks(dhv, [&]<std::size_t CH>(std::size_t d0) {
                             outer_update<CH>(dva + j0 * dhp + d0, dhp, pb, dob + d0, dhp, nk);
                             outer_update<CH>(dka + j0 * dhp + d0, dhp, dsb, qb + d0, dhp, nk);
-                            rank_update<CH>(dqb + d0, dhp, nullptr, dsb, kp + j0 * dhp + d0, dhp, nk);
+                            rank_update<CH>(dqb + d0, dhp, nullptr, dsb, bk, 1, kp + j0 * dhp + d0, dhp, nk);
                         });
                     }
                     for (std::size_t r = 0; r < nr; ++r) {
