@@ -67,6 +67,7 @@ struct problem {
     attention_shape s;
     std::vector<float> q, k, v, o, lse, dout, dq, dk, dv;
     std::vector<std::uint8_t> ar, valid;
+    std::vector<std::int32_t> cum;
     attention_mask mask;
     std::size_t ld() const { return s.H * s.Dh; }
     strided4<float> view(std::vector<float>& x) { return heads_view(x.data(), s.Tq, s.Dh, ld()); }
@@ -93,6 +94,10 @@ problem make(std::size_t T, std::size_t Dh, const std::string& mask) {
         p.ar.assign(T, 0);
         for (std::size_t t = T * 4 / 5; t < T; ++t) p.ar[t] = 1;
         p.mask.ar_flags = p.ar.data();
+        // Cumulative flags once per problem, so the naive path's mask test is O(1) per score.
+        p.cum.resize(T);
+        prefix_lm_cumsum(p.ar.data(), 1, T, p.cum.data());
+        p.mask.cum = p.cum.data();
     }
     if (mask == "padding") {
         p.valid.assign(T, 1);

@@ -1,4 +1,4 @@
-// Accuracy of the vector math functions in simd/vec.hpp against double-precision libm, on dense
+// Accuracy of the vector math functions (exp, exp2, log, tanh, erf, sigmoid) in simd/vec.hpp against double-precision libm, on dense
 // grids, for every ABI this build runs. The measured errors are printed (-s) and documented in
 // docs/kernels_attention.md; the bounds below are the documented ones.
 #include <catch2/catch.hpp>
@@ -58,6 +58,9 @@ void check_abi() {
     const auto ex = measure<V>([](V x) { return vlat::simd::exp(x); }, [](double x) { return std::exp(x); }, -87.0, 88.0, n);
     report("exp", "[-87, 88]", ex);
     CHECK(ex.max_ulp <= 2.0);
+    const auto e2 = measure<V>([](V x) { return vlat::simd::exp2(x); }, [](double x) { return std::exp2(x); }, -126.0, 127.0, n);
+    report("exp2", "[-126, 127]", e2);
+    CHECK(e2.max_ulp <= 2.0);
     const auto lg = measure<V>([](V x) { return vlat::simd::log(x); }, [](double x) { return std::log(x); }, 1e-37, 1e38,
                                n, true);
     report("log", "[1e-37, 1e38]", lg);
@@ -82,6 +85,8 @@ void check_abi() {
     vlat::simd::exp(V::broadcast(-std::numeric_limits<float>::infinity())).storeu(out);
     CHECK(out[0] == 0.f);  // masked attention scores vanish exactly
     vlat::simd::exp(V::broadcast(-100.f)).storeu(out);
+    CHECK(out[0] == 0.f);
+    vlat::simd::exp2(V::broadcast(-std::numeric_limits<float>::infinity())).storeu(out);
     CHECK(out[0] == 0.f);
     vlat::simd::log(V::broadcast(0.f)).storeu(out);
     CHECK(out[0] == -std::numeric_limits<float>::infinity());

@@ -297,6 +297,8 @@ struct fused {
         std::int32_t *lim_all = ib, *cum_tmp = ib + round_up(s.Tq, 16);
 
         for (std::size_t i = 0; i < tkr * dhp; ++i) vp[i] = 0.f;  // padding rows and columns stay 0
+        // Scores in log2 units (scale log2 e folded into Qt), so the softmax uses exp2.
+        const float scale2 = scale * 1.4426950408889634f;
         for (std::size_t d = 0; d < dh; ++d) zero_row[d] = 0.f;
         const V ninf = V::broadcast(neg_inf);
 
@@ -307,10 +309,11 @@ struct fused {
                 pack_rows(v, b, h, s.Tk, dh, vp, dhp);
                 for (std::size_t i0 = 0; i0 < s.Tq; i0 += qbk) {
                     const std::size_t nr = std::min(qbk, s.Tq - i0);
-                    std::int32_t kend = 0;
+                    std::int32_t kend = 0, kmin = std::numeric_limits<std::int32_t>::max();
                     for (std::size_t i = 0; i < qbk; ++i) {
                         const std::int32_t li = i < nr ? lim_all[i0 + i] : 0;
                         kend = std::max(kend, li);
+                        kmin = std::min(kmin, li);
                         limf[i] = float(li);
                         mrow[i] = neg_inf;
                         lrow[i] = 0.f;
@@ -318,7 +321,7 @@ struct fused {
                     for (std::size_t i = 0; i < qbk * dhp; ++i) ob[i] = 0.f;
                     for (std::size_t i = 0; i < qbk; ++i) {
                         const float* qi = i < nr ? q.at(b, h, i0 + i) : zero_row;
-                        for (std::size_t d = 0; d < dh; ++d) qt[d * qbk + i] = qi[d] * scale;
+                        for (std::size_t d = 0; d < dh; ++d) qt[d * qbk + i] = qi[d] * scale2;
                     }
                     V limv[qv];
                     for (std::size_t c = 0; c < qv; ++c) limv[c] = V::load(limf + c * L);
@@ -336,6 +339,14 @@ struct fused {
                             }
                             V acc[nj][qv];
                             scores_t(kr, qt, dh, acc);
+                            if (!valid && j0 + jj + nj <= std::size_t(kmin)) {  // every key visible to every query
+                                for (std::size_t t = 0; t < nj; ++t)
+                                    for (std::size_t c = 0; c < qv; ++c) {
+                                        mt[c] = max(mt[c], acc[t][c]);
+                                        acc[t][c].store(sb + (jj + t) * qbk + c * L);
+                                    }
+                                continue;
+                            }
                             for (std::size_t t = 0; t < nj; ++t) {
                                 const std::size_t j = j0 + jj + t;
                                 // Key j is visible to query lane i iff lim[i] > j and j is not padding.
@@ -354,20 +365,20 @@ struct fused {
                             const V mold = V::load(mrow + c * L);
                             const V mnew = max(mold, mt[c]);
                             const V shift = select_gt(mnew, ninf, mnew, V::zero());
-                            simd::exp(mold - shift).store(alpha + c * L);
+                            simd::exp2(mold - shift).store(alpha + c * L);
                             mnew.store(mrow + c * L);
                             V sum0 = V::zero(), sum1 = V::zero();
                             std::size_t j = 0;
                             for (; j + 2 <= nkr; j += 2) {
-                                const V p0 = simd::exp(V::load(sb + j * qbk + c * L) - shift);
-                                const V p1 = simd::exp(V::load(sb + (j + 1) * qbk + c * L) - shift);
+                                const V p0 = simd::exp2(V::load(sb + j * qbk + c * L) - shift);
+                                const V p1 = simd::exp2(V::load(sb + (j + 1) * qbk + c * L) - shift);
                                 p0.store(sb + j * qbk + c * L);
                                 p1.store(sb + (j + 1) * qbk + c * L);
                                 sum0 = sum0 + p0;
                                 sum1 = sum1 + p1;
                             }
                             for (; j < nkr; ++j) {
-                                const V p = simd::exp(V::load(sb + j * qbk + c * L) - shift);
+                                const V p = simd::exp2(V::load(sb + j * qbk + c * L) - shift);
                                 p.store(sb + j * qbk + c * L);
                                 sum0 = sum0 + p;
                             }
@@ -391,7 +402,7 @@ struct fused {
                         const float inv = 1.f / lrow[r];
                         const float* orow = ob + r * dhp;
                         for (std::size_t d = 0; d < dh; ++d) oi[d] = orow[d] * inv;
-                        if (lse) lse[row] = mrow[r] + std::log(lrow[r]);
+                        if (lse) lse[row] = mrow[r] * 0.6931471805599453f + std::log(lrow[r]);
                     }
                 }
             }

@@ -9,7 +9,7 @@
 //   select_gt(a, b, x, y) = a > b ? x : y lane-wise
 //   frexp(x, e) = m with x = m * 2^e, m in [0.5, 1), for finite x > 0
 //   ldexp(x, n) = x * 2^n for integral n in [-252, 254] (generic below; AVX-512 uses scalef)
-// Generic functions built on those (below): exp, log, tanh, erf, sigmoid; and the kernels in kernels/.
+// Generic functions built on those (below): exp, exp2, log, tanh, erf, sigmoid; and the kernels in kernels/.
 // Accuracy, measured against double-precision libm by tests/kernels/vecmath_test.cpp, is listed
 // beside each function and in docs/kernels_attention.md.
 #pragma once
@@ -137,6 +137,28 @@ inline V exp(V x) noexcept {
     p = fma(p, r, V::broadcast(1.0f));
     p = fma(p, r, V::broadcast(1.0f));
     return select_gt(lo, xin, V::zero(), ldexp(p, n));  // n in [-126, 128]
+}
+
+// 2^x, lane-wise: n = round(x), r = x - n in [-1/2, 1/2] (exact), 2^r by the degree-7 Taylor
+// polynomial of e^(r ln2) (truncation < 5.1e-9 relative), scaled by 2^n. x > 127.99 is clamped;
+// x < -126 (where 2^x leaves the normal range) returns exactly 0, so exp2(-inf) = 0. Cheaper than
+// exp by the Cody-Waite step (used by attention, whose scores are pre-scaled by log2 e).
+// Max error vs std::exp2 in double over [-126, 127]: 0.83 ulp measured, 2 ulp tested (vecmath_test.cpp).
+template <class V>
+inline V exp2(V x) noexcept {
+    const V lo = V::broadcast(-126.f);
+    const V xc = min(max(x, lo), V::broadcast(127.99f));
+    const V n = round_nearest(xc);
+    const V r = xc - n;
+    V p = V::broadcast(1.525273380405984e-05f);
+    p = fma(p, r, V::broadcast(1.5403530393381606e-04f));
+    p = fma(p, r, V::broadcast(1.3333558146428443e-03f));
+    p = fma(p, r, V::broadcast(9.618129107628477e-03f));
+    p = fma(p, r, V::broadcast(5.550410866482158e-02f));
+    p = fma(p, r, V::broadcast(2.402265069591007e-01f));
+    p = fma(p, r, V::broadcast(6.931471805599453e-01f));
+    p = fma(p, r, V::broadcast(1.0f));
+    return select_gt(lo, x, V::zero(), ldexp(p, n));
 }
 
 // log(x), lane-wise, natural log (Cephes logf): x = m 2^e with m in [sqrt(1/2), sqrt 2), then
