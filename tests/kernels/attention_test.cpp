@@ -115,7 +115,8 @@ std::vector<float> gather(const problem& p, const std::vector<float>& x, std::si
 // Float kernels vs double reference. Scores are O(sqrt(Dh)) sums of unit normals, so the float
 // dot products carry ~Dh * 2^-24 relative error; softmax and the weighted sums keep it there.
 // NMSE 1e-10 is ~4 bits above float round-off; max-abs 2e-5 bounds single elements (|o| <= ~3).
-// Gradients sum over Tq or Tk more terms and are checked at NMSE 1e-9 / max-abs 1e-4 (|dq| <= ~10).
+// Gradients: dS = P (dP - delta) cancels, and the float dot products over Dh (<= 130) terms carry
+// ~Dh 2^-24 ~ 8e-6 relative error; so NMSE 1e-9 and max-abs 2e-5 (1 + max |reference gradient|).
 template <class Abi>
 void compare(const problem& p, float scale, const std::string& what) {
     INFO(what << " abi " << vlat::simd::abi::name(Abi{}) << " B " << p.s.B << " H " << p.s.H << " Tq " << p.s.Tq
@@ -140,8 +141,10 @@ void compare(const problem& p, float scale, const std::string& what) {
         INFO(names[g]);
         const std::size_t T = g == 0 ? p.s.Tq : p.s.Tk;
         const auto a = gather(p, *fg[g], T), b = gather(p, *rg[g], T);
+        double gmax = 0;
+        for (float x : b) gmax = std::fmax(gmax, std::fabs(x));
         CHECK(vlat::test::nmse(a, b) < 1e-9);
-        CHECK(vlat::test::max_abs_diff(a, b) < 1e-4);
+        CHECK(vlat::test::max_abs_diff(a, b) < 2e-5 * (1 + gmax));
     }
 }
 

@@ -195,7 +195,7 @@ inline V log(V x) noexcept {
 
 // tanh(x), lane-wise: the 13/6-degree odd/even rational interpolant of Eigen 3.4
 // (generic_fast_tanh_float) on x clamped to +-7.99881 with FMA, +-7.90531 without (the scalar ABI's
-// fma is a*b + c, unfused): beyond that fl(tanh) = +-1; and x itself for |x| < 4e-4.
+// fma is a*b + c, unfused): beyond that fl(tanh) = +-1; x itself for |x| < 4e-4; +-1 for |x| >= 9.
 // Max error vs std::tanh in double over [-10, 10]: 4.02 ulp (2.4e-7) measured, 5 ulp tested.
 template <class V>
 inline V tanh(V x_in) noexcept {
@@ -213,7 +213,11 @@ inline V tanh(V x_in) noexcept {
     V q = fma(x2, V::broadcast(1.19825839466702e-06f), V::broadcast(1.18534705686654e-04f));
     q = fma(x2, q, V::broadcast(2.26843463243900e-03f));
     q = fma(x2, q, V::broadcast(4.89352518554385e-03f));
-    return select_gt(V::broadcast(4e-4f), abs(x_in), x_in, p / q);
+    // |x| >= 9: fl(tanh x) = +-1 exactly; forced, since an unfused or compiler-contracted scalar
+    // evaluation of the rational at the clamp can land one ulp below 1.
+    const V ax = abs(x_in);
+    const V sat = select_gt(x_in, V::zero(), V::broadcast(1.f), V::broadcast(-1.f));
+    return select_gt(V::broadcast(4e-4f), ax, x_in, select_gt(ax, V::broadcast(9.f), sat, p / q));
 }
 
 // erf(x), lane-wise: the 13/8-degree odd/even rational interpolant of Eigen 3.4
