@@ -305,3 +305,36 @@ TEST_CASE("gemm views: shapes are checked and errors name the dims", "[kernels][
         CHECK(std::string(e.what()).find("lda 3 < K 4") != std::string::npos);
     }
 }
+
+namespace {
+template <class Abi>
+void check_block_ops() {
+    using V = vlat::simd::vec<float, Abi>;
+    constexpr std::size_t L = V::lanes;
+    float in[L * L], out[L * L];
+    for (std::size_t i = 0; i < L * L; ++i) in[i] = float(i) + 0.25f * float(i % 3);
+    V r[L];
+    for (std::size_t i = 0; i < L; ++i) r[i] = V::loadu(in + i * L);
+    const V sums = vlat::simd::reduce_add_lanes(r);
+    float s[L];
+    sums.storeu(s);
+    vlat::simd::transpose_lanes(r);
+    for (std::size_t i = 0; i < L; ++i) r[i].storeu(out + i * L);
+    for (std::size_t i = 0; i < L; ++i) {
+        double want = 0;  // integers and quarters: every partial sum is exact in float
+        for (std::size_t j = 0; j < L; ++j) {
+            REQUIRE(out[i * L + j] == in[j * L + i]);
+            want += in[i * L + j];
+        }
+        REQUIRE(double(s[i]) == want);
+    }
+}
+template <class... A>
+void check_block_ops_all(vlat::simd::abi_list<A...>) {
+    (check_block_ops<A>(), ...);
+}
+}  // namespace
+
+TEST_CASE("simd: transpose_lanes and reduce_add_lanes on every ABI", "[kernels][simd]") {
+    check_block_ops_all(vlat::simd::available_abis{});
+}

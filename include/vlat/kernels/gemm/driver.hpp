@@ -81,10 +81,12 @@ struct engine {
         return std::clamp<std::size_t>(Traits::acc_regs / mr, 1, 8);
     }
     static constexpr std::size_t small_nb = 24 * L;  // column block shared by all row chunks
-    // Dot tiles: up to 4 rows; columns fill acc_regs accumulators (at most 12).
+    // Dot tiles: up to 4 rows; MR x NR accumulators fill whole vectors of sums
+    // (reduce_add_lanes), at most acc_regs of them.
     static constexpr std::size_t DM = 4;
     static constexpr std::size_t dot_nr(std::size_t mr) {
-        return std::clamp<std::size_t>(Traits::acc_regs / mr, 1, 12);
+        const std::size_t t = Traits::acc_regs >= L ? Traits::acc_regs / L * L : Traits::acc_regs;
+        return std::max<std::size_t>(1, t / mr);
     }
     static constexpr std::size_t dot_nb = 96;
 
@@ -123,22 +125,19 @@ struct engine {
                         for (std::size_t j = nr; j < NR; ++j) d[j] = 0.f;
                     }
                 }
-            } else {  // B stored (N, K): op(B)(p, j) = B[j * ldb + p]; transpose 8 k at a time
-                constexpr std::size_t KB = 8;
-                std::size_t p = 0;
-                for (; p + KB <= k; p += KB) {
-                    float* d = dst + p * NR;
-                    for (std::size_t j = 0; j < nr; ++j) {
-                        const float* src = B + (j0 + s + j) * ldb + p0 + p;
-                        for (std::size_t q = 0; q < KB; ++q) d[q * NR + j] = src[q];
+            } else {  // B stored (N, K): op(B)(p, j) = B[j * ldb + p]; L x L blocks, transposed in registers
+                for (std::size_t g = 0; g < NR; g += L) {
+                    const std::size_t w = g < nr ? std::min(L, nr - g) : 0;  // valid columns in this group
+                    for (std::size_t p = 0; p < k; p += L) {
+                        const std::size_t t = std::min(L, k - p);
+                        V blk[L];
+                        for (std::size_t q = 0; q < L; ++q) {
+                            const float* src = B + (j0 + s + g + q) * ldb + p0 + p;
+                            blk[q] = q >= w ? V::zero() : t == L ? V::loadu(src) : V::load_partial(src, t);
+                        }
+                        simd::transpose_lanes(blk);
+                        for (std::size_t q = 0; q < t; ++q) blk[q].storeu(dst + (p + q) * NR + g);
                     }
-                    for (std::size_t j = nr; j < NR; ++j)
-                        for (std::size_t q = 0; q < KB; ++q) d[q * NR + j] = 0.f;
-                }
-                for (; p < k; ++p) {
-                    float* d = dst + p * NR;
-                    for (std::size_t j = 0; j < nr; ++j) d[j] = B[(j0 + s + j) * ldb + p0 + p];
-                    for (std::size_t j = nr; j < NR; ++j) d[j] = 0.f;
                 }
             }
         }
@@ -200,7 +199,7 @@ struct engine {
                         const std::size_t n = std::min(nr, je - j);
                         float* c = C + r * ldc + j;
                         if (j + nr <= N) {
-                            tile_kernel<V, mr, nv>(K, a, a_rs, a_cs, B + j, ldb, c, ldc, mr, n, alpha, beta);
+                            tile_kernel<V, mr, nv, 16>(K, a, a_rs, a_cs, B + j, ldb, c, ldc, mr, n, alpha, beta);
                         } else {  // global N tail: the last columns, zero-padded to nr
                             const std::size_t w = N - j;
                             float* t = scratch(2, K * nr);

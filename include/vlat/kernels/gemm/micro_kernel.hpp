@@ -1,10 +1,11 @@
 // vlat/kernels/gemm/micro_kernel.hpp -- register-tiled GEMM kernels, written once over simd::vec.
 //
-// tile_kernel<V, MR, NV>:  C (m, n) = alpha * a (MR, k) * b (k, NV*L) + beta * C     (m <= MR, n <= NV*L)
+// tile_kernel<V, MR, NV, PF>:  C (m, n) = alpha * a (MR, k) * b (k, NV*L) + beta * C     (m <= MR, n <= NV*L)
 //   a(i, p) = a[i * a_rs + p * a_cs]   any strides: packed panels (1, MR) or A read in place
 //   b(p, j) = b[p * b_rs + j]          NV*L contiguous floats per k (packed panel or a row of B)
 //   The MR x NV accumulators stay in registers for the whole k loop (outer-product form:
-//   one vector load of b per NV, one broadcast of a per row, MR*NV independent FMAs).
+//   one vector load of b per NV, one broadcast of a per row, MR*NV independent FMAs). PF > 0
+//   prefetches the b row PF steps ahead (for b read in place from a large strided matrix).
 // dot_tile<V, MR, NR>:     C (m, n) = alpha * a (MR, k) * b (NR, k)^T + beta * C, C(i, j) at c[i*ldc + j*csc]
 //   Rows of a and of b are both contiguous along k (y = x W^T with W in (out, in) layout);
 //   each output is an L-lane partial sum reduced once at the end (inner-product form).
@@ -26,7 +27,7 @@
 
 namespace vlat::kernels::gemm_detail {
 
-template <class V, std::size_t MR, std::size_t NV>
+template <class V, std::size_t MR, std::size_t NV, std::size_t PF = 0>
 VLAT_GEMM_INLINE void tile_kernel(std::size_t k, const float* a, std::size_t a_rs, std::size_t a_cs, const float* b,
                                   std::size_t b_rs, float* c, std::size_t ldc, std::size_t m, std::size_t n,
                                   float alpha, float beta) noexcept {
@@ -42,6 +43,10 @@ VLAT_GEMM_INLINE void tile_kernel(std::size_t k, const float* a, std::size_t a_r
         V bv[NV];
 #pragma GCC unroll 8
         for (std::size_t v = 0; v < NV; ++v) bv[v] = V::loadu(b + v * L);
+        if constexpr (PF > 0) {  // b rows in place, one page apart: the hardware streamer stops at pages
+#pragma GCC unroll 8
+            for (std::size_t v = 0; v < NV; v += (64 / sizeof(float) + L - 1) / L) simd::prefetch(b + PF * b_rs + v * L);
+        }
 #pragma GCC unroll 16
         for (std::size_t i = 0; i < MR; ++i) {
             const V ai = V::broadcast(a[i * a_rs]);
@@ -117,14 +122,20 @@ VLAT_GEMM_INLINE void dot_tile(std::size_t k, const float* a, std::size_t lda, c
         }
     }
 
+    // Sums L accumulators at a time into one vector (lane q = sum of accumulator b0 + q).
+    constexpr std::size_t T = MR * NR, TP = (T + L - 1) / L * L;
+    float sums[TP];
+#pragma GCC unroll 4
+    for (std::size_t b0 = 0; b0 < T; b0 += L) {
+        V blk[L];
 #pragma GCC unroll 16
-    for (std::size_t i = 0; i < MR; ++i) {
-        if (i >= m) break;
+        for (std::size_t q = 0; q < L; ++q) blk[q] = b0 + q < T ? acc[(b0 + q) / NR][(b0 + q) % NR] : V::zero();
+        reduce_add_lanes(blk).storeu(sums + b0);
+    }
+    for (std::size_t i = 0; i < m; ++i) {
         float* cr = c + i * ldc;
-#pragma GCC unroll 16
-        for (std::size_t j = 0; j < NR; ++j) {
-            if (j >= n) break;
-            const float s = alpha * reduce_add(acc[i][j]);
+        for (std::size_t j = 0; j < n; ++j) {
+            const float s = alpha * sums[i * NR + j];
             float& o = cr[j * csc];
             o = beta != 0.f ? std::fma(beta, o, s) : s;
         }

@@ -7,6 +7,10 @@
 //   a + b, a - b, a * b, a / b, fma(a, b, c) = a*b + c, fnma(a, b, c) = c - a*b, max, min, abs, neg
 //   reduce_add(v), reduce_max(v), round_nearest(v), pow2i(v) = 2^v for integral v in [-126, 127]
 //   select_gt(a, b, x, y) = a > b ? x : y lane-wise
+//   transpose_lanes(V* r): in-place L x L transpose of r[0..L) (lane j of r[i] <-> lane i of r[j])
+//   reduce_add_lanes(const V* v): lane j = reduce_add(v[j]) for j < L (summation order may
+//       differ from reduce_add's but is fixed)
+// prefetch(p): a read-prefetch hint for the cache line holding p (no-op where unsupported).
 // Generic functions built on those: exp (below), and the kernels in kernels/.
 #pragma once
 
@@ -118,6 +122,23 @@ inline V exp(V x) noexcept {
     // n in [-126, 128]; split 2^n = 2^(n/2) * 2^(n - n/2) keeps both factors normal.
     const V half = round_nearest(n * V::broadcast(0.5f));
     return p * pow2i(half) * pow2i(n - half);
+}
+
+}  // namespace vlat::simd
+
+// ------------------------------------------------------------------------------------------------
+// Block ops, scalar ABI (one lane: both are identities), and the prefetch hint.
+namespace vlat::simd {
+
+inline void transpose_lanes(vf1*) noexcept {}
+inline vf1 reduce_add_lanes(const vf1* v) noexcept { return v[0]; }
+
+inline void prefetch(const void* p) noexcept {
+#if defined(__GNUC__) || defined(__clang__)
+    __builtin_prefetch(p, 0, 3);
+#else
+    (void)p;
+#endif
 }
 
 }  // namespace vlat::simd

@@ -54,3 +54,23 @@ inline vf4n pow2i(vf4n n) noexcept {
 inline vf4n select_gt(vf4n a, vf4n b, vf4n x, vf4n y) noexcept { return {vbslq_f32(vcgtq_f32(a.v, b.v), x.v, y.v)}; }
 
 }  // namespace vlat::simd
+
+// ------------------------------------------------------------------------------------------------
+// Block ops for GEMM packing and dot-product epilogues (see simd/vec.hpp for the contracts).
+namespace vlat::simd {
+
+// In-place 4 x 4 transpose: two 2 x 2 element transposes, then 64-bit halves.
+inline void transpose_lanes(vf4n* r) noexcept {
+    const float32x4x2_t p01 = vtrnq_f32(r[0].v, r[1].v), p23 = vtrnq_f32(r[2].v, r[3].v);
+    r[0].v = vcombine_f32(vget_low_f32(p01.val[0]), vget_low_f32(p23.val[0]));
+    r[1].v = vcombine_f32(vget_low_f32(p01.val[1]), vget_low_f32(p23.val[1]));
+    r[2].v = vcombine_f32(vget_high_f32(p01.val[0]), vget_high_f32(p23.val[0]));
+    r[3].v = vcombine_f32(vget_high_f32(p01.val[1]), vget_high_f32(p23.val[1]));
+}
+
+// Lane j of the result = reduce_add(v[j]), j < 4: two levels of pairwise adds.
+inline vf4n reduce_add_lanes(const vf4n* v) noexcept {
+    return {vpaddq_f32(vpaddq_f32(v[0].v, v[1].v), vpaddq_f32(v[2].v, v[3].v))};
+}
+
+}  // namespace vlat::simd

@@ -78,3 +78,65 @@ inline vf16 select_gt(vf16 a, vf16 b, vf16 x, vf16 y) noexcept {
 #if defined(__GNUC__) && !defined(__clang__)
 #pragma GCC diagnostic pop
 #endif
+
+// ------------------------------------------------------------------------------------------------
+// Block ops for GEMM packing and dot-product epilogues (see simd/vec.hpp for the contracts).
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wuninitialized"
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#endif
+namespace vlat::simd {
+
+// In-place 16 x 16 transpose: unpack pairs, 4 x 4 within 128-bit lanes, then two 128-bit lane
+// shuffles (64 shuffles).
+inline void transpose_lanes(vf16* r) noexcept {
+    __m512 t[16], u[16], v[16];
+    for (int i = 0; i < 16; i += 2) {
+        t[i] = _mm512_unpacklo_ps(r[i].v, r[i + 1].v);
+        t[i + 1] = _mm512_unpackhi_ps(r[i].v, r[i + 1].v);
+    }
+    for (int i = 0; i < 16; i += 4) {
+        u[i] = _mm512_shuffle_ps(t[i], t[i + 2], 0x44);
+        u[i + 1] = _mm512_shuffle_ps(t[i], t[i + 2], 0xEE);
+        u[i + 2] = _mm512_shuffle_ps(t[i + 1], t[i + 3], 0x44);
+        u[i + 3] = _mm512_shuffle_ps(t[i + 1], t[i + 3], 0xEE);
+    }
+    for (int h = 0; h < 16; h += 8)
+        for (int i = 0; i < 4; ++i) {
+            v[h + i] = _mm512_shuffle_f32x4(u[h + i], u[h + i + 4], 0x88);
+            v[h + i + 4] = _mm512_shuffle_f32x4(u[h + i], u[h + i + 4], 0xDD);
+        }
+    for (int i = 0; i < 8; ++i) {
+        r[i].v = _mm512_shuffle_f32x4(v[i], v[i + 8], 0x88);
+        r[i + 8].v = _mm512_shuffle_f32x4(v[i], v[i + 8], 0xDD);
+    }
+}
+
+// Lane j of the result = reduce_add(v[j]), j < 16: a halving tree, 16 -> 8 -> 4 -> 2 -> 1
+// partial sums per input, in a fixed order (30 shuffles, 15 adds for 16 sums).
+inline vf16 reduce_add_lanes(const vf16* v) noexcept {
+    // Input i of the tree is v[order[i]]: the tree leaves sum(input 4m + c) in lane 4c + m, so
+    // order[i] = 4 (i % 4) + i / 4 puts sum(v[j]) in lane j.
+    __m512 w[8], x[4], y[2];
+    // Level 1: w[p] = [a.l0 + a.l2, a.l1 + a.l3, b.l0 + b.l2, b.l1 + b.l3] (128-bit lanes l).
+    static constexpr int order[16] = {0, 4, 8, 12, 1, 5, 9, 13, 2, 6, 10, 14, 3, 7, 11, 15};
+    for (int p = 0; p < 8; ++p) {
+        const __m512 a = v[order[2 * p]].v, b = v[order[2 * p + 1]].v;
+        w[p] = _mm512_add_ps(_mm512_shuffle_f32x4(a, b, 0x44), _mm512_shuffle_f32x4(a, b, 0xEE));
+    }
+    // Level 2: x[q] 128-bit lane c = 4 partials of input 4q + c.
+    for (int q = 0; q < 4; ++q)
+        x[q] = _mm512_add_ps(_mm512_shuffle_f32x4(w[2 * q], w[2 * q + 1], 0x88),
+                             _mm512_shuffle_f32x4(w[2 * q], w[2 * q + 1], 0xDD));
+    // Levels 3 and 4: the same halving within each 128-bit lane.
+    for (int r = 0; r < 2; ++r)
+        y[r] = _mm512_add_ps(_mm512_shuffle_ps(x[2 * r], x[2 * r + 1], 0x44),
+                             _mm512_shuffle_ps(x[2 * r], x[2 * r + 1], 0xEE));
+    return {_mm512_add_ps(_mm512_shuffle_ps(y[0], y[1], 0x88), _mm512_shuffle_ps(y[0], y[1], 0xDD))};
+}
+
+}  // namespace vlat::simd
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic pop
+#endif
