@@ -2,8 +2,10 @@
 // measured FMA peak so "% of peak" comes from this machine in this run.
 // Names: <op>/<impl>/<M>/<N>/<K>/threads:<t>, op in gemm_nn, gemm_nt, gemm_tn; impl in vlat,
 // eigen, openblas, onednn, naive (ref::gemm); fma_peak/vlat/threads:<t> is the register-only peak.
-// Counters: GFLOP/s (2 M N K per call), pct_peak (of the fma_peak measured at start-up with the
-// same thread count), GB/s of weights (op(B), N x K floats) for M = 1.
+// Counters (wall-clock, over the timed loop): GFLOP/s (2 M N K per call), pct_peak (of the
+// fma_peak measured at start-up with the same thread count), GB/s of weights (op(B), N x K
+// floats) for M = 1; for one thread also cpu_GFLOP/s and cpu_pct_peak, per CPU-second of the
+// calling thread (robust to time slicing on a shared machine).
 // OpenBLAS reads OPENBLAS_CORETYPE / OPENBLAS_L2_SIZE at load time; for its own best kernel run
 //   env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE ./bench_gemm
 #include <benchmark/benchmark.h>
@@ -19,6 +21,8 @@
 #if defined(__GNUC__) && !defined(__clang__)
 #pragma GCC diagnostic pop
 #endif
+
+#include <time.h>
 
 #include <algorithm>
 #include <chrono>
@@ -77,30 +81,47 @@ vlat::kernels::thread_pool& pool(int threads) {
     return *pools[threads];
 }
 
-// One timed round of `iters` loop iterations on every thread; returns FLOP/s.
-double fma_round(int threads, long iters) {
+// CPU time of the calling thread: on a shared machine, single-thread rates per CPU-second are
+// immune to time slicing (the wall-clock rates are reported beside them).
+double thread_cpu_seconds() {
+    timespec ts{};
+    clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+    return double(ts.tv_sec) + 1e-9 * double(ts.tv_nsec);
+}
+
+// One timed round of `iters` loop iterations on every thread; returns wall-clock FLOP/s and,
+// for one thread, FLOP per CPU-second in *cpu_rate.
+double fma_round(int threads, long iters, double* cpu_rate = nullptr) {
     std::vector<float> sink(static_cast<std::size_t>(threads));
+    const double c0 = thread_cpu_seconds();
     const auto t0 = std::chrono::steady_clock::now();
     pool(threads).run(std::size_t(threads), [&](std::size_t t) { sink[t] = fma_loop(iters, float(t)); });
     const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    if (cpu_rate) *cpu_rate = flops_per_iter * double(iters) / (thread_cpu_seconds() - c0);
     benchmark::DoNotOptimize(sink.data());
     return flops_per_iter * double(iters) * threads / s;
 }
 
-double measured_peak[3] = {0, 0, 0};  // FLOP/s, measured in main() before the benchmarks
+double measured_peak[3] = {0, 0, 0};  // wall-clock FLOP/s, measured in main() before the benchmarks
+double measured_peak_cpu = 0;         // one thread, FLOP per CPU-second
 
 void measure_peaks() {
     for (int t : {1, 2}) {
         fma_round(t, 1'000'000);  // warm-up (clocks, thread start)
-        for (int r = 0; r < 5; ++r) measured_peak[t] = std::max(measured_peak[t], fma_round(t, 4'000'000));
+        for (int r = 0; r < 5; ++r) {
+            double cpu = 0;
+            measured_peak[t] = std::max(measured_peak[t], fma_round(t, 4'000'000, t == 1 ? &cpu : nullptr));
+            measured_peak_cpu = std::max(measured_peak_cpu, cpu);
+        }
     }
 }
 
 void bm_fma_peak(benchmark::State& st, int threads) {
     const long iters = 200'000;
+    const auto t0 = std::chrono::steady_clock::now();
     for (auto _ : st) benchmark::DoNotOptimize(fma_round(threads, iters));
-    st.counters["GFLOP/s"] = benchmark::Counter(flops_per_iter * double(iters) * threads * 1e-9,
-                                                benchmark::Counter::kIsIterationInvariantRate);
+    const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    st.counters["GFLOP/s"] = flops_per_iter * double(iters) * threads * double(st.iterations()) / secs * 1e-9;
 }
 
 // ------------------------------------------------------------------------------------------------
@@ -198,16 +219,23 @@ void bm_gemm(benchmark::State& st, impl which, shape s, int threads) {
         }
     }
 
+    const double c0 = thread_cpu_seconds();
+    const auto t0 = std::chrono::steady_clock::now();
     for (auto _ : st) {
         call(which, s, A.data(), lda, B.data(), ldb, C.data(), threads);
         benchmark::DoNotOptimize(C.data());
         benchmark::ClobberMemory();
     }
-    const double flops = 2.0 * double(s.M) * double(s.N) * double(s.K);
-    st.counters["GFLOP/s"] = benchmark::Counter(flops * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
-    st.counters["pct_peak"] =
-        benchmark::Counter(100.0 * flops / measured_peak[threads], benchmark::Counter::kIsIterationInvariantRate);
-    if (s.M == 1) st.SetBytesProcessed(int64_t(st.iterations()) * int64_t(s.N * s.K * sizeof(float)));
+    const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    const double cpu_secs = thread_cpu_seconds() - c0;
+    const double flops = 2.0 * double(s.M) * double(s.N) * double(s.K) * double(st.iterations());
+    st.counters["GFLOP/s"] = flops / secs * 1e-9;
+    st.counters["pct_peak"] = 100.0 * flops / secs / measured_peak[threads];
+    if (threads == 1) {  // every implementation runs on the calling thread when given one thread
+        st.counters["cpu_GFLOP/s"] = flops / cpu_secs * 1e-9;
+        st.counters["cpu_pct_peak"] = 100.0 * flops / cpu_secs / measured_peak_cpu;
+    }
+    if (s.M == 1) st.counters["GB/s"] = double(s.N * s.K * sizeof(float)) * double(st.iterations()) / secs * 1e-9;
 }
 
 std::vector<impl> peers() {
@@ -256,6 +284,7 @@ int main(int argc, char** argv) {
     benchmark::AddCustomContext("vlat_simd_abi", vlat::simd::abi::name(vlat::simd::abi::native{}));
     benchmark::AddCustomContext("fma_peak_gflops_1thread", std::to_string(measured_peak[1] * 1e-9));
     benchmark::AddCustomContext("fma_peak_gflops_2threads", std::to_string(measured_peak[2] * 1e-9));
+    benchmark::AddCustomContext("fma_peak_gflops_per_cpu_second", std::to_string(measured_peak_cpu * 1e-9));
 #if defined(VLAT_HAVE_OPENBLAS)
     benchmark::AddCustomContext("openblas_config", openblas_get_config());
     benchmark::AddCustomContext("openblas_corename", openblas_get_corename());

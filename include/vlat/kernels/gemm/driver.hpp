@@ -80,7 +80,7 @@ struct engine {
     static constexpr std::size_t small_nv(std::size_t mr) {
         return std::clamp<std::size_t>(Traits::acc_regs / mr, 1, 8);
     }
-    static constexpr std::size_t small_nb = 24 * L;  // column block shared by all row chunks
+    static constexpr std::size_t small_nb = 12 * L;  // column block shared by all row chunks
     // Dot tiles: up to 4 rows; MR x NR accumulators fill whole vectors of sums
     // (reduce_add_lanes), at most acc_regs of them.
     static constexpr std::size_t DM = 4;
