@@ -126,6 +126,54 @@ void bm_fma_peak(benchmark::State& st, int threads) {
 
 // ------------------------------------------------------------------------------------------------
 enum class impl { vlat, eigen, openblas, onednn, naive };
+
+// Tile study (AVX-512 builds): the same driver with other register tiles / blocks, registered as
+// gemm_nn_tiles/vlat_<mr>x<nr>_kc<kc>[_ar]/<M>/<N>/<K>/threads:1 (ar = A panel L1-resident).
+#if defined(VLAT_SIMD_AVX512)
+template <std::size_t MR, std::size_t NV, std::size_t KC, std::size_t MC, std::size_t NC, bool AR>
+struct tile_variant : vlat::kernels::gemm_traits<vlat::simd::abi::avx512> {
+    static constexpr std::size_t mr = MR, nr_vecs = NV, nr = NV * lanes, kc = KC, mc = MC, nc = NC;
+    static constexpr bool a_resident = AR;
+};
+template <class Tr>
+void bm_tile(benchmark::State& st, std::size_t n) {
+    vlat::rng r(42);
+    vlat::aligned_buffer<float> A(n * n), B(n * n), C(n * n);
+    for (float& x : A) x = r.uniform(-1.f, 1.f);
+    for (float& x : B) x = r.uniform(-1.f, 1.f);
+    const double c0 = thread_cpu_seconds();
+    const auto t0 = std::chrono::steady_clock::now();
+    for (auto _ : st) {
+        vlat::kernels::gemm_tiled<Tr>(transpose::no, transpose::no, n, n, n, 1.f, A.data(), n, B.data(), n, 0.f,
+                                      C.data(), n, pool(1));
+        benchmark::ClobberMemory();
+    }
+    const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    const double flops = 2.0 * double(n) * double(n) * double(n) * double(st.iterations());
+    st.counters["GFLOP/s"] = flops / secs * 1e-9;
+    st.counters["cpu_GFLOP/s"] = flops / (thread_cpu_seconds() - c0) * 1e-9;
+    st.counters["cpu_pct_peak"] = 100.0 * flops / (thread_cpu_seconds() - c0) / measured_peak_cpu;
+}
+template <class Tr>
+void add_tile(const char* name) {
+    for (std::size_t n : {256u, 512u}) {
+        const std::string full = std::string("gemm_nn_tiles/") + name + "/" + std::to_string(n) + "/" +
+                                 std::to_string(n) + "/" + std::to_string(n) + "/threads:1";
+        benchmark::RegisterBenchmark(full.c_str(), bm_tile<Tr>, n)->UseRealTime()->Unit(benchmark::kMicrosecond);
+    }
+}
+void add_tile_study() {
+    add_tile<tile_variant<14, 2, 256, 336, 2048, false>>("vlat_14x32_kc256");
+    add_tile<tile_variant<12, 2, 256, 336, 2048, false>>("vlat_12x32_kc256");
+    add_tile<tile_variant<8, 3, 192, 320, 2048, false>>("vlat_8x48_kc192");
+    add_tile<tile_variant<6, 4, 128, 240, 1024, true>>("vlat_6x64_kc128_ar");
+    add_tile<tile_variant<6, 4, 256, 240, 1024, false>>("vlat_6x64_kc256");
+    add_tile<tile_variant<6, 4, 256, 240, 1024, true>>("vlat_6x64_kc256_ar");
+    add_tile<tile_variant<6, 4, 384, 240, 512, true>>("vlat_6x64_kc384_ar");
+}
+#else
+void add_tile_study() {}
+#endif
 const char* impl_name(impl i) {
     switch (i) {
         case impl::vlat: return "vlat";
@@ -279,6 +327,8 @@ int main(int argc, char** argv) {
                 for (auto [ta, tb] : {std::pair{N, T}, {N, N}})
                     for (int t : {1, 2})
                         for (impl i : peers()) add(i, {ta, tb, m, n, k}, t);
+
+    add_tile_study();
 
     measure_peaks();
     benchmark::AddCustomContext("vlat_simd_abi", vlat::simd::abi::name(vlat::simd::abi::native{}));

@@ -3,7 +3,7 @@
 if(TARGET bench_gemm)
   find_package(OpenBLAS CONFIG QUIET)
   if(BLAS_FOUND AND OpenBLAS_FOUND)
-    target_include_directories(bench_gemm BEFORE PRIVATE ${OpenBLAS_INCLUDE_DIRS})
+    target_include_directories(bench_gemm SYSTEM BEFORE PRIVATE ${OpenBLAS_INCLUDE_DIRS})  # C99 _Complex inside
   endif()
   find_package(OpenMP QUIET)
   if(OpenMP_CXX_FOUND)

@@ -338,3 +338,22 @@ void check_block_ops_all(vlat::simd::abi_list<A...>) {
 TEST_CASE("simd: transpose_lanes and reduce_add_lanes on every ABI", "[kernels][simd]") {
     check_block_ops_all(vlat::simd::available_abis{});
 }
+
+// The example of docs/kernels.md, verbatim between the markers.
+TEST_CASE("docs/kernels.md GEMM example", "[kernels][gemm][docs]") {
+    // --- docs example begin
+    // A linear layer's forward and weight gradient, W in torch.nn.Linear layout (Out, In).
+    constexpr std::size_t n = 4, in = 8, out = 3;  // N rows, In -> Out features
+    std::vector<float> x(n * in, 1.f), w(out * in, 0.5f), y(n * out);
+    std::vector<float> dy(n * out, 1.f), dw(out * in, 0.f);
+    // y (N, Out) = x (N, In) W^T
+    vlat::kernels::gemm_nt({x.data(), n, in}, {w.data(), out, in}, {y.data(), n, out});
+    // dW (Out, In) += dy^T (Out, N) x (N, In): beta = 1 accumulates
+    vlat::kernels::gemm_tn({dy.data(), n, out}, {x.data(), n, in}, {dw.data(), out, in}, /*beta=*/1.f);
+    // Raw form, same product as the first call: C = alpha op(A) op(B) + beta C.
+    vlat::kernels::gemm(vlat::kernels::transpose::no, vlat::kernels::transpose::yes, n, out, in, 1.f, x.data(), in,
+                        w.data(), in, 0.f, y.data(), out);
+    // --- docs example end
+    for (float v : y) REQUIRE(v == 4.f);   // 8 * (1 * 0.5)
+    for (float v : dw) REQUIRE(v == 4.f);  // 4 rows * (1 * 1)
+}
