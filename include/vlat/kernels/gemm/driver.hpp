@@ -17,6 +17,7 @@
 #include <algorithm>
 #include <cstddef>
 #include <cstring>
+#include <numeric>
 #include <utility>
 
 #include "vlat/core/tensor.hpp"
@@ -80,13 +81,22 @@ struct engine {
     static constexpr std::size_t small_nv(std::size_t mr) {
         return std::clamp<std::size_t>(Traits::acc_regs / mr, 1, 8);
     }
-    static constexpr std::size_t small_nb = 12 * L;  // column block shared by all row chunks
+    // Column block shared by all row chunks: a common multiple of every chunk's panel width, so
+    // no panel is cut short inside the matrix (nr = small_nv(mr) * L for mr = 1..SM).
+    static constexpr std::size_t small_nb_vecs() {
+        std::size_t l = 1;
+        for (std::size_t mr = 1; mr <= SM; ++mr) l = std::lcm(l, small_nv(mr));
+        return l;
+    }
+    static constexpr std::size_t small_nb = small_nb_vecs() * L;
     // Dot tiles: up to 4 rows; MR x NR accumulators fill whole vectors of sums
     // (reduce_add_lanes), at most acc_regs of them.
     static constexpr std::size_t DM = 4;
     static constexpr std::size_t dot_nr(std::size_t mr) {
         const std::size_t t = Traits::acc_regs >= L ? Traits::acc_regs / L * L : Traits::acc_regs;
-        return std::max<std::size_t>(1, t / mr);
+        // One row (GEMV): 8 weight rows at a time; 16 concurrent row streams measured ~15%
+        // slower at K = 1024 with the weights in L2 (AVX-512).
+        return mr == 1 ? std::min<std::size_t>(8, t) : std::max<std::size_t>(1, t / mr);
     }
     static constexpr std::size_t dot_nb = 96;
 
