@@ -4,8 +4,8 @@
 // eigen, openblas, onednn, naive (ref::gemm); fma_peak/vlat/threads:<t> is the register-only peak.
 // Counters (wall-clock, over the timed loop): GFLOP/s (2 M N K per call), pct_peak (of the
 // fma_peak measured at start-up with the same thread count), GB/s of weights (op(B), N x K
-// floats) for M = 1; for one thread also cpu_GFLOP/s and cpu_pct_peak, per CPU-second of the
-// calling thread (robust to time slicing on a shared machine).
+// floats) for M = 1; for one thread also cpu_GFLOP/s, cpu_pct_peak and cpu_GB/s, per CPU-second
+// of the calling thread (robust to time slicing on a shared machine).
 // OpenBLAS reads OPENBLAS_CORETYPE / OPENBLAS_L2_SIZE at load time; for its own best kernel run
 //   env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE ./bench_gemm
 #include <benchmark/benchmark.h>
@@ -282,6 +282,8 @@ void bm_gemm(benchmark::State& st, impl which, shape s, int threads) {
     if (threads == 1) {  // every implementation runs on the calling thread when given one thread
         st.counters["cpu_GFLOP/s"] = flops / cpu_secs * 1e-9;
         st.counters["cpu_pct_peak"] = 100.0 * flops / cpu_secs / measured_peak_cpu;
+        if (s.M == 1)
+            st.counters["cpu_GB/s"] = double(s.N * s.K * sizeof(float)) * double(st.iterations()) / cpu_secs * 1e-9;
     }
     if (s.M == 1) st.counters["GB/s"] = double(s.N * s.K * sizeof(float)) * double(st.iterations()) / secs * 1e-9;
 }

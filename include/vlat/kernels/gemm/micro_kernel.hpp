@@ -1,14 +1,16 @@
 // vlat/kernels/gemm/micro_kernel.hpp -- register-tiled GEMM kernels, written once over simd::vec.
 //
 // tile_kernel<V, MR, NV, PF>:  C (m, n) = alpha * a (MR, k) * b (k, NV*L) + beta * C     (m <= MR, n <= NV*L)
-//   a(i, p) = a[i * a_rs + p * a_cs]   any strides: packed panels (1, MR) or A read in place
+//   a(i, p) = a[i * a_rs + p * a_cs]   any strides: packed panels, row-major (KC, 1) or k-major
+//                                      (1, MR), or A read in place (lda, 1) / (1, lda)
 //   b(p, j) = b[p * b_rs + j]          NV*L contiguous floats per k (packed panel or a row of B)
 //   The MR x NV accumulators stay in registers for the whole k loop (outer-product form:
 //   one vector load of b per NV, one broadcast of a per row, MR*NV independent FMAs). PF > 0
 //   prefetches the b row PF steps ahead (for b read in place from a large strided matrix).
 // dot_tile<V, MR, NR>:     C (m, n) = alpha * a (MR, k) * b (NR, k)^T + beta * C, C(i, j) at c[i*ldc + j*csc]
 //   Rows of a and of b are both contiguous along k (y = x W^T with W in (out, in) layout);
-//   each output is an L-lane partial sum reduced once at the end (inner-product form).
+//   each output is an L-lane partial sum, and L of them are reduced at once at the end by
+//   reduce_add_lanes (inner-product form).
 // Both store only the m x n valid corner; beta == 0 never reads C. Rows and lanes beyond the
 // valid corner are computed on clamped pointers and discarded, so every element of C sees the
 // same sequence of operations whatever tile or thread it lands in.

@@ -3,8 +3,8 @@
 //
 // Tile 6 x 64 (mr x 4 vectors): 24 accumulators + 4 B vectors + 1 broadcast = 29 of 32 zmm; per
 // k step 4 B loads + 6 broadcasts feed 24 FMAs (12 cycles on two FMA ports, 5 on two load
-// ports). Measured against 14 x 32, 12 x 32, 8 x 48 on this Xeon (docs/kernels.md): 6 x 64 was
-// 5-8% faster at 256^3-512^3 with the same driver.
+// ports). In bench_gemm's tile study (same driver, docs/kernels.md) 6 x 64 beat 14 x 32,
+// 12 x 32 and 8 x 48 by 4-14% at 256^3 on this Xeon.
 // Blocks for L1d 48 KiB and L2 2 MiB per core: the (kc x 64) B panel (64 KiB at kc = 256) does
 // not fit L1, so the A panel is the L1-resident one (6 x 256 x 4 B = 6 KiB, a_resident) and the
 // packed (kc x nc) B block streams from L2: 256 x 1024 x 4 B = 1 MiB, half of L2, leaving room
