@@ -89,6 +89,7 @@ struct engine {
         return l;
     }
     static constexpr std::size_t small_nb = small_nb_vecs() * L;
+    static constexpr std::size_t small_kb = 128;  // k block of the small-M path
     // Dot tiles: up to 4 rows; MR x NR accumulators fill whole vectors of sums
     // (reduce_add_lanes), at most acc_regs of them.
     static constexpr std::size_t DM = 4;
@@ -198,29 +199,36 @@ struct engine {
     static void small_m_block(std::size_t M, std::size_t N, std::size_t K, float alpha, const float* A,
                               std::size_t a_rs, std::size_t a_cs, const float* B, std::size_t ldb, float beta,
                               float* C, std::size_t ldc, std::size_t j0, std::size_t j1) {
+        // k blocks of small_kb rows: the (small_kb x small_nb) slice of B stays in L2 for every row
+        // chunk, and successive panels walk each B row upwards inside its page (streamer-friendly).
         for (std::size_t jb = j0; jb < j1; jb += small_nb) {
             const std::size_t je = std::min(j1, jb + small_nb);
-            for (std::size_t r = 0; r < M; r += SM) {
-                dispatch_rows(std::min(SM, M - r), [&](auto mr_c) {
-                    constexpr std::size_t mr = decltype(mr_c)::value;
-                    constexpr std::size_t nv = small_nv(mr), nr = nv * L;
-                    const float* a = A + r * a_rs;
-                    for (std::size_t j = jb; j < je; j += nr) {
-                        const std::size_t n = std::min(nr, je - j);
-                        float* c = C + r * ldc + j;
-                        if (j + nr <= N) {
-                            tile_kernel<V, mr, nv, 16>(K, a, a_rs, a_cs, B + j, ldb, c, ldc, mr, n, alpha, beta);
-                        } else {  // global N tail: the last columns, zero-padded to nr
-                            const std::size_t w = N - j;
-                            float* t = scratch(2, K * nr);
-                            for (std::size_t p = 0; p < K; ++p) {
-                                for (std::size_t q = 0; q < w; ++q) t[p * nr + q] = B[p * ldb + j + q];
-                                for (std::size_t q = w; q < nr; ++q) t[p * nr + q] = 0.f;
+            for (std::size_t pb = 0; pb < K; pb += small_kb) {
+                const std::size_t kb = std::min(small_kb, K - pb);
+                const float beta_k = pb == 0 ? beta : 1.f;
+                const float* bk = B + pb * ldb;
+                for (std::size_t r = 0; r < M; r += SM) {
+                    dispatch_rows(std::min(SM, M - r), [&](auto mr_c) {
+                        constexpr std::size_t mr = decltype(mr_c)::value;
+                        constexpr std::size_t nv = small_nv(mr), nr = nv * L;
+                        const float* a = A + r * a_rs + pb * a_cs;
+                        for (std::size_t j = jb; j < je; j += nr) {
+                            const std::size_t n = std::min(nr, je - j);
+                            float* c = C + r * ldc + j;
+                            if (j + nr <= N) {
+                                tile_kernel<V, mr, nv, 16>(kb, a, a_rs, a_cs, bk + j, ldb, c, ldc, mr, n, alpha, beta_k);
+                            } else {  // global N tail: the last columns, zero-padded to nr
+                                const std::size_t w = N - j;
+                                float* t = scratch(2, kb * nr);
+                                for (std::size_t p = 0; p < kb; ++p) {
+                                    for (std::size_t q = 0; q < w; ++q) t[p * nr + q] = bk[p * ldb + j + q];
+                                    for (std::size_t q = w; q < nr; ++q) t[p * nr + q] = 0.f;
+                                }
+                                tile_kernel<V, mr, nv>(kb, a, a_rs, a_cs, t, nr, c, ldc, mr, n, alpha, beta_k);
                             }
-                            tile_kernel<V, mr, nv>(K, a, a_rs, a_cs, t, nr, c, ldc, mr, n, alpha, beta);
                         }
-                    }
-                }, std::make_index_sequence<SM>{});
+                    }, std::make_index_sequence<SM>{});
+                }
             }
         }
     }
