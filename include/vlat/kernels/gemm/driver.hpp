@@ -3,10 +3,11 @@
 //
 // Paths, chosen from the shape alone (never from the thread count):
 //   packed   jc (nc cols) -> pc (kc) -> pack B block -> ic (mc rows) -> pack A block
-//            -> jr (nr) -> ir (mr): tile_kernel. B micro-panels are k-major (kc x nr); A panels
-//            are row-major (mr x KC) when A is not transposed (a plain row copy) and k-major
-//            (kc x mr) when it is (again a plain copy).
-//   small-M  M <= small_m and op(B) = B: A read in place, B rows read in place (outer products).
+//            -> ir (mr) / jr (nr), nested per gemm_traits::a_resident: tile_kernel. B micro-
+//            panels are k-major (kc x nr); A panels are row-major (mr x KC) when A is not
+//            transposed (a plain row copy) and k-major (kc x mr) when it is (again a copy).
+//   small-M  M <= small_m and op(B) = B: A read in place, B rows read in place (outer products),
+//            in (small_kb x small_nb) slices of B shared by all row chunks.
 //   dot      M <= small_m and op(B) = B^T: rows of A and B are both contiguous along k, so each
 //            output is a vector dot product (y = x W^T for torch's (out, in) weight layout).
 //   N == 1   the transposed problem C^T = op(B)^T op(A)^T on the small-M / dot paths (GEMV).
