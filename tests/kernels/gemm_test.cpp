@@ -305,3 +305,55 @@ TEST_CASE("gemm views: shapes are checked and errors name the dims", "[kernels][
         CHECK(std::string(e.what()).find("lda 3 < K 4") != std::string::npos);
     }
 }
+
+namespace {
+template <class Abi>
+void check_block_ops() {
+    using V = vlat::simd::vec<float, Abi>;
+    constexpr std::size_t L = V::lanes;
+    float in[L * L], out[L * L];
+    for (std::size_t i = 0; i < L * L; ++i) in[i] = float(i) + 0.25f * float(i % 3);
+    V r[L];
+    for (std::size_t i = 0; i < L; ++i) r[i] = V::loadu(in + i * L);
+    const V sums = vlat::simd::reduce_add_lanes(r);
+    float s[L];
+    sums.storeu(s);
+    vlat::simd::transpose_lanes(r);
+    for (std::size_t i = 0; i < L; ++i) r[i].storeu(out + i * L);
+    for (std::size_t i = 0; i < L; ++i) {
+        double want = 0;  // integers and quarters: every partial sum is exact in float
+        for (std::size_t j = 0; j < L; ++j) {
+            REQUIRE(out[i * L + j] == in[j * L + i]);
+            want += in[i * L + j];
+        }
+        REQUIRE(double(s[i]) == want);
+    }
+}
+template <class... A>
+void check_block_ops_all(vlat::simd::abi_list<A...>) {
+    (check_block_ops<A>(), ...);
+}
+}  // namespace
+
+TEST_CASE("simd: transpose_lanes and reduce_add_lanes on every ABI", "[kernels][simd]") {
+    check_block_ops_all(vlat::simd::available_abis{});
+}
+
+// The example of docs/kernels.md, verbatim between the markers.
+TEST_CASE("docs/kernels.md GEMM example", "[kernels][gemm][docs]") {
+    // --- docs example begin
+    // A linear layer's forward and weight gradient, W in torch.nn.Linear layout (Out, In).
+    constexpr std::size_t n = 4, in = 8, out = 3;  // N rows, In -> Out features
+    std::vector<float> x(n * in, 1.f), w(out * in, 0.5f), y(n * out);
+    std::vector<float> dy(n * out, 1.f), dw(out * in, 0.f);
+    // y (N, Out) = x (N, In) W^T
+    vlat::kernels::gemm_nt({x.data(), n, in}, {w.data(), out, in}, {y.data(), n, out});
+    // dW (Out, In) += dy^T (Out, N) x (N, In): beta = 1 accumulates
+    vlat::kernels::gemm_tn({dy.data(), n, out}, {x.data(), n, in}, {dw.data(), out, in}, /*beta=*/1.f);
+    // Raw form, same product as the first call: C = alpha op(A) op(B) + beta C.
+    vlat::kernels::gemm(vlat::kernels::transpose::no, vlat::kernels::transpose::yes, n, out, in, 1.f, x.data(), in,
+                        w.data(), in, 0.f, y.data(), out);
+    // --- docs example end
+    for (float v : y) REQUIRE(v == 4.f);   // 8 * (1 * 0.5)
+    for (float v : dw) REQUIRE(v == 4.f);  // 4 rows * (1 * 1)
+}

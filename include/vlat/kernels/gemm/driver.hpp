@@ -3,10 +3,11 @@
 //
 // Paths, chosen from the shape alone (never from the thread count):
 //   packed   jc (nc cols) -> pc (kc) -> pack B block -> ic (mc rows) -> pack A block
-//            -> jr (nr) -> ir (mr): tile_kernel. B micro-panels are k-major (kc x nr); A panels
-//            are row-major (mr x KC) when A is not transposed (a plain row copy) and k-major
-//            (kc x mr) when it is (again a plain copy).
-//   small-M  M <= small_m and op(B) = B: A read in place, B rows read in place (outer products).
+//            -> ir (mr) / jr (nr), nested per gemm_traits::a_resident: tile_kernel. B micro-
+//            panels are k-major (kc x nr); A panels are row-major (mr x KC) when A is not
+//            transposed (a plain row copy) and k-major (kc x mr) when it is (again a copy).
+//   small-M  M <= small_m and op(B) = B: A read in place, B rows read in place (outer products),
+//            in (small_kb x small_nb) slices of B shared by all row chunks.
 //   dot      M <= small_m and op(B) = B^T: rows of A and B are both contiguous along k, so each
 //            output is a vector dot product (y = x W^T for torch's (out, in) weight layout).
 //   N == 1   the transposed problem C^T = op(B)^T op(A)^T on the small-M / dot paths (GEMV).
@@ -17,6 +18,7 @@
 #include <algorithm>
 #include <cstddef>
 #include <cstring>
+#include <numeric>
 #include <utility>
 
 #include "vlat/core/tensor.hpp"
@@ -80,11 +82,23 @@ struct engine {
     static constexpr std::size_t small_nv(std::size_t mr) {
         return std::clamp<std::size_t>(Traits::acc_regs / mr, 1, 8);
     }
-    static constexpr std::size_t small_nb = 24 * L;  // column block shared by all row chunks
-    // Dot tiles: up to 4 rows; columns fill acc_regs accumulators (at most 12).
+    // Column block shared by all row chunks: a common multiple of every chunk's panel width, so
+    // no panel is cut short inside the matrix (nr = small_nv(mr) * L for mr = 1..SM).
+    static constexpr std::size_t small_nb_vecs() {
+        std::size_t l = 1;
+        for (std::size_t mr = 1; mr <= SM; ++mr) l = std::lcm(l, small_nv(mr));
+        return l;
+    }
+    static constexpr std::size_t small_nb = small_nb_vecs() * L;
+    static constexpr std::size_t small_kb = 128;  // k block of the small-M path
+    // Dot tiles: up to 4 rows; MR x NR accumulators fill whole vectors of sums
+    // (reduce_add_lanes), at most acc_regs of them.
     static constexpr std::size_t DM = 4;
     static constexpr std::size_t dot_nr(std::size_t mr) {
-        return std::clamp<std::size_t>(Traits::acc_regs / mr, 1, 12);
+        const std::size_t t = Traits::acc_regs >= L ? Traits::acc_regs / L * L : Traits::acc_regs;
+        // One row (GEMV): 8 weight rows at a time; 16 concurrent row streams measured ~15%
+        // slower at K = 1024 with the weights in L2 (AVX-512).
+        return mr == 1 ? std::min<std::size_t>(8, t) : std::max<std::size_t>(1, t / mr);
     }
     static constexpr std::size_t dot_nb = 96;
 
@@ -123,22 +137,19 @@ struct engine {
                         for (std::size_t j = nr; j < NR; ++j) d[j] = 0.f;
                     }
                 }
-            } else {  // B stored (N, K): op(B)(p, j) = B[j * ldb + p]; transpose 8 k at a time
-                constexpr std::size_t KB = 8;
-                std::size_t p = 0;
-                for (; p + KB <= k; p += KB) {
-                    float* d = dst + p * NR;
-                    for (std::size_t j = 0; j < nr; ++j) {
-                        const float* src = B + (j0 + s + j) * ldb + p0 + p;
-                        for (std::size_t q = 0; q < KB; ++q) d[q * NR + j] = src[q];
+            } else {  // B stored (N, K): op(B)(p, j) = B[j * ldb + p]; L x L blocks, transposed in registers
+                for (std::size_t g = 0; g < NR; g += L) {
+                    const std::size_t w = g < nr ? std::min(L, nr - g) : 0;  // valid columns in this group
+                    for (std::size_t p = 0; p < k; p += L) {
+                        const std::size_t t = std::min(L, k - p);
+                        V blk[L];
+                        for (std::size_t q = 0; q < L; ++q) {
+                            const float* src = B + (j0 + s + g + q) * ldb + p0 + p;
+                            blk[q] = q >= w ? V::zero() : t == L ? V::loadu(src) : V::load_partial(src, t);
+                        }
+                        simd::transpose_lanes(blk);
+                        for (std::size_t q = 0; q < t; ++q) blk[q].storeu(dst + (p + q) * NR + g);
                     }
-                    for (std::size_t j = nr; j < NR; ++j)
-                        for (std::size_t q = 0; q < KB; ++q) d[q * NR + j] = 0.f;
-                }
-                for (; p < k; ++p) {
-                    float* d = dst + p * NR;
-                    for (std::size_t j = 0; j < nr; ++j) d[j] = B[(j0 + s + j) * ldb + p0 + p];
-                    for (std::size_t j = nr; j < NR; ++j) d[j] = 0.f;
                 }
             }
         }
@@ -189,29 +200,36 @@ struct engine {
     static void small_m_block(std::size_t M, std::size_t N, std::size_t K, float alpha, const float* A,
                               std::size_t a_rs, std::size_t a_cs, const float* B, std::size_t ldb, float beta,
                               float* C, std::size_t ldc, std::size_t j0, std::size_t j1) {
+        // k blocks of small_kb rows: the (small_kb x small_nb) slice of B stays in L2 for every row
+        // chunk, and successive panels walk each B row upwards inside its page (streamer-friendly).
         for (std::size_t jb = j0; jb < j1; jb += small_nb) {
             const std::size_t je = std::min(j1, jb + small_nb);
-            for (std::size_t r = 0; r < M; r += SM) {
-                dispatch_rows(std::min(SM, M - r), [&](auto mr_c) {
-                    constexpr std::size_t mr = decltype(mr_c)::value;
-                    constexpr std::size_t nv = small_nv(mr), nr = nv * L;
-                    const float* a = A + r * a_rs;
-                    for (std::size_t j = jb; j < je; j += nr) {
-                        const std::size_t n = std::min(nr, je - j);
-                        float* c = C + r * ldc + j;
-                        if (j + nr <= N) {
-                            tile_kernel<V, mr, nv>(K, a, a_rs, a_cs, B + j, ldb, c, ldc, mr, n, alpha, beta);
-                        } else {  // global N tail: the last columns, zero-padded to nr
-                            const std::size_t w = N - j;
-                            float* t = scratch(2, K * nr);
-                            for (std::size_t p = 0; p < K; ++p) {
-                                for (std::size_t q = 0; q < w; ++q) t[p * nr + q] = B[p * ldb + j + q];
-                                for (std::size_t q = w; q < nr; ++q) t[p * nr + q] = 0.f;
+            for (std::size_t pb = 0; pb < K; pb += small_kb) {
+                const std::size_t kb = std::min(small_kb, K - pb);
+                const float beta_k = pb == 0 ? beta : 1.f;
+                const float* bk = B + pb * ldb;
+                for (std::size_t r = 0; r < M; r += SM) {
+                    dispatch_rows(std::min(SM, M - r), [&](auto mr_c) {
+                        constexpr std::size_t mr = decltype(mr_c)::value;
+                        constexpr std::size_t nv = small_nv(mr), nr = nv * L;
+                        const float* a = A + r * a_rs + pb * a_cs;
+                        for (std::size_t j = jb; j < je; j += nr) {
+                            const std::size_t n = std::min(nr, je - j);
+                            float* c = C + r * ldc + j;
+                            if (j + nr <= N) {
+                                tile_kernel<V, mr, nv, 16>(kb, a, a_rs, a_cs, bk + j, ldb, c, ldc, mr, n, alpha, beta_k);
+                            } else {  // global N tail: the last columns, zero-padded to nr
+                                const std::size_t w = N - j;
+                                float* t = scratch(2, kb * nr);
+                                for (std::size_t p = 0; p < kb; ++p) {
+                                    for (std::size_t q = 0; q < w; ++q) t[p * nr + q] = bk[p * ldb + j + q];
+                                    for (std::size_t q = w; q < nr; ++q) t[p * nr + q] = 0.f;
+                                }
+                                tile_kernel<V, mr, nv>(kb, a, a_rs, a_cs, t, nr, c, ldc, mr, n, alpha, beta_k);
                             }
-                            tile_kernel<V, mr, nv>(K, a, a_rs, a_cs, t, nr, c, ldc, mr, n, alpha, beta);
                         }
-                    }
-                }, std::make_index_sequence<SM>{});
+                    }, std::make_index_sequence<SM>{});
+                }
             }
         }
     }

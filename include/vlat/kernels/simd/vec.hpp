@@ -9,6 +9,10 @@
 //   select_gt(a, b, x, y) = a > b ? x : y lane-wise
 //   frexp(x, e) = m with x = m * 2^e, m in [0.5, 1), for finite x > 0
 //   ldexp(x, n) = x * 2^n for integral n in [-252, 254] (generic below; AVX-512 uses scalef)
+//   transpose_lanes(V* r): in-place L x L transpose of r[0..L) (lane j of r[i] <-> lane i of r[j])
+//   reduce_add_lanes(const V* v): lane j = reduce_add(v[j]) for j < L (summation order may
+//       differ from reduce_add's but is fixed)
+// prefetch(p): a read-prefetch hint for the cache line holding p (no-op where unsupported).
 // Generic functions built on those (below): exp, exp2, log, tanh, erf, sigmoid; and the kernels in kernels/.
 // Accuracy, measured against double-precision libm by tests/kernels/vecmath_test.cpp, is listed
 // beside each function and in docs/kernels_attention.md.
@@ -248,6 +252,23 @@ template <class V>
 inline V sigmoid(V x) noexcept {
     const V one = V::broadcast(1.f);
     return one / (one + exp(neg(x)));
+}
+
+}  // namespace vlat::simd
+
+// ------------------------------------------------------------------------------------------------
+// Block ops, scalar ABI (one lane: both are identities), and the prefetch hint.
+namespace vlat::simd {
+
+inline void transpose_lanes(vf1*) noexcept {}
+inline vf1 reduce_add_lanes(const vf1* v) noexcept { return v[0]; }
+
+inline void prefetch(const void* p) noexcept {
+#if defined(__GNUC__) || defined(__clang__)
+    __builtin_prefetch(p, 0, 3);
+#else
+    (void)p;
+#endif
 }
 
 }  // namespace vlat::simd
