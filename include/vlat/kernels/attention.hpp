@@ -255,13 +255,15 @@ struct fused {
     // Forward. Scores are computed transposed, S^T (keys x queries), so the query index runs along
     // the vector lanes: K rows are read in place (a broadcast per element, no transpose), and the
     // online-softmax max, rescale and sum are lane-wise across keys (no horizontal reductions).
-    static constexpr std::size_t qv = L == 1 ? 4 : 2;  // query vectors per block (>= mr queries)
-    static constexpr std::size_t qbk = qv * L;   // queries per block (32 with AVX-512)
+    // QV query vectors per block (QV L >= mr queries): 2 (32 queries with AVX-512), or 1 when Tq
+    // fits one vector (flow-head self-attention over 8 action tokens), so short rows waste less.
     static constexpr std::size_t nj = 8;         // keys per S^T micro-tile: nj x qv accumulators
     static constexpr std::size_t fbk = 64;       // keys per softmax step (a multiple of nj)
 
-    // acc (nj keys x qv vectors) = K rows kr[0..nj) (dh each) . qt (dh x qbk, aligned).
-    static void scores_t(const float* const* kr, const float* qt, std::size_t dh_rt, V (&acc)[nj][qv]) noexcept {
+    // acc (nj keys x QV vectors) = K rows kr[0..nj) (dh each) . qt (dh x QV L, aligned).
+    template <std::size_t QV>
+    static void scores_t(const float* const* kr, const float* qt, std::size_t dh_rt, V (&acc)[nj][QV]) noexcept {
+        constexpr std::size_t qv = QV, qbk = QV * L;
         const std::size_t dh = DH ? DH : dh_rt;
         for (std::size_t j = 0; j < nj; ++j)
             for (std::size_t c = 0; c < qv; ++c) acc[j][c] = V::zero();
@@ -277,6 +279,17 @@ struct fused {
 
     static void forward(const attention_shape& s, strided4<const float> q, strided4<const float> k,
                         strided4<const float> v, strided4<float> o, float* lse, const attention_mask& m, float scale) {
+        if (s.Tq <= L && L >= mr)
+            forward_qv<1>(s, q, k, v, o, lse, m, scale);
+        else
+            forward_qv<(L >= 2 ? 2 : 4)>(s, q, k, v, o, lse, m, scale);
+    }
+
+    template <std::size_t QV>
+    static void forward_qv(const attention_shape& s, strided4<const float> q, strided4<const float> k,
+                           strided4<const float> v, strided4<float> o, float* lse, const attention_mask& m,
+                           float scale) {
+        constexpr std::size_t qv = QV, qbk = QV * L;
         const std::size_t dh = DH ? DH : s.Dh;
         const std::size_t dhp = round_up(dh, L), dhv = dhp / L;
         const std::size_t tkr = round_up(std::max<std::size_t>(s.Tk, 1), nj);
@@ -296,7 +309,11 @@ struct fused {
         std::int32_t* ib = sc.ints(round_up(s.Tq, 16) + s.Tk);
         std::int32_t *lim_all = ib, *cum_tmp = ib + round_up(s.Tq, 16);
 
-        for (std::size_t i = 0; i < tkr * dhp; ++i) vp[i] = 0.f;  // padding rows and columns stay 0
+        // Padding rows and columns of the packed V stay 0 (pack_rows writes only the rest).
+        if (dhp != dh)
+            for (std::size_t i = 0; i < tkr * dhp; ++i) vp[i] = 0.f;
+        else
+            for (std::size_t i = s.Tk * dhp; i < tkr * dhp; ++i) vp[i] = 0.f;
         // Scores in log2 units (scale log2 e folded into Qt), so the softmax uses exp2.
         const float scale2 = scale * 1.4426950408889634f;
         for (std::size_t d = 0; d < dh; ++d) zero_row[d] = 0.f;
@@ -338,7 +355,7 @@ struct fused {
                                 kr[t] = j < s.Tk ? k.at(b, h, j) : zero_row;
                             }
                             V acc[nj][qv];
-                            scores_t(kr, qt, dh, acc);
+                            scores_t<QV>(kr, qt, dh, acc);
                             if (!valid && j0 + jj + nj <= std::size_t(kmin)) {  // every key visible to every query
                                 for (std::size_t t = 0; t < nj; ++t)
                                     for (std::size_t c = 0; c < qv; ++c) {
