@@ -21,9 +21,10 @@
 //   dP = dO V^T, dS = P * (dP - rowsum(dO * O)), dV += P^T dO, dK += scale dS^T Q, dQ += scale dS K.
 //
 // Dh = 32, 64 and 128 run compile-time-width kernels (the runtime Dh is switched onto them); any
-// other Dh runs the same kernels with a runtime width. Scratch (packed K and V, tiles, dK/dV
-// accumulators) lives in a thread_local buffer that grows to the largest problem seen on the
-// thread and is then reused: steady-state calls allocate nothing. The kernels are single-threaded
+// other Dh runs the same kernels with a runtime width. Scratch (forward: packed V, Qt and the P^T
+// tile; backward: packed K and V, tiles, dK/dV accumulators) lives in a thread_local buffer that
+// grows to the largest problem seen on the thread and is then reused: steady-state calls
+// allocate nothing. The kernels are single-threaded
 // and deterministic (fixed reduction order).
 #pragma once
 
