@@ -228,15 +228,56 @@ inline void rasterize_triangle(screen_vertex a, screen_vertex b, screen_vertex c
     const double z00 = double(a.inv_z) + ((dz1 * dy2 - dz2 * dy1) * double(p0.x - a.x) + (dz2 * dx1 - dz1 * dx2) * double(p0.y - a.y)) * inv_area;
     const float zx_f = float(zx);
 
-    for (std::int64_t j = j0; j <= j1; ++j) {
-        std::int64_t w0 = e0.row, w1 = e1.row, w2 = e2.row;
-        const float zrow = float(z00 + zy * double(j - j0));
-        for (std::int64_t i = i0; i <= i1; ++i) {
-            if ((w0 | w1 | w2) >= 0) plot(int(i), int(j), zrow + zx_f * float(i - i0));
-            w0 += e0.step_x;
-            w1 += e1.step_x;
-            w2 += e2.step_x;
+    if (i1 - i0 < 4) {  // narrow: test every pixel of the bounding box
+        for (std::int64_t j = j0; j <= j1; ++j) {
+            std::int64_t w0 = e0.row, w1 = e1.row, w2 = e2.row;
+            const float zrow = float(z00 + zy * double(j - j0));
+            for (std::int64_t i = i0; i <= i1; ++i) {
+                if ((w0 | w1 | w2) >= 0) plot(int(i), int(j), zrow + zx_f * float(i - i0));
+                w0 += e0.step_x;
+                w1 += e1.step_x;
+                w2 += e2.step_x;
+            }
+            e0.row += e0.step_y;
+            e1.row += e1.step_y;
+            e2.row += e2.step_y;
         }
+        return;
+    }
+
+    // Wide: per row, the covered span is where all three w = row + k step_x are >= 0 (k = i - i0);
+    // each edge with step_x > 0 bounds it below, with step_x < 0 above. The bound is estimated in
+    // double and corrected with exact integer tests, so coverage is the same as testing every pixel.
+    const std::int64_t n = i1 - i0 + 1;
+    const edge* edges[3] = {&e0, &e1, &e2};
+    double inv_step[3];
+    for (int q = 0; q < 3; ++q) inv_step[q] = edges[q]->step_x != 0 ? 1.0 / double(edges[q]->step_x) : 0.0;
+    for (std::int64_t j = j0; j <= j1; ++j) {
+        std::int64_t lo = 0, hi = n - 1;
+        for (int q = 0; q < 3 && lo <= hi; ++q) {
+            const std::int64_t row = edges[q]->row, sx = edges[q]->step_x;
+            if (sx > 0) {
+                if (row < 0) {  // first k with row + k sx >= 0
+                    std::int64_t k = std::int64_t(std::ceil(-double(row) * inv_step[q]));
+                    while (k > 0 && row + (k - 1) * sx >= 0) --k;
+                    while (row + k * sx < 0) ++k;
+                    lo = std::max(lo, k);
+                }
+            } else if (sx < 0) {
+                if (row < 0) {
+                    hi = -1;
+                } else {  // last k with row + k sx >= 0
+                    std::int64_t k = std::int64_t(std::floor(-double(row) * inv_step[q]));
+                    while (row + (k + 1) * sx >= 0) ++k;
+                    while (k >= 0 && row + k * sx < 0) --k;
+                    hi = std::min(hi, k);
+                }
+            } else if (row < 0) {
+                hi = -1;
+            }
+        }
+        const float zrow = float(z00 + zy * double(j - j0));
+        for (std::int64_t k = lo; k <= hi; ++k) plot(int(i0 + k), int(j), zrow + zx_f * float(k));
         e0.row += e0.step_y;
         e1.row += e1.step_y;
         e2.row += e2.step_y;
