@@ -230,7 +230,9 @@ TEST_CASE("rasterize_triangle: a triangulated square is covered exactly once, no
                 v[a][b] = {(8 * S + S / 2) + a * 6 * S + (trial ? jx : 0), (8 * S + S / 2) + b * 6 * S + (trial ? jy : 0), 1.f};
             }
         std::vector<int> count(W * W, 0);
-        auto plot = [&](int i, int j, float) { ++count[j * W + i]; };
+        auto plot = [&](int j, int ib, int ie, int, float, float) {
+            for (int i = ib; i < ie; ++i) ++count[j * W + i];
+        };
         for (int a = 0; a < cells; ++a)
             for (int b = 0; b < cells; ++b) {
                 const screen_vertex p00 = v[a][b], p10 = v[a + 1][b], p01 = v[a][b + 1], p11 = v[a + 1][b + 1];
@@ -262,7 +264,9 @@ TEST_CASE("rasterize_triangle: a fan around a pixel centre covers each pixel onc
     using vlat::sim::detail::screen_vertex;
     constexpr int W = 64;
     std::vector<int> count(W * W, 0);
-    auto plot = [&](int i, int j, float) { ++count[j * W + i]; };
+    auto plot = [&](int j, int ib, int ie, int, float, float) {
+        for (int i = ib; i < ie; ++i) ++count[j * W + i];
+    };
     constexpr std::int64_t S = vlat::sim::detail::subpixel_one;
     const screen_vertex c{32 * S + S / 2, 32 * S + S / 2, 1.f};
     screen_vertex rim[12];

@@ -183,12 +183,13 @@ constexpr std::int64_t orient2d(const screen_vertex& a, const screen_vertex& b, 
     return (b.x - a.x) * (c.y - a.y) - (b.y - a.y) * (c.x - a.x);
 }
 
-// Calls plot(i, j, inv_z) once for every pixel (i, j) of the width x height image whose centre is
-// covered by triangle (a, b, c) under the top-left rule; either winding; zero-area triangles are
-// skipped. Coordinates within the guard band (|x|, |y| <= 3 * 8192 px = 2^23 subpixels) keep
+// Calls span(j, i_begin, i_end, i_base, z_base, z_dx) for runs of pixels (i_begin <= i < i_end) of
+// row j of the width x height image whose centres are covered by triangle (a, b, c) under the
+// top-left rule, each covered pixel exactly once; the pixel's 1/z is z_base + z_dx * float(i - i_base).
+// Either winding; zero-area triangles are skipped. Coordinates within the guard band (|x|, |y| <= 3 * 8192 px = 2^23 subpixels) keep
 // every edge-function product below 2^48.
-template <class Plot>
-inline void rasterize_triangle(screen_vertex a, screen_vertex b, screen_vertex c, int width, int height, Plot&& plot) {
+template <class Span>
+inline void rasterize_triangle(screen_vertex a, screen_vertex b, screen_vertex c, int width, int height, Span&& span) {
     std::int64_t area = orient2d(a, b, c);
     if (area == 0) return;
     if (area < 0) {
@@ -233,7 +234,7 @@ inline void rasterize_triangle(screen_vertex a, screen_vertex b, screen_vertex c
             std::int64_t w0 = e0.row, w1 = e1.row, w2 = e2.row;
             const float zrow = float(z00 + zy * double(j - j0));
             for (std::int64_t i = i0; i <= i1; ++i) {
-                if ((w0 | w1 | w2) >= 0) plot(int(i), int(j), zrow + zx_f * float(i - i0));
+                if ((w0 | w1 | w2) >= 0) span(int(j), int(i), int(i) + 1, int(i0), zrow, zx_f);
                 w0 += e0.step_x;
                 w1 += e1.step_x;
                 w2 += e2.step_x;
@@ -277,7 +278,7 @@ inline void rasterize_triangle(screen_vertex a, screen_vertex b, screen_vertex c
             }
         }
         const float zrow = float(z00 + zy * double(j - j0));
-        for (std::int64_t k = lo; k <= hi; ++k) plot(int(i0 + k), int(j), zrow + zx_f * float(k));
+        if (lo <= hi) span(int(j), int(i0 + lo), int(i0 + hi + 1), int(i0), zrow, zx_f);
         e0.row += e0.step_y;
         e1.row += e1.step_y;
         e2.row += e2.step_y;

@@ -223,9 +223,10 @@ public:
 
 private:
     void draw_primitive(const render_primitive& p, const detail::camera_view& v, const detail::shading& sh,
-                        const std::array<detail::clip_plane, 5>& planes, rgb_image& out);
+                        const std::array<detail::clip_plane, 5>& planes);
 
     std::vector<float> inv_depth_;
+    std::vector<std::uint32_t> colour_;  // R | G << 8 | B << 16 per pixel, copied to the image at the end
     render_stats stats_;
 };
 
@@ -236,15 +237,8 @@ inline void rasterizer::render(std::span<const render_primitive> prims, const ca
 
     const std::size_t n = std::size_t(v.width) * std::size_t(v.height);
     inv_depth_.assign(n, 0.f);
-    out.width = v.width;
-    out.height = v.height;
-    out.pixels.resize(3 * n);
     const auto bg = detail::to_rgb8(s.background);
-    for (std::size_t i = 0; i < n; ++i) {
-        out.pixels[3 * i] = bg[0];
-        out.pixels[3 * i + 1] = bg[1];
-        out.pixels[3 * i + 2] = bg[2];
-    }
+    colour_.assign(n, std::uint32_t(bg[0]) | std::uint32_t(bg[1]) << 8 | std::uint32_t(bg[2]) << 16);
     stats_ = {};
 
     // Inside: z >= z_near and u in [-W, 2W], v in [-H, 2H] (u = cx + f x/z, so u >= -W is
@@ -255,11 +249,22 @@ inline void rasterizer::render(std::span<const render_primitive> prims, const ca
                                                         {-f, 0.f, 2.f * W - cx, 0.f},
                                                         {0.f, f, cy + H, 0.f},
                                                         {0.f, -f, 2.f * H - cy, 0.f}}};
-    for (const render_primitive& p : prims) draw_primitive(p, v, sh, planes, out);
+    for (const render_primitive& p : prims) draw_primitive(p, v, sh, planes);
+
+    out.width = v.width;
+    out.height = v.height;
+    out.pixels.resize(3 * n);
+    std::uint8_t* px = out.pixels.data();
+    for (std::size_t i = 0; i < n; ++i) {
+        const std::uint32_t c = colour_[i];
+        px[3 * i] = std::uint8_t(c);
+        px[3 * i + 1] = std::uint8_t(c >> 8);
+        px[3 * i + 2] = std::uint8_t(c >> 16);
+    }
 }
 
 inline void rasterizer::draw_primitive(const render_primitive& p, const detail::camera_view& v, const detail::shading& sh,
-                                       const std::array<detail::clip_plane, 5>& planes, rgb_image& out) {
+                                       const std::array<detail::clip_plane, 5>& planes) {
     using namespace detail;
     const unit_mesh& m = mesh_of(p.kind);
 
@@ -287,7 +292,7 @@ inline void rasterizer::draw_primitive(const render_primitive& p, const detail::
     const float f = float(v.f), cx = float(v.cx), cy = float(v.cy);
     const int width = v.width, height = v.height;
     float* zbuf = inv_depth_.data();
-    std::uint8_t* px = out.pixels.data();
+    std::uint32_t* cbuf = colour_.data();
 
     for (int fi = 0; fi < m.n_faces; ++fi) {
         const unit_face& face = m.face[fi];
@@ -326,18 +331,21 @@ inline void rasterizer::draw_primitive(const render_primitive& p, const detail::
             const float sv_ = (cy + f * c.y * iz) * float(subpixel_one);
             sv[k] = {std::int64_t(std::floor(su + 0.5f)), std::int64_t(std::floor(sv_ + 0.5f)), iz};
         }
-        auto plot = [&](int i, int j, float iz) {
-            const std::size_t at = std::size_t(j) * std::size_t(width) + std::size_t(i);
-            if (iz > zbuf[at]) {
-                zbuf[at] = iz;
-                px[3 * at] = rgb[0];
-                px[3 * at + 1] = rgb[1];
-                px[3 * at + 2] = rgb[2];
+        const std::uint32_t packed = std::uint32_t(rgb[0]) | std::uint32_t(rgb[1]) << 8 | std::uint32_t(rgb[2]) << 16;
+        // Depth test and write over a run of pixels, branch-free so that it vectorises.
+        auto span = [&](int j, int i_begin, int i_end, int i_base, float z_base, float z_dx) {
+            float* zr = zbuf + std::size_t(j) * std::size_t(width);
+            std::uint32_t* cr = cbuf + std::size_t(j) * std::size_t(width);
+            for (int i = i_begin; i < i_end; ++i) {
+                const float iz = z_base + z_dx * float(i - i_base);
+                const bool nearer = iz > zr[i];
+                zr[i] = nearer ? iz : zr[i];
+                cr[i] = nearer ? packed : cr[i];
             }
         };
         for (int k = 1; k + 1 < poly->n; ++k) {
             ++stats_.triangles;
-            rasterize_triangle(sv[0], sv[k], sv[k + 1], width, height, plot);
+            rasterize_triangle(sv[0], sv[k], sv[k + 1], width, height, span);
         }
     }
 }
