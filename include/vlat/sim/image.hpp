@@ -201,26 +201,23 @@ inline void apply_color_jitter(rgb_image& img, const color_jitter& j) {
     const std::size_t n = std::size_t(img.width) * std::size_t(img.height);
     if (n == 0) return;
     auto gray = [](float r, float g, float b) { return 0.299f * r + 0.587f * g + 0.114f * b; };
-    // The contrast mean needs the brightness-adjusted image; it is a sum over pixels, accumulated
-    // in double so the order of summation does not matter at this size.
+    std::array<float, 256> bright;  // brightness stage per 8-bit level
+    for (int v = 0; v < 256; ++v) bright[std::size_t(v)] = std::min(1.f, j.brightness * (float(v) / 255.f));
+    // The contrast mean needs the brightness-adjusted image; accumulated in double so the order of
+    // summation does not matter at this size.
     double mean = 0.0;
     for (std::size_t i = 0; i < n; ++i) {
         const std::uint8_t* p = img.pixels.data() + 3 * i;
-        const float r = std::min(1.f, j.brightness * (p[0] / 255.f));
-        const float g = std::min(1.f, j.brightness * (p[1] / 255.f));
-        const float b = std::min(1.f, j.brightness * (p[2] / 255.f));
-        mean += gray(r, g, b);
+        mean += gray(bright[p[0]], bright[p[1]], bright[p[2]]);
     }
     const float m = static_cast<float>(mean / double(n));
+    const float cm = (1.f - j.contrast) * m;
     for (std::size_t i = 0; i < n; ++i) {
         std::uint8_t* p = img.pixels.data() + 3 * i;
         float c[3];
-        for (int k = 0; k < 3; ++k) {
-            const float x = std::min(1.f, j.brightness * (p[k] / 255.f));
-            c[k] = std::clamp(j.contrast * x + (1.f - j.contrast) * m, 0.f, 1.f);
-        }
-        const float gr = gray(c[0], c[1], c[2]);
-        for (int k = 0; k < 3; ++k) p[k] = detail::clamp_round_u8(255.f * std::clamp(j.saturation * c[k] + (1.f - j.saturation) * gr, 0.f, 1.f));
+        for (int k = 0; k < 3; ++k) c[k] = std::clamp(j.contrast * bright[p[k]] + cm, 0.f, 1.f);
+        const float gr = (1.f - j.saturation) * gray(c[0], c[1], c[2]);
+        for (int k = 0; k < 3; ++k) p[k] = detail::clamp_round_u8(255.f * std::clamp(j.saturation * c[k] + gr, 0.f, 1.f));
     }
 }
 
