@@ -1,27 +1,60 @@
-// render_demo -- renders the sample tabletop scene from a third-person and a wrist camera and
-// writes the two views side by side as a PNG (default: render_demo.png), plus a 64x64 strip.
-//   render_demo [out.png] [size]
+// render_demo -- renders the sample tabletop scene and writes two PNGs:
+//   <out_dir>/render_demo.png      third-person and wrist views at <size> x <size>, side by side
+//   <out_dir>/render_variants.png  64 x 64 agentview frames (shown 3x): clean, dim warm light,
+//                                  Gaussian noise sigma 12, colour jitter, camera azimuth +30 deg,
+//                                  and the wrist view
+// Usage: render_demo [out_dir = .] [size = 224]
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <string>
 #include <vector>
 
+#include <vlat/core/rng.hpp>
 #include <vlat/sim/render.hpp>
 #include <vlat/sim/render_scene.hpp>
 
 int main(int argc, char** argv) {
-    const std::string path = argc > 1 ? argv[1] : "render_demo.png";
+    using namespace vlat::sim;
+    const std::string dir = argc > 1 ? argv[1] : ".";
     const int size = argc > 2 ? std::atoi(argv[2]) : 224;
-    const std::vector<vlat::sim::render_primitive> scene = vlat::sim::sample_tabletop_scene(6, 7);
-    const vlat::sim::render_settings settings;
-    vlat::sim::rasterizer r;
+    const std::vector<render_primitive> scene = sample_tabletop_scene(6, 7);
+    const render_settings settings;
+    rasterizer r;
 
-    std::vector<vlat::sim::rgb_image> views(2);
-    r.render(scene, vlat::sim::sample_agentview_camera(size, size), settings, views[0]);
-    const vlat::sim::render_stats agent = r.stats();
-    r.render(scene, vlat::sim::sample_wrist_camera(size, size), settings, views[1]);
-    vlat::sim::write_png(path, vlat::sim::hstack(views));
-    std::printf("%zu primitives; agentview: %d faces, %d triangles; wrist: %d faces, %d triangles -> %s (%dx%d)\n", scene.size(),
-                agent.faces_drawn, agent.triangles, r.stats().faces_drawn, r.stats().triangles, path.c_str(), 2 * size, size);
+    std::vector<rgb_image> views(2);
+    r.render(scene, sample_agentview_camera(size, size), settings, views[0]);
+    const render_stats agent = r.stats();
+    r.render(scene, sample_wrist_camera(size, size), settings, views[1]);
+    write_png(dir + "/render_demo.png", hstack(views));
+    std::printf("%zu primitives; agentview: %d faces, %d triangles; wrist: %d faces, %d triangles\n", scene.size(), agent.faces_drawn,
+                agent.triangles, r.stats().faces_drawn, r.stats().triangles);
+
+    std::vector<rgb_image> frames(6);
+    const camera cam = sample_agentview_camera(64, 64);
+    r.render(scene, cam, settings, frames[0]);
+
+    render_settings dim = settings;
+    dim.light.ambient = 0.15f;
+    dim.light.intensity = 0.5f;
+    dim.light.tint = {1.0f, 0.75f, 0.5f};
+    r.render(scene, cam, dim, frames[1]);
+
+    vlat::rng noise_rng(12);
+    frames[2] = frames[0];
+    add_gaussian_noise(frames[2], 12.f, noise_rng);
+
+    frames[3] = frames[0];
+    apply_color_jitter(frames[3], {1.3f, 0.6f, 1.6f});
+
+    camera turned = cam;  // azimuth +30 deg about the world z axis through the target
+    const Eigen::AngleAxisd az(30.0 * 3.14159265358979323846 / 180.0, Eigen::Vector3d::UnitZ());
+    turned.eye = cam.target + az * (cam.eye - cam.target);
+    r.render(scene, turned, settings, frames[4]);
+
+    r.render(scene, sample_wrist_camera(64, 64), settings, frames[5]);
+    for (rgb_image& f : frames) f = upscale_nearest(f, 3);
+    write_png(dir + "/render_variants.png", hstack(frames));
+    std::printf("wrote %s/render_demo.png (%dx%d) and %s/render_variants.png (%dx%d)\n", dir.c_str(), 2 * size, size, dir.c_str(), 6 * 192, 192);
     return 0;
 }

@@ -7,6 +7,7 @@
 //   apply_color_jitter     brightness, contrast and saturation factors (torchvision's formulas,
 //                          computed in float and rounded once)
 //   rotate_180             the "upside-down" convention of MuJoCo offscreen renders
+//   upscale_nearest        k x k pixel blocks, for viewing small frames
 #pragma once
 
 #include <algorithm>
@@ -95,6 +96,19 @@ inline rgb_image vstack(std::span<const rgb_image> frames) {
     out.height = h;
     out.pixels.reserve(std::size_t(w) * std::size_t(h) * 3);
     for (const rgb_image& f : frames) out.pixels.insert(out.pixels.end(), f.pixels.begin(), f.pixels.end());
+    return out;
+}
+
+// Each pixel repeated as a k x k block (nearest neighbour), for looking at 64 x 64 frames.
+inline rgb_image upscale_nearest(const rgb_image& img, int k) {
+    detail::check_image(img, "upscale_nearest", 0);
+    VLAT_CHECK(k >= 1, "upscale_nearest: factor must be >= 1, got " << k);
+    rgb_image out;
+    out.width = img.width * k;
+    out.height = img.height * k;
+    out.pixels.resize(std::size_t(out.width) * std::size_t(out.height) * 3);
+    for (int y = 0; y < out.height; ++y)
+        for (int x = 0; x < out.width; ++x) std::copy_n(img.pixel(x / k, y / k), 3, out.pixel(x, y));
     return out;
 }
 
