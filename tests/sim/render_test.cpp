@@ -2,7 +2,11 @@
 
 #include <cmath>
 #include <cstdint>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "support/test_util.hpp"
@@ -379,4 +383,59 @@ TEST_CASE("render: bit-identical frames, no reallocation after the first frame o
     r2.render(scene, vlat::sim::sample_agentview_camera(224, 224), s, big);
     r2.render(scene, c, s, b);
     CHECK(b.pixels == first);
+}
+
+TEST_CASE("render: the sample scene matches its golden frames", "[sim][render]") {
+    // tests/data/render/<camera>_64.rgb hold the raw 64x64x3 bytes this renderer produced when the
+    // test was written (identical from g++ 12 and clang++ 14, x86-64). Another compiler or ISA may
+    // round a vertex differently and flip a few edge pixels, so up to 0.2% may differ; a change of
+    // the scene, camera, shading or fill rule changes far more. Regenerate with
+    // VLAT_UPDATE_GOLDENS=1 after an intended change.
+    const std::vector<render_primitive> scene = vlat::sim::sample_tabletop_scene(6, 7);
+    rasterizer r;
+    const std::pair<const char*, camera> cams[] = {{"agentview", vlat::sim::sample_agentview_camera(64, 64)},
+                                                   {"wrist", vlat::sim::sample_wrist_camera(64, 64)}};
+    for (const auto& [name, cam] : cams) {
+        rgb_image img;
+        r.render(scene, cam, {}, img);
+        const std::string path = std::string(VLAT_TEST_DATA_DIR) + "/render/" + name + "_64.rgb";
+        if (std::getenv("VLAT_UPDATE_GOLDENS")) {
+            std::ofstream(path, std::ios::binary).write(reinterpret_cast<const char*>(img.pixels.data()), std::streamsize(img.pixels.size()));
+        }
+        std::ifstream in(path, std::ios::binary);
+        REQUIRE(in.good());
+        rgb_image golden = vlat::sim::make_image(64, 64);
+        in.read(reinterpret_cast<char*>(golden.pixels.data()), std::streamsize(golden.pixels.size()));
+        REQUIRE(in.gcount() == std::streamsize(golden.pixels.size()));
+        const int bad = count_mismatches(img, golden);
+        INFO(name << ": " << bad << " pixels differ from " << path);
+        CHECK(bad <= 8);
+    }
+}
+
+TEST_CASE("docs/render.md example", "[sim][render]") {
+    const std::string png_path = (std::filesystem::temp_directory_path() / "vlat_render_doc_example.png").string();
+    // --- begin docs/render.md example
+    std::vector<vlat::sim::render_primitive> prims(2);
+    prims[0].half_extents = {0.3, 0.3, 0.01};  // a thin slab, centred at the origin
+    prims[0].rgb = {0.6f, 0.45f, 0.3f};
+    prims[1].kind = vlat::sim::shape_kind::cylinder;  // a can standing on it
+    prims[1].world_M_obj.translation() = Eigen::Vector3d(0.0, 0.05, 0.06);
+    prims[1].half_extents = {0.03, 0.03, 0.05};  // radius, radius, half height
+    prims[1].rgb = {0.8f, 0.1f, 0.1f};
+
+    vlat::sim::camera cam;  // 64 x 64, fovy 45 deg, z up
+    cam.eye = {0.6, 0.0, 0.5};
+    cam.target = {0.0, 0.0, 0.0};
+
+    vlat::sim::rasterizer r;  // one per thread; reuses its buffers
+    vlat::sim::rgb_image img;
+    r.render(prims, cam, vlat::sim::render_settings{}, img);
+    const Eigen::Vector2d uv = vlat::sim::project(cam, prims[1].world_M_obj.translation());
+    vlat::sim::write_png(png_path, img);
+    // --- end docs/render.md example
+    const std::uint8_t* centre = img.pixel(int(uv.x()), int(uv.y()));
+    CHECK(centre[0] > 2 * centre[1]);  // the can is red
+    CHECK(std::filesystem::file_size(png_path) > 64u * 64u * 3u);
+    std::filesystem::remove(png_path);
 }
