@@ -166,6 +166,21 @@ inline void clip_against(const clip_polygon& in, const clip_plane& plane, clip_p
 // ------------------------------------------------------------------------------------------------
 // Triangle rasterization.
 
+// Depth test and write over pixels [i_begin, i_end) of one row: where 1/z = z_base + z_dx (i - i_base)
+// is larger (nearer) than the z-buffer's, store it and the colour. Branch-free with all arguments
+// by value, so compilers vectorise it.
+inline void depth_span(float* z_row, std::uint32_t* colour_row, int i_begin, int i_end, int i_base, float z_base, float z_dx,
+                       std::uint32_t colour) noexcept {
+    for (int i = i_begin; i < i_end; ++i) {
+        const float iz = z_base + z_dx * float(i - i_base);
+        const float old_z = z_row[i];
+        const std::uint32_t old_colour = colour_row[i];
+        const bool nearer = iz > old_z;
+        z_row[i] = nearer ? iz : old_z;
+        colour_row[i] = nearer ? colour : old_colour;
+    }
+}
+
 inline constexpr int subpixel_bits = 8;
 inline constexpr std::int64_t subpixel_one = std::int64_t{1} << subpixel_bits;
 

@@ -332,16 +332,9 @@ inline void rasterizer::draw_primitive(const render_primitive& p, const detail::
             sv[k] = {std::int64_t(std::floor(su + 0.5f)), std::int64_t(std::floor(sv_ + 0.5f)), iz};
         }
         const std::uint32_t packed = std::uint32_t(rgb[0]) | std::uint32_t(rgb[1]) << 8 | std::uint32_t(rgb[2]) << 16;
-        // Depth test and write over a run of pixels, branch-free so that it vectorises.
-        auto span = [&](int j, int i_begin, int i_end, int i_base, float z_base, float z_dx) {
-            float* zr = zbuf + std::size_t(j) * std::size_t(width);
-            std::uint32_t* cr = cbuf + std::size_t(j) * std::size_t(width);
-            for (int i = i_begin; i < i_end; ++i) {
-                const float iz = z_base + z_dx * float(i - i_base);
-                const bool nearer = iz > zr[i];
-                zr[i] = nearer ? iz : zr[i];
-                cr[i] = nearer ? packed : cr[i];
-            }
+        auto span = [zbuf, cbuf, width, packed](int j, int i_begin, int i_end, int i_base, float z_base, float z_dx) {
+            const std::size_t row = std::size_t(j) * std::size_t(width);
+            depth_span(zbuf + row, cbuf + row, i_begin, i_end, i_base, z_base, z_dx, packed);
         };
         for (int k = 1; k + 1 < poly->n; ++k) {
             ++stats_.triangles;
