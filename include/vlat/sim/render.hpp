@@ -288,7 +288,7 @@ inline void rasterizer::draw_primitive(const render_primitive& p, const detail::
     ++stats_.primitives_drawn;
 
     const Eigen::Matrix3f nm = normal_matrix(p);
-    const Eigen::Matrix3f cam_R_world = v.cam_R_world.cast<float>();
+    const Eigen::Matrix3f cam_nm = v.cam_R_world.cast<float>() * nm;  // unit-mesh normal -> camera (unnormalised)
     const float f = float(v.f), cx = float(v.cx), cy = float(v.cy);
     const int width = v.width, height = v.height;
     float* zbuf = inv_depth_.data();
@@ -297,8 +297,7 @@ inline void rasterizer::draw_primitive(const render_primitive& p, const detail::
     for (int fi = 0; fi < m.n_faces; ++fi) {
         const unit_face& face = m.face[fi];
         const std::uint8_t* idx = m.index.data() + face.first;
-        const Eigen::Vector3f n_world = face_normal(nm, face);
-        const Eigen::Vector3f n_cam = cam_R_world * n_world;
+        const Eigen::Vector3f n_cam = cam_nm * Eigen::Vector3f(face.normal[0], face.normal[1], face.normal[2]);
         const cam_vertex& v0 = cv[idx[0]];
         if (n_cam.x() * v0.x + n_cam.y() * v0.y + n_cam.z() * v0.z >= 0.f) continue;  // back face or edge-on
 
@@ -322,7 +321,7 @@ inline void rasterizer::draw_primitive(const render_primitive& p, const detail::
         if (poly->n < 3) continue;
         ++stats_.faces_drawn;
 
-        const std::array<std::uint8_t, 3> rgb = face_rgb(p.rgb, n_world, sh);
+        const std::array<std::uint8_t, 3> rgb = face_rgb(p.rgb, face_normal(nm, face), sh);
         std::array<screen_vertex, clip_polygon::capacity> sv;
         for (int k = 0; k < poly->n; ++k) {
             const cam_vertex& c = poly->v[k];
