@@ -156,10 +156,8 @@ inline const std::array<float, 1u << normal_table_bits>& normal_quantile_table()
     return table;
 }
 
-inline std::uint8_t clamp_round_u8(float v) noexcept {
-    v = std::clamp(v, 0.f, 255.f);
-    return static_cast<std::uint8_t>(v + 0.5f);
-}
+inline float clamp01(float v) noexcept { return std::min(std::max(v, 0.f), 1.f); }  // branch-free min/max
+inline std::uint8_t clamp_round_u8(float v) noexcept { return static_cast<std::uint8_t>(std::min(std::max(v, 0.f), 255.f) + 0.5f); }
 }  // namespace detail
 
 // Additive Gaussian sensor noise with standard deviation `sigma` in 8-bit levels (LIBERO-Plus
@@ -214,24 +212,39 @@ inline void apply_color_jitter(rgb_image& img, const color_jitter& j) {
                "apply_color_jitter: factors must be >= 0, got " << j.brightness << ", " << j.contrast << ", " << j.saturation);
     const std::size_t n = std::size_t(img.width) * std::size_t(img.height);
     if (n == 0) return;
-    auto gray = [](float r, float g, float b) { return 0.299f * r + 0.587f * g + 0.114f * b; };
-    std::array<float, 256> bright;  // brightness stage per 8-bit level
-    for (int v = 0; v < 256; ++v) bright[std::size_t(v)] = std::min(1.f, j.brightness * (float(v) / 255.f));
-    // The contrast mean needs the brightness-adjusted image; accumulated in double so the order of
-    // summation does not matter at this size.
-    double mean = 0.0;
+    // Brightness and contrast act on each channel value alone and the contrast mean is linear in the
+    // channels, so both reduce to 256-entry tables built from per-channel histograms (exact
+    // integer counts: the mean does not depend on the pixel order).
+    // Four interleaved copies, so that runs of one colour (the renderer's flat faces) do not chain
+    // every increment on the previous one.
+    std::uint8_t* const px = img.pixels.data();  // hoisted: byte stores may alias the vector's members
+    std::array<std::uint32_t, 4 * 3 * 256> hist4{};
     for (std::size_t i = 0; i < n; ++i) {
-        const std::uint8_t* p = img.pixels.data() + 3 * i;
-        mean += gray(bright[p[0]], bright[p[1]], bright[p[2]]);
+        const std::uint8_t* p = px + 3 * i;
+        std::uint32_t* h = hist4.data() + 768 * (i & 3);
+        ++h[p[0]];
+        ++h[256 + p[1]];
+        ++h[512 + p[2]];
     }
+    std::array<std::uint32_t, 3 * 256> hist{};
+    for (std::size_t k = 0; k < hist.size(); ++k) hist[k] = hist4[k] + hist4[768 + k] + hist4[1536 + k] + hist4[2304 + k];
+    std::array<float, 256> bright;
+    for (int v = 0; v < 256; ++v) bright[std::size_t(v)] = std::min(1.f, j.brightness * (float(v) / 255.f));
+    const double weight[3] = {0.299, 0.587, 0.114};
+    double mean = 0.0;
+    for (int k = 0; k < 3; ++k)
+        for (std::size_t v = 0; v < 256; ++v) mean += weight[k] * double(hist[256 * std::size_t(k) + v]) * double(bright[v]);
     const float m = static_cast<float>(mean / double(n));
-    const float cm = (1.f - j.contrast) * m;
+    std::array<float, 256> contrasted;
+    for (std::size_t v = 0; v < 256; ++v) contrasted[v] = detail::clamp01(j.contrast * bright[v] + (1.f - j.contrast) * m);
+    const float s = j.saturation, one_minus_s = 1.f - j.saturation;
     for (std::size_t i = 0; i < n; ++i) {
-        std::uint8_t* p = img.pixels.data() + 3 * i;
-        float c[3];
-        for (int k = 0; k < 3; ++k) c[k] = std::clamp(j.contrast * bright[p[k]] + cm, 0.f, 1.f);
-        const float gr = (1.f - j.saturation) * gray(c[0], c[1], c[2]);
-        for (int k = 0; k < 3; ++k) p[k] = detail::clamp_round_u8(255.f * std::clamp(j.saturation * c[k] + gr, 0.f, 1.f));
+        std::uint8_t* p = px + 3 * i;
+        const float c0 = contrasted[p[0]], c1 = contrasted[p[1]], c2 = contrasted[p[2]];
+        const float gr = one_minus_s * (0.299f * c0 + 0.587f * c1 + 0.114f * c2);
+        p[0] = detail::clamp_round_u8(255.f * detail::clamp01(s * c0 + gr));
+        p[1] = detail::clamp_round_u8(255.f * detail::clamp01(s * c1 + gr));
+        p[2] = detail::clamp_round_u8(255.f * detail::clamp01(s * c2 + gr));
     }
 }
 

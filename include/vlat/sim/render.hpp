@@ -255,8 +255,9 @@ inline void rasterizer::render(std::span<const render_primitive> prims, const ca
     out.height = v.height;
     out.pixels.resize(3 * n);
     std::uint8_t* px = out.pixels.data();
+    const std::uint32_t* colour = colour_.data();  // hoisted: byte stores may alias the vector's members
     for (std::size_t i = 0; i < n; ++i) {
-        const std::uint32_t c = colour_[i];
+        const std::uint32_t c = colour[i];
         px[3 * i] = std::uint8_t(c);
         px[3 * i + 1] = std::uint8_t(c >> 8);
         px[3 * i + 2] = std::uint8_t(c >> 16);
