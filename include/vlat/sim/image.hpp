@@ -144,7 +144,7 @@ inline double inverse_normal_cdf(double p) noexcept {
 }
 
 // N(0, 1) at the 4096 equiprobable quantiles (k + 1/2)/4096. Indexing it with 12 uniform random
-// bits draws a discretised standard normal (std 0.9998, tails cut at +-3.55): for 8-bit pixels
+// bits draws a discretised standard normal (std 0.9998, tails cut at +-3.67): for 8-bit pixels
 // this is indistinguishable from exact sampling and costs a table load instead of a log and sqrt.
 inline constexpr int normal_table_bits = 12;
 inline const std::array<float, 1u << normal_table_bits>& normal_quantile_table() {
