@@ -1,8 +1,8 @@
 // bench_render -- the tabletop rasterizer: frames per second on the sample scene.
 //   render/vlat/<W>x<H>/<n_prims>        sim::rasterizer, agentview camera
-//   render/vlat_2cam/<W>x<H>/<n_prims>   agentview + wrist frame, one env step's images
 //   render/ref/<W>x<H>/<n_prims>         sim::render_reference (one double ray per pixel), the baseline
-//   image/gaussian_noise/<W>x<H>, image/color_jitter/<W>x<H>   post-processing of one frame
+//   render_2cam/vlat/<W>x<H>/<n_prims>   agentview + wrist frame, one env step's images
+//   gaussian_noise/vlat/<W>x<H>, color_jitter/vlat/<W>x<H>   post-processing of one frame
 // Scenes are sim::sample_tabletop_scene(n_prims - 18, seed 7): table, floor, wall, cabinet with a
 // drawer, a 7-link arm with hand and fingers, and n_prims - 18 boxes and cylinders.
 #include <benchmark/benchmark.h>
@@ -94,10 +94,10 @@ const int registered = [] {
         for (int n : {18, 24, 30}) {
             benchmark::RegisterBenchmark(("render/vlat/" + wh + "/" + std::to_string(n)).c_str(), bm_render, size, n)->Unit(benchmark::kMicrosecond);
         }
-        benchmark::RegisterBenchmark(("render/vlat_2cam/" + wh + "/24").c_str(), bm_render_2cam, size, 24)->Unit(benchmark::kMicrosecond);
+        benchmark::RegisterBenchmark(("render_2cam/vlat/" + wh + "/24").c_str(), bm_render_2cam, size, 24)->Unit(benchmark::kMicrosecond);
         if (size == 64) benchmark::RegisterBenchmark(("render/ref/" + wh + "/24").c_str(), bm_render_ref, size, 24)->Unit(benchmark::kMicrosecond);
-        benchmark::RegisterBenchmark(("image/gaussian_noise/" + wh).c_str(), bm_noise, size)->Unit(benchmark::kMicrosecond);
-        benchmark::RegisterBenchmark(("image/color_jitter/" + wh).c_str(), bm_jitter, size)->Unit(benchmark::kMicrosecond);
+        benchmark::RegisterBenchmark(("gaussian_noise/vlat/" + wh).c_str(), bm_noise, size)->Unit(benchmark::kMicrosecond);
+        benchmark::RegisterBenchmark(("color_jitter/vlat/" + wh).c_str(), bm_jitter, size)->Unit(benchmark::kMicrosecond);
     }
     return 0;
 }();

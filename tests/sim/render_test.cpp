@@ -6,6 +6,7 @@
 #include <filesystem>
 #include <fstream>
 #include <string>
+#include <thread>
 #include <utility>
 #include <vector>
 
@@ -383,6 +384,22 @@ TEST_CASE("render: bit-identical frames, no reallocation after the first frame o
     r2.render(scene, vlat::sim::sample_agentview_camera(224, 224), s, big);
     r2.render(scene, c, s, b);
     CHECK(b.pixels == first);
+
+    // Two threads, one rasterizer each, rendering at the same time.
+    std::vector<std::uint8_t> from_thread[2];
+    {
+        std::thread t[2];
+        for (int k = 0; k < 2; ++k)
+            t[k] = std::thread([&, k] {
+                rasterizer r;
+                rgb_image img;
+                for (int n = 0; n < 20; ++n) r.render(scene, c, s, img);
+                from_thread[k] = img.pixels;
+            });
+        for (auto& th : t) th.join();
+    }
+    CHECK(from_thread[0] == first);
+    CHECK(from_thread[1] == first);
 }
 
 TEST_CASE("render: the sample scene matches its golden frames", "[sim][render]") {

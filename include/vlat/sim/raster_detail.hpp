@@ -131,9 +131,11 @@ struct clip_plane {
     float eval(const cam_vertex& p) const noexcept { return a * p.x + b * p.y + c * p.z + d; }
 };
 
-// A convex polygon: a face after clipping against at most five planes gains at most five vertices.
+// A convex polygon: a face clipped against five planes gains at most one vertex per plane. Float
+// rounding on nearly collinear vertices could in principle produce more crossings; clip_against
+// never writes past the capacity (it drops the excess, a sub-pixel sliver in that case).
 struct clip_polygon {
-    static constexpr int capacity = unit_mesh::max_face_vertices + 5;
+    static constexpr int capacity = 2 * unit_mesh::max_face_vertices + 5;
     int n = 0;
     std::array<cam_vertex, capacity> v;
 };
@@ -144,7 +146,7 @@ inline void clip_against(const clip_polygon& in, const clip_plane& plane, clip_p
     if (in.n == 0) return;
     cam_vertex prev = in.v[in.n - 1];
     float dprev = plane.eval(prev);
-    for (int k = 0; k < in.n; ++k) {
+    for (int k = 0; k < in.n && out.n + 2 <= clip_polygon::capacity; ++k) {
         const cam_vertex cur = in.v[k];
         const float dcur = plane.eval(cur);
         const bool prev_in = dprev >= 0.f, cur_in = dcur >= 0.f;
