@@ -2,6 +2,7 @@
 //   render/vlat/<W>x<H>/<n_prims>        sim::rasterizer, agentview camera
 //   render/ref/<W>x<H>/<n_prims>         sim::render_reference (one double ray per pixel), the baseline
 //   render_2cam/vlat/<W>x<H>/<n_prims>   agentview + wrist frame, one env step's images
+//   render_pattern/vlat/<W>x<H>/<n_prims>  agentview with a checker table and a striped wall
 //   gaussian_noise/vlat/<W>x<H>, color_jitter/vlat/<W>x<H>   post-processing of one frame
 // Scenes are sim::sample_tabletop_scene(n_prims - 18, seed 7): table, floor, wall, cabinet with a
 // drawer, a 7-link arm with hand and fingers, and n_prims - 18 boxes and cylinders.
@@ -27,6 +28,22 @@ void set_counters(benchmark::State& state, const rasterizer& r, int frames_per_i
 
 void bm_render(benchmark::State& state, int size, int n_prims) {
     const std::vector<render_primitive> scene = sample_tabletop_scene(n_prims - 18, 7);
+    const camera cam = sample_agentview_camera(size, size);
+    const render_settings s;
+    rasterizer r;
+    rgb_image img;
+    for (auto _ : state) {
+        r.render(scene, cam, s, img);
+        benchmark::DoNotOptimize(img.pixels.data());
+        benchmark::ClobberMemory();
+    }
+    set_counters(state, r, 1);
+}
+
+void bm_render_pattern(benchmark::State& state, int size, int n_prims) {
+    std::vector<render_primitive> scene = sample_tabletop_scene(n_prims - 18, 7);
+    scene[0].pattern = {pattern_kind::checker, {0.85f, 0.85f, 0.8f}, 0.08};  // table
+    scene[2].pattern = {pattern_kind::stripes, {0.9f, 0.9f, 0.95f}, 0.1};   // back wall
     const camera cam = sample_agentview_camera(size, size);
     const render_settings s;
     rasterizer r;
@@ -95,6 +112,7 @@ const int registered = [] {
             benchmark::RegisterBenchmark(("render/vlat/" + wh + "/" + std::to_string(n)).c_str(), bm_render, size, n)->Unit(benchmark::kMicrosecond);
         }
         benchmark::RegisterBenchmark(("render_2cam/vlat/" + wh + "/24").c_str(), bm_render_2cam, size, 24)->Unit(benchmark::kMicrosecond);
+        benchmark::RegisterBenchmark(("render_pattern/vlat/" + wh + "/24").c_str(), bm_render_pattern, size, 24)->Unit(benchmark::kMicrosecond);
         if (size == 64) benchmark::RegisterBenchmark(("render/ref/" + wh + "/24").c_str(), bm_render_ref, size, 24)->Unit(benchmark::kMicrosecond);
         benchmark::RegisterBenchmark(("gaussian_noise/vlat/" + wh).c_str(), bm_noise, size)->Unit(benchmark::kMicrosecond);
         benchmark::RegisterBenchmark(("color_jitter/vlat/" + wh).c_str(), bm_jitter, size)->Unit(benchmark::kMicrosecond);

@@ -2,7 +2,7 @@
 //   <out_dir>/render_demo.png      third-person and wrist views at <size> x <size>, side by side
 //   <out_dir>/render_variants.png  64 x 64 agentview frames (shown 3x): clean, dim warm light,
 //                                  Gaussian noise sigma 12, colour jitter, camera azimuth +30 deg,
-//                                  and the wrist view
+//                                  checker table and striped wall, and the wrist view
 // Usage: render_demo [out_dir = .] [size = 224]
 #include <cmath>
 #include <cstdio>
@@ -30,7 +30,7 @@ int main(int argc, char** argv) {
     std::printf("%zu primitives; agentview: %d faces, %d triangles; wrist: %d faces, %d triangles\n", scene.size(), agent.faces_drawn,
                 agent.triangles, r.stats().faces_drawn, r.stats().triangles);
 
-    std::vector<rgb_image> frames(6);
+    std::vector<rgb_image> frames(7);
     const camera cam = sample_agentview_camera(64, 64);
     r.render(scene, cam, settings, frames[0]);
 
@@ -52,9 +52,15 @@ int main(int argc, char** argv) {
     turned.eye = cam.target + az * (cam.eye - cam.target);
     r.render(scene, turned, settings, frames[4]);
 
-    r.render(scene, sample_wrist_camera(64, 64), settings, frames[5]);
+    std::vector<render_primitive> patterned = scene;  // primitive 0 is the table, 2 the back wall
+    patterned[0].pattern = {pattern_kind::checker, {0.85f, 0.85f, 0.8f}, 0.08};
+    patterned[2].rgb = {0.55f, 0.65f, 0.8f};
+    patterned[2].pattern = {pattern_kind::stripes, {0.9f, 0.9f, 0.95f}, 0.1};
+    r.render(patterned, cam, settings, frames[5]);
+
+    r.render(scene, sample_wrist_camera(64, 64), settings, frames[6]);
     for (rgb_image& f : frames) f = upscale_nearest(f, 3);
     write_png(dir + "/render_variants.png", hstack(frames));
-    std::printf("wrote %s/render_demo.png (%dx%d) and %s/render_variants.png (%dx%d)\n", dir.c_str(), 2 * size, size, dir.c_str(), 6 * 192, 192);
+    std::printf("wrote %s/render_demo.png (%dx%d) and %s/render_variants.png (%dx%d)\n", dir.c_str(), 2 * size, size, dir.c_str(), 7 * 192, 192);
     return 0;
 }

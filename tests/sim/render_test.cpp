@@ -5,6 +5,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <memory>
 #include <string>
 #include <thread>
 #include <utility>
@@ -455,4 +456,43 @@ TEST_CASE("docs/render.md example", "[sim][render]") {
     CHECK(centre[0] > 2 * centre[1]);  // the can is red
     CHECK(std::filesystem::file_size(png_path) > 64u * 64u * 3u);
     std::filesystem::remove(png_path);
+}
+
+TEST_CASE("render: checker and stripe patterns agree with the ray-cast reference", "[sim][render]") {
+    // The rasterizer evaluates pattern coordinates perspective-correctly from 1/z in float; the
+    // reference intersects in double and maps the hit point back to the object frame. Pixels whose
+    // surface point lies within rounding of a cell boundary may differ: allow 0.5%.
+    render_primitive table = vlat::sim::make_box({0.0, 0.0, -0.4}, {0.55, 0.7, 0.4}, {0.62f, 0.45f, 0.30f});
+    table.pattern.kind = vlat::sim::pattern_kind::checker;
+    table.pattern.rgb2 = {0.2f, 0.2f, 0.25f};
+    table.pattern.period = 0.07;
+    render_primitive wall = vlat::sim::make_box({-0.9, 0.0, 0.4}, {0.02, 2.0, 1.3}, {0.80f, 0.82f, 0.78f},
+                                                Eigen::Quaterniond(Eigen::AngleAxisd(0.3, Eigen::Vector3d::UnitZ())));
+    wall.pattern.kind = vlat::sim::pattern_kind::stripes;
+    wall.pattern.period = 0.1;
+    const std::vector<render_primitive> prims = {table, wall, vlat::sim::make_cylinder({0.1, 0.1, 0.05}, 0.04, 0.05, {0.9f, 0.1f, 0.1f})};
+    const render_settings s;
+    rasterizer r;
+    for (const camera& c : {vlat::sim::sample_agentview_camera(64, 64), vlat::sim::sample_agentview_camera(128, 128), top_down(64, 64)}) {
+        rgb_image fast, ref;
+        r.render(prims, c, s, fast);
+        vlat::sim::render_reference(prims, c, s, ref);
+        const int bad = count_mismatches(fast, ref);
+        // Both cell colours of the table top must be present in quantity.
+        const double shade = 0.3 + 0.8 / std::sqrt(1.13);
+        const auto even = rgb8(0.62 * shade, 0.45 * shade, 0.30 * shade), odd = rgb8(0.2 * shade, 0.2 * shade, 0.25 * shade);
+        int n_even = 0, n_odd = 0;
+        for (int y = 0; y < c.height; ++y)
+            for (int x = 0; x < c.width; ++x) {
+                n_even += is_colour(fast, x, y, even);
+                n_odd += is_colour(fast, x, y, odd);
+            }
+        INFO(c.width << "x" << c.height << " mismatches " << bad << ", even " << n_even << ", odd " << n_odd);
+        CHECK(bad <= c.width * c.height / 200);
+        CHECK(n_even > c.width * c.height / 10);
+        CHECK(n_odd > c.width * c.height / 10);
+    }
+    render_primitive cyl = prims[2];
+    cyl.pattern.kind = vlat::sim::pattern_kind::checker;
+    CHECK_THROWS_WITH(r.render({&cyl, 1}, top_down(), s, *std::make_unique<rgb_image>()), Catch::Contains("patterns are for boxes only"));
 }

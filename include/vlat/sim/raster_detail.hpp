@@ -56,8 +56,9 @@ constexpr float cos32(int j) noexcept {
 constexpr float sin32(int j) noexcept { return cos32(j - 8); }
 
 struct unit_face {
-    std::uint8_t first = 0, count = 0;  // range in unit_mesh::index
-    std::array<float, 3> normal{};      // outward unit normal in the unit mesh's frame
+    std::uint8_t first = 0, count = 0;        // range in unit_mesh::index
+    std::array<float, 3> normal{};            // outward unit normal in the unit mesh's frame
+    std::array<std::uint8_t, 2> plane_axes{};  // box faces: the two object axes spanning the face (patterns)
 };
 
 struct unit_mesh {
@@ -83,6 +84,7 @@ constexpr unit_mesh make_unit_box() noexcept {
         m.face[f].first = static_cast<std::uint8_t>(at);
         m.face[f].count = 4;
         m.face[f].normal = {normals[f][0], normals[f][1], normals[f][2]};
+        m.face[f].plane_axes = f < 2 ? std::array<std::uint8_t, 2>{1, 2} : f < 4 ? std::array<std::uint8_t, 2>{0, 2} : std::array<std::uint8_t, 2>{0, 1};
         for (int k = 0; k < 4; ++k) m.index[at++] = faces[f][k];
     }
     return m;
@@ -108,9 +110,9 @@ constexpr unit_mesh make_unit_cylinder() noexcept {
         m.index[at++] = static_cast<std::uint8_t>(n + k1);
         m.index[at++] = static_cast<std::uint8_t>(n + k);
     }
-    m.face[n] = {static_cast<std::uint8_t>(at), static_cast<std::uint8_t>(n), {0.f, 0.f, 1.f}};
+    m.face[n] = {static_cast<std::uint8_t>(at), static_cast<std::uint8_t>(n), {0.f, 0.f, 1.f}, {0, 1}};
     for (int k = 0; k < n; ++k) m.index[at++] = static_cast<std::uint8_t>(n + k);
-    m.face[n + 1] = {static_cast<std::uint8_t>(at), static_cast<std::uint8_t>(n), {0.f, 0.f, -1.f}};
+    m.face[n + 1] = {static_cast<std::uint8_t>(at), static_cast<std::uint8_t>(n), {0.f, 0.f, -1.f}, {0, 1}};
     for (int k = n - 1; k >= 0; --k) m.index[at++] = static_cast<std::uint8_t>(k);
     m.n_faces = n + 2;
     return m;
@@ -162,6 +164,61 @@ inline void clip_against(const clip_polygon& in, const clip_plane& plane, clip_p
         if (cur_in) out.v[out.n++] = cur;
         prev = cur;
         dprev = dcur;
+    }
+}
+
+// ------------------------------------------------------------------------------------------------
+// Procedural patterns.
+
+// In-plane object coordinates of the surface seen through pixel centre (u, v) of one face: with
+// camera coordinates p = r(u, v) / iz, r = ((u - cx)/f, (v - cy)/f, 1), an object coordinate
+// g.(p - t) (g the object axis, t the object origin, both in camera coordinates) is
+//   (g_u u + g_v v + g_1) / iz - g.t,   g_u = g.x/f, g_v = g.y/f, g_1 = g.z - g.x cx/f - g.y cy/f,
+// i.e. perspective-correct from the face's 1/z alone.
+struct pattern_axis {
+    float gu = 0, gv = 0, g1 = 0, offset = 0;  // offset = -g.t
+};
+
+struct face_pattern {
+    pattern_axis a, b;
+    float inv_period = 1;
+    bool checker = false;           // else stripes along a
+    std::uint32_t even = 0, odd = 0;  // packed colours of even and odd cells
+};
+
+// floor(x) for |x| < 2^22 in float arithmetic alone: adding and subtracting 1.5 * 2^23 rounds to
+// the nearest integer, then one step down where that rounded up. (Beyond 2^22 the value is
+// meaningless but defined; check_primitive keeps pattern coordinates below 2^20 cells.) Unlike
+// std::floor and float-to-int conversion, this vectorises and has no out-of-range behaviour.
+inline float floor_small(float x) noexcept {
+    const float r = (x + 12582912.f) - 12582912.f;
+    return r > x ? r - 1.f : r;
+}
+// floor(x) mod 2, as 0 or 1.
+inline float cell_parity(float x) noexcept {
+    const float f = floor_small(x);
+    return f - 2.f * floor_small(0.5f * f);
+}
+
+// depth_span for a patterned face; v is row j's centre (j + 1/2).
+inline void depth_span_pattern(float* z_row, std::uint32_t* colour_row, int i_begin, int i_end, int i_base, float z_base, float z_dx,
+                               float v, face_pattern fp) noexcept {
+    const float a_row = fp.a.gv * v + fp.a.g1, b_row = fp.b.gv * v + fp.b.g1;
+    const float agu = fp.a.gu, bgu = fp.b.gu, aoff = fp.a.offset, boff = fp.b.offset, ip = fp.inv_period;
+    const float use_b = fp.checker ? 1.f : 0.f;
+    const std::uint32_t even = fp.even, odd = fp.odd;
+    for (int i = i_begin; i < i_end; ++i) {
+        const float iz = z_base + z_dx * float(i - i_base);
+        const float old_z = z_row[i];
+        const std::uint32_t old_colour = colour_row[i];
+        const float u = float(i) + 0.5f;
+        const float z = 1.f / (iz > 1e-12f ? iz : 1e-12f);
+        const float a = (agu * u + a_row) * z + aoff, b = (bgu * u + b_row) * z + boff;
+        const float pa = cell_parity(a * ip), pb = use_b * cell_parity(b * ip);
+        const std::uint32_t colour = pa != pb ? odd : even;  // (cell_a + cell_b) odd, or cell_a odd for stripes
+        const bool nearer = iz > old_z;
+        z_row[i] = nearer ? iz : old_z;
+        colour_row[i] = nearer ? colour : old_colour;
     }
 }
 

@@ -66,11 +66,24 @@ struct camera {  // pinhole, OpenGL-style look-at; world frame is z-up, metres
 
 enum class shape_kind : std::uint8_t { box, cylinder };  // cylinder axis = local z
 
+enum class pattern_kind : std::uint8_t { none, checker, stripes };
+
+// A procedural pattern on a box's faces (tables, walls, floors), in the box's frame: cells of side
+// `period` metres; on each face, stripes alternate along its first in-plane axis (x for the top
+// and bottom and the +-y faces, y for the +-x faces) and a checker along both. Odd cells take
+// albedo `rgb2`, even cells the primitive's `rgb`. Shading is the same for both.
+struct surface_pattern {
+    pattern_kind kind = pattern_kind::none;
+    Eigen::Vector3f rgb2{0.3f, 0.3f, 0.3f};
+    double period = 0.05;
+};
+
 struct render_primitive {
     shape_kind kind = shape_kind::box;
     Eigen::Isometry3d world_M_obj = Eigen::Isometry3d::Identity();
     Eigen::Vector3d half_extents{0.01, 0.01, 0.01};  // box: half sizes; cylinder: (radius, radius, half_height)
     Eigen::Vector3f rgb{0.5f, 0.5f, 0.5f};           // albedo in [0, 1]
+    surface_pattern pattern;                          // boxes only
 };
 
 struct lighting {
@@ -137,6 +150,15 @@ inline void check_primitive(const render_primitive& p, std::size_t index) {
     VLAT_CHECK(p.half_extents.allFinite() && (p.half_extents.array() > 0.0).all(),
                "render: primitive " << index << " half_extents (" << p.half_extents.transpose() << ") must be finite and > 0");
     VLAT_CHECK(p.rgb.allFinite(), "render: primitive " << index << " rgb (" << p.rgb.transpose() << ") is not finite");
+    if (p.pattern.kind != pattern_kind::none) {
+        VLAT_CHECK(p.pattern.kind == pattern_kind::checker || p.pattern.kind == pattern_kind::stripes,
+                   "render: primitive " << index << " has unknown pattern_kind " << int(p.pattern.kind));
+        VLAT_CHECK(p.kind == shape_kind::box, "render: primitive " << index << " is a cylinder with a pattern; patterns are for boxes only");
+        VLAT_CHECK(std::isfinite(p.pattern.period) && p.pattern.period > 0.0 && p.pattern.rgb2.allFinite(),
+                   "render: primitive " << index << " pattern period (" << p.pattern.period << ") must be > 0 and rgb2 finite");
+        VLAT_CHECK(p.half_extents.maxCoeff() / p.pattern.period <= 1048576.0,
+                   "render: primitive " << index << " pattern has more than 2^20 cells per half extent (period " << p.pattern.period << ")");
+    }
 }
 
 inline const unit_mesh& mesh_of(shape_kind k) noexcept { return k == shape_kind::cylinder ? unit_cylinder : unit_box; }
@@ -322,7 +344,8 @@ inline void rasterizer::draw_primitive(const render_primitive& p, const detail::
         if (poly->n < 3) continue;
         ++stats_.faces_drawn;
 
-        const std::array<std::uint8_t, 3> rgb = face_rgb(p.rgb, face_normal(nm, face), sh);
+        const Eigen::Vector3f n_world = face_normal(nm, face);
+        const std::array<std::uint8_t, 3> rgb = face_rgb(p.rgb, n_world, sh);
         std::array<screen_vertex, clip_polygon::capacity> sv;
         for (int k = 0; k < poly->n; ++k) {
             const cam_vertex& c = poly->v[k];
@@ -332,13 +355,37 @@ inline void rasterizer::draw_primitive(const render_primitive& p, const detail::
             sv[k] = {std::int64_t(std::floor(su + 0.5f)), std::int64_t(std::floor(sv_ + 0.5f)), iz};
         }
         const std::uint32_t packed = std::uint32_t(rgb[0]) | std::uint32_t(rgb[1]) << 8 | std::uint32_t(rgb[2]) << 16;
-        auto span = [zbuf, cbuf, width, packed](int j, int i_begin, int i_end, int i_base, float z_base, float z_dx) {
-            const std::size_t row = std::size_t(j) * std::size_t(width);
-            depth_span(zbuf + row, cbuf + row, i_begin, i_end, i_base, z_base, z_dx, packed);
-        };
-        for (int k = 1; k + 1 < poly->n; ++k) {
-            ++stats_.triangles;
-            rasterize_triangle(sv[0], sv[k], sv[k + 1], width, height, span);
+        if (p.pattern.kind == pattern_kind::none) {
+            auto span = [zbuf, cbuf, width, packed](int j, int i_begin, int i_end, int i_base, float z_base, float z_dx) {
+                const std::size_t row = std::size_t(j) * std::size_t(width);
+                depth_span(zbuf + row, cbuf + row, i_begin, i_end, i_base, z_base, z_dx, packed);
+            };
+            for (int k = 1; k + 1 < poly->n; ++k) {
+                ++stats_.triangles;
+                rasterize_triangle(sv[0], sv[k], sv[k + 1], width, height, span);
+            }
+        } else {
+            const std::array<std::uint8_t, 3> rgb2 = face_rgb(p.pattern.rgb2, n_world, sh);
+            face_pattern fp;
+            fp.even = packed;
+            fp.odd = std::uint32_t(rgb2[0]) | std::uint32_t(rgb2[1]) << 8 | std::uint32_t(rgb2[2]) << 16;
+            fp.checker = p.pattern.kind == pattern_kind::checker;
+            fp.inv_period = float(1.0 / p.pattern.period);
+            const Eigen::Matrix3f rcf = rc.cast<float>();  // object axes in camera coordinates
+            auto axis = [&](int k) {
+                const Eigen::Vector3f g = rcf.col(k);
+                return pattern_axis{g.x() / f, g.y() / f, g.z() - g.x() * cx / f - g.y() * cy / f, -g.dot(t)};
+            };
+            fp.a = axis(face.plane_axes[0]);
+            fp.b = axis(face.plane_axes[1]);
+            auto span = [zbuf, cbuf, width, fp](int j, int i_begin, int i_end, int i_base, float z_base, float z_dx) {
+                const std::size_t row = std::size_t(j) * std::size_t(width);
+                depth_span_pattern(zbuf + row, cbuf + row, i_begin, i_end, i_base, z_base, z_dx, float(j) + 0.5f, fp);
+            };
+            for (int k = 1; k + 1 < poly->n; ++k) {
+                ++stats_.triangles;
+                rasterize_triangle(sv[0], sv[k], sv[k + 1], width, height, span);
+            }
         }
     }
 }

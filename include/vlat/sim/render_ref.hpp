@@ -15,6 +15,7 @@
 #include <Eigen/Geometry>
 
 #include <array>
+#include <cmath>
 #include <cstddef>
 #include <cstdint>
 #include <limits>
@@ -35,7 +36,9 @@ inline void render_reference(std::span<const render_primitive> prims, const came
         std::array<Eigen::Vector3d, detail::unit_mesh::max_face_vertices> p;
         int n;
         Eigen::Vector3d normal;
-        std::array<std::uint8_t, 3> rgb;
+        std::array<std::uint8_t, 3> rgb, rgb2;
+        const render_primitive* prim;
+        int axis_a, axis_b;
     };
     std::vector<face_data> faces;
     for (const render_primitive& prim : prims) {
@@ -53,6 +56,10 @@ inline void render_reference(std::span<const render_primitive> prims, const came
             fd.normal = (nm_d * Eigen::Vector3d(uf.normal[0], uf.normal[1], uf.normal[2])).normalized();
             if (fd.normal.dot(fd.p[0] - v.eye) >= 0.0) continue;  // back face
             fd.rgb = detail::face_rgb(prim.rgb, detail::face_normal(nm, uf), sh);
+            fd.rgb2 = detail::face_rgb(prim.pattern.rgb2, detail::face_normal(nm, uf), sh);
+            fd.prim = &prim;
+            fd.axis_a = uf.plane_axes[0];
+            fd.axis_b = uf.plane_axes[1];
             faces.push_back(fd);
         }
     }
@@ -86,10 +93,18 @@ inline void render_reference(std::span<const render_primitive> prims, const came
                 hit = &fd;
             }
             std::uint8_t* o = out.pixel(i, j);
-            const std::array<std::uint8_t, 3>& c = hit ? hit->rgb : bg;
-            o[0] = c[0];
-            o[1] = c[1];
-            o[2] = c[2];
+            const std::array<std::uint8_t, 3>* c = hit ? &hit->rgb : &bg;
+            if (hit && hit->prim->pattern.kind != pattern_kind::none) {
+                // Object coordinates of the hit point; cell parity as documented in render.hpp.
+                const Eigen::Vector3d q = hit->prim->world_M_obj.inverse() * (v.eye + best * d);
+                const double period = hit->prim->pattern.period;
+                long cell = long(std::floor(q[hit->axis_a] / period));
+                if (hit->prim->pattern.kind == pattern_kind::checker) cell += long(std::floor(q[hit->axis_b] / period));
+                if (cell & 1) c = &hit->rgb2;
+            }
+            o[0] = (*c)[0];
+            o[1] = (*c)[1];
+            o[2] = (*c)[2];
         }
     }
 }
