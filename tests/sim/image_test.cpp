@@ -62,6 +62,18 @@ TEST_CASE("rotate_180 maps (x, y) to (W-1-x, H-1-y)", "[sim][image]") {
     }
 }
 
+TEST_CASE("upscale_nearest repeats each pixel as a k x k block", "[sim][image]") {
+    const rgb_image a = random_image(3, 2, 9);
+    const rgb_image b = vlat::sim::upscale_nearest(a, 4);
+    REQUIRE(b.width == 12);
+    REQUIRE(b.height == 8);
+    for (int y = 0; y < 8; ++y)
+        for (int x = 0; x < 12; ++x)
+            for (int k = 0; k < 3; ++k) REQUIRE(b.pixel(x, y)[k] == a.pixel(x / 4, y / 4)[k]);
+    CHECK(vlat::sim::upscale_nearest(a, 1).pixels == a.pixels);
+    CHECK_THROWS_WITH(vlat::sim::upscale_nearest(a, 0), Catch::Contains("factor must be >= 1"));
+}
+
 TEST_CASE("normal quantile table: symmetric, unit variance to 1e-3", "[sim][image]") {
     const auto& t = vlat::sim::detail::normal_quantile_table();
     double s2 = 0.0;

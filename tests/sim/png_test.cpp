@@ -6,6 +6,7 @@
 #include <fstream>
 #include <iterator>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "support/test_util.hpp"
@@ -146,10 +147,19 @@ TEST_CASE("write_png: atomic write, overwrite, and an error naming the path", "[
     CHECK(read_all(path) == vlat::sim::encode_png(a));
     vlat::sim::write_png(path, b);  // replaces the file
     CHECK(decode_stored_png(read_all(path)).pixels == b.pixels);
-    CHECK_FALSE(std::filesystem::exists(path + ".tmp"));
+    int entries = 0;  // only frame.png: no temporary left behind
+    for ([[maybe_unused]] const auto& e : std::filesystem::directory_iterator(dir)) ++entries;
+    CHECK(entries == 1);
 
     const std::string bad = (dir / "no_such_dir" / "frame.png").string();
     CHECK_THROWS_WITH(vlat::sim::write_png(bad, a), Catch::Contains(bad));
     CHECK_FALSE(std::filesystem::exists(bad));
+
+    // Concurrent writers to one path: every write is whole, the last rename wins.
+    std::vector<std::thread> writers;
+    for (int k = 0; k < 4; ++k) writers.emplace_back([&, k] { vlat::sim::write_png(path, k % 2 ? a : b); });
+    for (auto& w : writers) w.join();
+    const std::vector<std::uint8_t> final_bytes = read_all(path);
+    CHECK((final_bytes == vlat::sim::encode_png(a) || final_bytes == vlat::sim::encode_png(b)));
     std::filesystem::remove_all(dir);
 }

@@ -17,11 +17,14 @@
 
 #include <algorithm>
 #include <array>
+#include <atomic>
 #include <cstddef>
 #include <cstdint>
 #include <cstdio>
 #include <span>
+#include <functional>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "vlat/core/assert.hpp"
@@ -129,10 +132,13 @@ inline std::vector<std::uint8_t> encode_png(const rgb_image& img) {
     return png;
 }
 
-// Writes `bytes` to `path` atomically: into "<path>.tmp" first, then renamed over `path`, so a
-// reader never sees a partial file. Throws vlat::error naming the path on any failure.
+// Writes `bytes` to `path` atomically: into "<path>.<n>.tmp" first (n unique per thread and call,
+// so concurrent writers do not share a temporary), then renamed over `path`, so a reader never sees
+// a partial file. Throws vlat::error naming the path on any failure.
 inline void write_file_atomic(const std::string& path, std::span<const std::uint8_t> bytes) {
-    const std::string tmp = path + ".tmp";
+    static std::atomic<std::uint64_t> counter{0};
+    const std::uint64_t n = counter.fetch_add(1) ^ (std::uint64_t(std::hash<std::thread::id>{}(std::this_thread::get_id())) << 20);
+    const std::string tmp = path + "." + std::to_string(n) + ".tmp";
     std::FILE* f = std::fopen(tmp.c_str(), "wb");
     VLAT_CHECK(f != nullptr, "write_png: cannot open '" << tmp << "' for writing (while writing '" << path << "')");
     const bool wrote = std::fwrite(bytes.data(), 1, bytes.size(), f) == bytes.size();
