@@ -111,7 +111,7 @@ TEST_CASE("sequential: equals the layers applied by hand", "[layers][sequential]
         typename linear<8, 16>::cache c0;
         typename linear<16, 2>::cache c2;
         m.get<0>().forward(matrix_view<const float, 8>(x.data(), 3), matrix_view<float, 16>(h.data(), 3), c0, ws);
-        for (std::size_t i = 0; i < h.size(); ++i) a[i] = float(kernels::ref::gelu_tanh_d(h[i]));
+        kernels::gelu_tanh_forward(h.data(), a.data(), h.size());  // the same kernel sequential's activation calls
         m.get<2>().forward(matrix_view<const float, 16>(a.data(), 3), matrix_view<float, 2>(y1.data(), 3), c2, ws);
     }
     mlp_seq::cache c;
