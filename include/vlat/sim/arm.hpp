@@ -32,10 +32,19 @@ using mat3 = Eigen::Matrix3d;
 using iso3 = Eigen::Isometry3d;
 using vec6 = Eigen::Matrix<double, 6, 1>;
 
-// Axis-angle vector of a rotation matrix (log map), robust near 0 and near pi.
+// Axis-angle vector of a rotation matrix (log map) through the unit quaternion (w, v):
+// angle = 2 atan2(|v|, w) with w >= 0 (the shorter rotation), which stays accurate near 0 and pi.
 inline vec3 rotation_log(const mat3& r) {
-    const Eigen::AngleAxisd aa(r);
-    return aa.axis() * aa.angle();
+    const Eigen::Quaterniond q(r);
+    vec3 v = q.vec();
+    double w = q.w();
+    if (w < 0) {
+        v = -v;
+        w = -w;
+    }
+    const double n = v.norm();
+    if (n < 1e-12) return (2.0 / w) * v;  // small angle: angle/n -> 2/w
+    return v * (2.0 * std::atan2(n, w) / n);
 }
 // Rotation matrix of an axis-angle vector (exp map).
 inline mat3 rotation_exp(const vec3& w) {
