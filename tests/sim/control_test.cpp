@@ -50,7 +50,7 @@ TEST_CASE("OSC emulation step response: 0.66 cm pulse, 1.33 cm/step steady state
     double last = 0;
     for (int k = 0; k < 8; ++k) {
         const iso3 n = rt.step(r, vec3::Zero(), vec3(0, 0, 0.5));
-        last = Eigen::AngleAxisd(n.linear() * r.linear().transpose()).angle();
+        last = rotation_log(n.linear() * r.linear().transpose()).norm();
         r = n;
     }
     CHECK(last == Approx(0.133).margin(0.005));

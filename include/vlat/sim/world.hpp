@@ -239,6 +239,11 @@ public:
         bodies_.push_back(std::move(b));
         return static_cast<int>(bodies_.size()) - 1;
     }
+    // Removes the most recently added body (nothing may refer to it).
+    void pop_body() {
+        VLAT_CHECK(!bodies_.empty(), "world::pop_body: no bodies");
+        bodies_.pop_back();
+    }
     std::span<body> bodies() { return bodies_; }
     std::span<const body> bodies() const { return bodies_; }
     body& operator[](int i) { return bodies_.at(static_cast<std::size_t>(i)); }
