@@ -142,7 +142,12 @@ inline void build_primitives(const world& w, const visual_settings& vs, std::vec
         if (len > 0.02) {
             iso3 m = iso3::Identity();
             m.translation() = 0.5 * (cur + prev);
-            m.linear() = Eigen::Quaterniond::FromTwoVectors(vec3::UnitZ(), seg / len).toRotationMatrix();
+            // Any frame with z along the segment (the cylinder is symmetric about z).
+            const vec3 z = seg / len;
+            const vec3 x = (std::abs(z.x()) < 0.9 ? vec3::UnitX() : vec3::UnitY()).cross(z).normalized();
+            m.linear().col(0) = x;
+            m.linear().col(1) = z.cross(x);
+            m.linear().col(2) = z;
             const double r = i <= 4 ? 0.06 : 0.05;
             add(shape_kind::cylinder, m, vec3(r, r, 0.5 * len), link_rgb);
         }
