@@ -23,7 +23,8 @@ namespace {
 // 8x8 frames in 4x4 patches (4 patches), D = 8, 2 heads, 2 blocks, 3 text tokens, 2 CLS queries
 // repeated twice, wrist camera: every token kind and both CLS features in a few hundred params.
 using tiny_cfg = policies::backbone_config<8, 2, 16, 2, 3, 2, 2, true, false, gelu_erf, 8, 4, 8>;
-using tiny_tied_cfg = policies::backbone_config<8, 2, 16, 1, 3, 1, 1, false, true, gelu_erf, 8, 4, 8>;
+// Tied LM head, no CLS and no proprio slot (the unmasked path).
+using tiny_tied_cfg = policies::backbone_config<8, 2, 16, 1, 3, 0, 1, false, true, gelu_erf, 8, 4, 0>;
 constexpr std::size_t tiny_vocab = 7;
 
 template <class BB>
@@ -47,7 +48,7 @@ struct tiny_inputs {
         x.batch = B;
         x.image = {image.data(), B};
         if constexpr (BB::has_wrist) x.wrist = {wrist.data(), B};
-        x.proprio = {proprio.data(), B};
+        if constexpr (BB::has_proprio) x.proprio = {proprio.data(), B};
         x.text = text;
         x.text_valid = valid.data();
         return x;
@@ -102,12 +103,13 @@ grad_check_report check_backbone(BB& bb, std::uint64_t seed) {
             typename BB::input_grad g;
             g.dimage = {dimage.data(), x.B};
             if constexpr (BB::has_wrist) g.dwrist = {dwrist.data(), x.B};
-            g.dproprio = {dproprio.data(), x.B};
+            if constexpr (BB::has_proprio) g.dproprio = {dproprio.data(), x.B};
             bb.backward(c, dout, ws, {}, g);
         }
         return s;
     };
-    std::vector<grad_input> inputs = {{"image", x.image, dimage}, {"proprio", x.proprio, dproprio}};
+    std::vector<grad_input> inputs = {{"image", x.image, dimage}};
+    if constexpr (BB::has_proprio) inputs.push_back({"proprio", x.proprio, dproprio});
     if constexpr (BB::has_wrist) inputs.push_back({"wrist", x.wrist, dwrist});
     // abs_floor 2e-2 instead of 1e-2: the loss sums 32 token rows through up to 4 attention/MLP
     // stages, so each float32 central difference carries ~1e-4 of rounding noise (measured: a
@@ -195,6 +197,7 @@ TEST_CASE("backbone: token layout and parameter names", "[policies]") {
     bool has_lm = false;
     tied.visit_params([&](std::string_view n, auto&) { has_lm |= n == "lm_head.weight"; });
     CHECK_FALSE(has_lm);
+    STATIC_REQUIRE(policies::backbone<tiny_tied_cfg>::T == 4 + 3);  // no proprio, no CLS
     CHECK(tied.lm_weight().data() == tied.text_embed.weight.value.data());
 }
 

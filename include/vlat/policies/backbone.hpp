@@ -6,7 +6,8 @@
 // Embeddings (h0, (B*T, D)):
 //   image:   patch_embedding (Conv2d(3, D, P, stride P)) of the H x W RGB frame in HWC order
 //            (the world's byte order, scaled to [0, 1] by pixels_to_float)
-//   proprio: linear(proprio_dim, D) of the 8-D LIBERO state (eef pos 3, axis-angle 3, gripper 2)
+//   proprio: linear(proprio_dim, D) of the 8-D LIBERO state (eef pos 3, axis-angle 3, gripper 2);
+//            ProprioDim = 0 drops the slot (RefPolicy-S: 64 patches + 16 words = 80 tokens)
 //   text:    embedding lookup (V, D) of word_tokenizer ids, V set at run time (dparam)
 //   CLS:     cls_token (n_cls, D) learned queries; token k of the CLS slot uses query k % n_cls,
 //            so cls_repeat copies tile a chunk (ActAlign's per-step queries)
@@ -36,6 +37,8 @@
 #include <span>
 #include <string>
 #include <string_view>
+#include <type_traits>
+#include <utility>
 
 #include "vlat/core/assert.hpp"
 #include "vlat/core/param.hpp"
@@ -83,6 +86,8 @@ struct backbone {
     static constexpr std::size_t n_blocks = Cfg::n_blocks;
     static constexpr std::size_t image_size = Cfg::image_size;
     static constexpr std::size_t proprio_dim = Cfg::proprio_dim;
+    static constexpr bool has_proprio = proprio_dim > 0;  // ProprioDim = 0: no proprio slot
+    static constexpr std::size_t proprio_cols = has_proprio ? proprio_dim : 1;  // view width (unused when 0)
     static constexpr std::size_t text_tokens = Cfg::text_tokens;
     static constexpr std::size_t n_cls = Cfg::n_cls;
     static constexpr std::size_t n_cls_tokens = Cfg::n_cls * Cfg::cls_repeat;
@@ -103,8 +108,8 @@ struct backbone {
         t += n_patches;
         l.wrist = {t, t + (has_wrist ? n_patches : 0)};
         t = l.wrist.end;
-        l.proprio = {t, t + 1};
-        t += 1;
+        l.proprio = {t, t + (has_proprio ? 1 : 0)};
+        t = l.proprio.end;
         l.text = {t, t + text_tokens};
         t += text_tokens;
         l.cls = {t, t + n_cls_tokens};
@@ -115,7 +120,8 @@ struct backbone {
 
     patch_t patch_embed;
     [[no_unique_address]] std::conditional_t<has_wrist, patch_t, no_param> wrist_patch_embed;
-    linear<proprio_dim, D> proprio_proj;
+    using proprio_t = std::conditional_t<has_proprio, linear<proprio_cols, D>, no_param>;
+    [[no_unique_address]] proprio_t proprio_proj;
     dembedding<D> text_embed;                                                        // (V, D)
     [[no_unique_address]] std::conditional_t<(n_cls > 0), param<float, (n_cls > 0 ? n_cls : 1), D>, no_param> cls_token;
     param<float, T, D> pos_embed;                                                    // (T, D)
@@ -139,7 +145,7 @@ struct backbone {
         VLAT_CHECK(vocab_size() > 0, "backbone::init: vocabulary size not set (construct with it or call set_vocab)");
         patch_embed.init(r);
         if constexpr (has_wrist) wrist_patch_embed.init(r);
-        proprio_proj.init(r);
+        if constexpr (has_proprio) proprio_proj.init(r);
         r.fill_normal(text_embed.weight.value.span(), 0.f, 0.02f);
         if constexpr (n_cls > 0) r.fill_normal(cls_token.value.span(), 0.f, 0.02f);
         r.fill_normal(pos_embed.value.span(), 0.f, 0.02f);
@@ -160,7 +166,7 @@ struct backbone {
         std::size_t batch = 1;
         matrix_view<const float, image_dim> image;        // (B, H*W*3) third-person frame, HWC, [0, 1]
         matrix_view<const float, image_dim> wrist;        // (B, H*W*3) wrist frame (Cfg::wrist only)
-        matrix_view<const float, proprio_dim> proprio;    // (B, proprio_dim)
+        matrix_view<const float, proprio_cols> proprio;   // (B, proprio_dim) (has_proprio only)
         std::span<const std::int32_t> text;               // (B*L) token ids
         const std::uint8_t* text_valid = nullptr;         // (B*L) 1 word, 0 padding; null = all words
         const std::uint8_t* ar_flags = nullptr;           // (B*T) prefix-LM flags; null = the default (header)
@@ -169,12 +175,12 @@ struct backbone {
     struct input_grad {
         matrix_view<float, image_dim> dimage;      // (B, H*W*3)
         matrix_view<float, image_dim> dwrist;      // (B, H*W*3)
-        matrix_view<float, proprio_dim> dproprio;  // (B, proprio_dim)
+        matrix_view<float, proprio_cols> dproprio;  // (B, proprio_dim)
     };
 
     struct cache {
         typename patch_t::cache patch, wrist;
-        typename linear<proprio_dim, D>::cache proprio;
+        typename linear<proprio_cols, D>::cache proprio;
         typename dembedding<D>::cache text;
         std::array<typename block_t::cache, n_blocks> block;
         typename layer_norm<D>::cache fn;
@@ -201,7 +207,8 @@ struct backbone {
         VLAT_CHECK(in.image.rows() == B, "backbone::forward: image has " << in.image.rows() << " rows, batch is " << B);
         if constexpr (has_wrist)
             VLAT_CHECK(in.wrist.rows() == B, "backbone::forward: wrist image has " << in.wrist.rows() << " rows, batch is " << B);
-        VLAT_CHECK(in.proprio.rows() == B, "backbone::forward: proprio has " << in.proprio.rows() << " rows, batch is " << B);
+        if constexpr (has_proprio)
+            VLAT_CHECK(in.proprio.rows() == B, "backbone::forward: proprio has " << in.proprio.rows() << " rows, batch is " << B);
         VLAT_CHECK(in.text.size() == B * text_tokens, "backbone::forward: text has " << in.text.size() << " ids, expected batch "
                                                           << B << " x " << text_tokens << " tokens");
         c.batch = B;
@@ -215,9 +222,11 @@ struct backbone {
                 wrist_patch_embed.forward(in.wrist, we, c.wrist, ws);
                 scatter_rows(we, lay.wrist, h0);
             }
-            auto pr = ws.alloc_matrix<float, D>(B);
-            proprio_proj.forward(in.proprio, pr, c.proprio, ws);
-            scatter_rows(pr, lay.proprio, h0);
+            if constexpr (has_proprio) {
+                auto pr = ws.alloc_matrix<float, D>(B);
+                proprio_proj.forward(in.proprio, pr, c.proprio, ws);
+                scatter_rows(pr, lay.proprio, h0);
+            }
             if constexpr (text_tokens > 0) {
                 auto te = ws.alloc_matrix<float, D>(B * text_tokens);
                 text_embed.forward(in.text, te, c.text, ws);
@@ -288,7 +297,7 @@ struct backbone {
             auto dt = gather_rows(dh, lay.text, B, ws);
             text_embed.backward(c.text, dt, ws);
         }
-        {
+        if constexpr (has_proprio) {
             auto dp = gather_rows(dh, lay.proprio, B, ws);
             proprio_proj.backward(c.proprio, dp, g.dproprio, ws);
         }
@@ -346,7 +355,7 @@ private:
     static void visit_all(Self& s, F& f) {
         visit_prefixed("patch_embed", s.patch_embed, f);
         if constexpr (has_wrist) visit_prefixed("wrist_patch_embed", s.wrist_patch_embed, f);
-        visit_prefixed("proprio_proj", s.proprio_proj, f);
+        if constexpr (has_proprio) visit_prefixed("proprio_proj", s.proprio_proj, f);
         visit_prefixed("text_embed", s.text_embed, f);
         if constexpr (n_cls > 0) f(std::string_view("cls_token"), s.cls_token);
         f(std::string_view("pos_embed"), s.pos_embed);
@@ -397,18 +406,21 @@ private:
         constexpr token_layout lay = layout();
         const std::size_t B = in.batch;
         kernels::attention_mask m;
-        m.kind = kernels::mask_kind::prefix_lm;
-        auto* flags = ws.alloc<std::uint8_t>(B * T);
-        for (std::size_t b = 0; b < B; ++b)
-            for (std::size_t t = 0; t < T; ++t) {
-                const std::size_t i = b * T + t;
-                flags[i] = in.ar_flags ? in.ar_flags[i] : std::uint8_t(n_cls_tokens > 0 && t == lay.cls.begin);
-                VLAT_CHECK(flags[i] <= 1, "backbone::forward: ar_flags[" << i << "] = " << int(flags[i]) << " (must be 0 or 1)");
-            }
-        auto* cum = ws.alloc<std::int32_t>(B * T);
-        kernels::prefix_lm_cumsum(flags, B, T, cum);
-        m.ar_flags = flags;
-        m.cum = cum;
+        // No CLS and no caller flags: every token sees every (valid) token.
+        m.kind = n_cls_tokens == 0 && !in.ar_flags ? kernels::mask_kind::none : kernels::mask_kind::prefix_lm;
+        if (m.kind == kernels::mask_kind::prefix_lm) {
+            auto* flags = ws.alloc<std::uint8_t>(B * T);
+            for (std::size_t b = 0; b < B; ++b)
+                for (std::size_t t = 0; t < T; ++t) {
+                    const std::size_t i = b * T + t;
+                    flags[i] = in.ar_flags ? in.ar_flags[i] : std::uint8_t(n_cls_tokens > 0 && t == lay.cls.begin);
+                    VLAT_CHECK(flags[i] <= 1, "backbone::forward: ar_flags[" << i << "] = " << int(flags[i]) << " (must be 0 or 1)");
+                }
+            auto* cum = ws.alloc<std::int32_t>(B * T);
+            kernels::prefix_lm_cumsum(flags, B, T, cum);
+            m.ar_flags = flags;
+            m.cum = cum;
+        }
         if (in.text_valid) {
             auto* valid = ws.alloc<std::uint8_t>(B * T);
             for (std::size_t b = 0; b < B; ++b)
