@@ -68,8 +68,9 @@ BB make_tiny(std::uint64_t seed) {
     return bb;
 }
 
-// Loss L = sum(dy * out) + sum(dz * lm_logits(out[CLS rows])): exercises the blocks, the final
-// norm and the LM head together; dL/dout and dL/dz are the fixed random projections.
+// Loss L = sum(dy * out) + sum(dz * lm_logits(out[CLS rows])) + sum(dh1 * h_1): exercises the
+// blocks, the final norm, the LM head and an extra gradient on a hidden state (layer-wise
+// alignment losses) together; dL/dout, dL/dz and dL/dh_1 are the fixed random projections.
 template <class BB>
 grad_check_report check_backbone(BB& bb, std::uint64_t seed) {
     constexpr auto lay = BB::layout();
@@ -77,6 +78,7 @@ grad_check_report check_backbone(BB& bb, std::uint64_t seed) {
     const std::size_t n = x.B * BB::T, V = bb.vocab_size();
     auto dy = random_vector(n * BB::D, seed + 10);
     auto dz = random_vector(x.B * V, seed + 11);
+    auto dh1 = random_vector(n * BB::D, seed + 12);
     std::vector<float> dimage(x.image.size()), dwrist(x.wrist.size()), dproprio(x.proprio.size());
     workspace ws;
     auto run = [&](bool back) {
@@ -93,6 +95,7 @@ grad_check_report check_backbone(BB& bb, std::uint64_t seed) {
         double s = 0;
         for (std::size_t i = 0; i < n * BB::D; ++i) s += double(dy[i]) * c.out.data()[i];
         for (std::size_t i = 0; i < x.B * V; ++i) s += double(dz[i]) * z.data()[i];
+        for (std::size_t i = 0; i < n * BB::D; ++i) s += double(dh1[i]) * BB::hidden(c, 1).data()[i];
         if (back) {
             auto dout = ws.alloc_matrix<float, BB::D>(n);
             std::copy(dy.begin(), dy.end(), dout.data());
@@ -104,7 +107,9 @@ grad_check_report check_backbone(BB& bb, std::uint64_t seed) {
             g.dimage = {dimage.data(), x.B};
             if constexpr (BB::has_wrist) g.dwrist = {dwrist.data(), x.B};
             if constexpr (BB::has_proprio) g.dproprio = {dproprio.data(), x.B};
-            bb.backward(c, dout, ws, {}, g);
+            std::vector<matrix_view<const float, BB::D>> dhidden(BB::n_blocks + 1);
+            dhidden[1] = {dh1.data(), n};
+            bb.backward(c, dout, ws, dhidden, g);
         }
         return s;
     };
