@@ -9,6 +9,7 @@
 // policy_chunk/<impl>/threads:<n>   one chunk (backbone once + 10 velocity evaluations)
 // policy_train/<impl>/B32/threads:<n>  one training step at batch 32 (forward, flow-matching loss,
 //                                   backward, AdamW); counter samples/s
+// policy_part/vlat/{backbone,head_10_steps}  the two parts of a chunk alone
 // fma_peak/native                    register-only FMA loop (the machine's single-core peak)
 // The LibTorch model is the same architecture in torch::nn modules with the same parameter names;
 // at start-up the vlat weights are copied into it and both chunks are computed from the same
@@ -188,6 +189,37 @@ void bm_chunk_vlat(benchmark::State& st) {
     }
     set_chunk_counters(st, chunk_flops(), threads);
     vlat::kernels::set_default_threads(1);
+}
+
+// The chunk's two parts alone (single thread): the backbone forward, and the head's K/V
+// projection + 10 Euler steps from a fixed backbone output.
+void bm_part_backbone(benchmark::State& st) {
+    const auto& p = shared_policy();
+    inputs x(1, 7);
+    vlat::workspace ws;
+    for (auto _ : st) {
+        ws.reset();
+        backbone_t::cache c;
+        p.backbone.forward(x.bb_input(), c, ws);
+        benchmark::DoNotOptimize(c.out.data());
+    }
+    set_chunk_counters(st, backbone_flops(1), 1);
+}
+void bm_part_head(benchmark::State& st) {
+    const auto& p = shared_policy();
+    inputs x(1, 7);
+    vlat::workspace ws;
+    backbone_t::cache c;
+    p.backbone.forward(x.bb_input(), c, ws);
+    std::vector<float> cond(c.out.data(), c.out.data() + T * D), chunk(C * A);
+    std::array<head_t::kv_cache, 2> kv;
+    vlat::workspace hws;
+    for (auto _ : st) {
+        hws.reset();
+        p.head.predict_from_noise({cond.data(), T}, {x.noise.data(), C}, {chunk.data(), C}, kv, hws);
+        benchmark::DoNotOptimize(chunk.data());
+    }
+    set_chunk_counters(st, kv_flops(1) + n_steps * head_step_flops(1), 1);
 }
 
 struct vlat_trainer {
@@ -490,6 +522,8 @@ int main(int argc, char** argv) {
         benchmark::RegisterBenchmark(("policy_chunk/libtorch" + s).c_str(), bm_chunk_torch)->Arg(th)->Unit(benchmark::kMillisecond)->UseRealTime();
 #endif
     }
+    benchmark::RegisterBenchmark("policy_part/vlat/backbone", bm_part_backbone)->Unit(benchmark::kMillisecond)->UseRealTime();
+    benchmark::RegisterBenchmark("policy_part/vlat/head_10_steps", bm_part_head)->Unit(benchmark::kMillisecond)->UseRealTime();
     for (long th : {1L, 2L}) {
         const std::string s = "/B32/threads:" + std::to_string(th);
         benchmark::RegisterBenchmark(("policy_train/vlat" + s).c_str(), bm_train_vlat)->Arg(th)->Unit(benchmark::kMillisecond)->UseRealTime();
