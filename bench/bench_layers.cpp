@@ -19,6 +19,7 @@
 
 #include "vlat/core/rng.hpp"
 #include "vlat/kernels/simd/vec.hpp"
+#include "fma_peak.hpp"
 #include "vlat/layers/transformer_block.hpp"
 
 // After vlat: vlat's x86 vec header includes <immintrin.h> under GCC's -Wmaybe-uninitialized
@@ -27,6 +28,11 @@
 #include <Eigen/Core>
 
 namespace {
+using vlat::bench::fma_chain;
+using vlat::bench::measure_peak_gflops;
+using vlat::bench::peak_flops_per_call;
+using vlat::bench::peak_iters;
+using vlat::bench::thread_seconds;
 
 constexpr std::size_t D = 256, H = 4, M = 1024, T = 80;
 using cfg = vlat::block_config<D, H, M, vlat::gelu_tanh>;
@@ -37,43 +43,8 @@ double backward_flops(std::size_t B) { return double(B * T) * (16.0 * D * D + 8.
 
 // Seconds of CPU time of this thread: the machine is shared, so wall time would charge other
 // processes' work to ours. Google Benchmark's rate counters use CPU time as well.
-double thread_seconds() {
-    timespec ts{};
-    clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
-    return double(ts.tv_sec) + 1e-9 * double(ts.tv_nsec);
-}
 
 // ---- FMA peak --------------------------------------------------------------------------------------
-constexpr std::size_t n_acc = 12;  // > FMA latency (4) x ports (2): keeps both pipes busy on x86
-
-template <class V>
-V fma_chain(std::size_t iters) {
-    V acc[n_acc];
-    for (std::size_t i = 0; i < n_acc; ++i) acc[i] = V::broadcast(1e-3f * float(i));
-    const V a = V::broadcast(0.999f), b = V::broadcast(1e-4f);
-    for (std::size_t it = 0; it < iters; ++it)
-        for (std::size_t i = 0; i < n_acc; ++i) acc[i] = fma(acc[i], a, b);
-    V s = acc[0];
-    for (std::size_t i = 1; i < n_acc; ++i) s = s + acc[i];
-    return s;
-}
-constexpr std::size_t peak_iters = 1 << 16;
-double peak_flops_per_call() { return 2.0 * double(vlat::simd::native_vec::lanes) * double(n_acc) * double(peak_iters); }
-
-double measure_peak_gflops() {
-    double best = 0;
-    for (int rep = 0; rep < 5; ++rep) {
-        const double t0 = thread_seconds();
-        constexpr int calls = 40;
-        for (int c = 0; c < calls; ++c) {
-            auto s = fma_chain<vlat::simd::native_vec>(peak_iters);
-            benchmark::DoNotOptimize(s);
-        }
-        const double sec = thread_seconds() - t0;
-        best = std::max(best, calls * peak_flops_per_call() / sec * 1e-9);
-    }
-    return best;
-}
 double g_peak_gflops = 0;
 
 void set_counters(benchmark::State& st, double flops) {
@@ -113,7 +84,7 @@ struct fixture {
 
 void bm_fma_peak(benchmark::State& st) {
     for (auto _ : st) {
-        auto s = fma_chain<vlat::simd::native_vec>(peak_iters);
+        auto s = fma_chain(peak_iters);
         benchmark::DoNotOptimize(s);
     }
     st.counters["GFLOP/s"] = benchmark::Counter(peak_flops_per_call(), benchmark::Counter::kIsIterationInvariantRate);

@@ -30,6 +30,7 @@
 
 #include "vlat/heads/flow_matching.hpp"
 #include "vlat/kernels/simd/vec.hpp"
+#include "fma_peak.hpp"
 #include "vlat/kernels/thread_pool.hpp"
 #include "vlat/layers/common.hpp"
 #include "vlat/policies/backbone.hpp"
@@ -40,6 +41,11 @@
 #endif
 
 namespace {
+using vlat::bench::fma_chain;
+using vlat::bench::measure_peak_gflops;
+using vlat::bench::peak_flops_per_call;
+using vlat::bench::peak_iters;
+using vlat::bench::thread_seconds;
 
 constexpr std::size_t D = 256, H = 4, M = 1024, L = 4, n_text = 16, C = 8, A = 7, vocab = 64;
 using bb_cfg = vlat::policies::backbone_config<D, H, M, L, n_text, 0, 1, false, true, vlat::gelu_erf, 64, 8, 0>;
@@ -80,38 +86,6 @@ double chunk_flops() { return backbone_flops(1) + kv_flops(1) + n_steps * head_s
 double train_flops(double B) { return 3.0 * (backbone_flops(B) + kv_flops(B) + head_step_flops(B)); }
 
 // ---- FMA peak ---------------------------------------------------------------------------------------
-constexpr std::size_t n_acc = 12;  // > FMA latency (4) x ports (2): keeps both pipes busy on x86
-using vecf = vlat::simd::native_vec;
-vecf fma_chain(std::size_t iters) {
-    vecf acc[n_acc];
-    for (std::size_t i = 0; i < n_acc; ++i) acc[i] = vecf::broadcast(1e-3f * float(i));
-    const vecf a = vecf::broadcast(0.999f), b = vecf::broadcast(1e-4f);
-    for (std::size_t it = 0; it < iters; ++it)
-        for (std::size_t i = 0; i < n_acc; ++i) acc[i] = fma(acc[i], a, b);
-    vecf s = acc[0];
-    for (std::size_t i = 1; i < n_acc; ++i) s = s + acc[i];
-    return s;
-}
-constexpr std::size_t peak_iters = 1 << 16;
-double peak_flops_per_call() { return 2.0 * double(vecf::lanes) * double(n_acc) * double(peak_iters); }
-double thread_seconds() {
-    timespec ts{};
-    clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
-    return double(ts.tv_sec) + 1e-9 * double(ts.tv_nsec);
-}
-double measure_peak_gflops() {
-    double best = 0;
-    for (int rep = 0; rep < 5; ++rep) {
-        const double t0 = thread_seconds();
-        constexpr int calls = 40;
-        for (int c = 0; c < calls; ++c) {
-            auto s = fma_chain(peak_iters);
-            benchmark::DoNotOptimize(s);
-        }
-        best = std::max(best, calls * peak_flops_per_call() / (thread_seconds() - t0) * 1e-9);
-    }
-    return best;
-}
 double g_peak_gflops = 0;
 
 void bm_fma_peak(benchmark::State& st) {
