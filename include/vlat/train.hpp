@@ -1,7 +1,11 @@
-// vlat/train.hpp -- the gradient checker, losses, optimizers, schedules, clipping, freezing, EMA.
+// vlat/train.hpp -- the gradient checker, losses, optimizers, schedules, clipping, freezing, EMA,
+// the training loop with its progress bar, CSV log, loss plot and resumable checkpoints.
 #pragma once
 #include "vlat/train/ema.hpp"
 #include "vlat/train/losses.hpp"
 #include "vlat/train/optim.hpp"
 #include "vlat/train/schedule.hpp"
 #include "vlat/train/grad_check.hpp"
+#include "vlat/train/progress.hpp"
+#include "vlat/train/log_plot.hpp"
+#include "vlat/train/trainer.hpp"
