@@ -74,7 +74,10 @@ inline double parse_csv_cell(const std::string& cell, const std::string& path, s
 }
 inline std::string join_csv(const std::vector<std::string>& cells) {
     std::string s;
-    for (std::size_t i = 0; i < cells.size(); ++i) s += (i ? "," : "") + cells[i];
+    for (std::size_t i = 0; i < cells.size(); ++i) {
+        if (i) s += ',';
+        s += cells[i];
+    }
     return s;
 }
 inline bool file_exists(const std::string& path) {
@@ -201,6 +204,7 @@ public:
     }
     // Values by column name; a missing name is an empty cell, an unknown one an error.
     void log(std::uint64_t step, const std::map<std::string, double>& values) {
+        if (!f_) return;
         std::vector<double> row(columns_.size(), NAN);
         for (const auto& [name, v] : values) {
             const auto it = std::find(columns_.begin(), columns_.end(), name);
@@ -396,7 +400,12 @@ inline std::string svg_plot(const std::vector<plot_series>& series, const plot_o
                         const char* extra) {
         std::string p = "<polyline class=\"" + std::string(cls) + "\" fill=\"none\" stroke=\"" + detail::xml_escape(color) +
                         "\" stroke-width=\"1.5\" stroke-linejoin=\"round\"" + extra + " points=\"";
-        for (std::size_t i = 0; i < x.size(); ++i) p += (i ? " " : "") + detail::fmt2(px(x[i])) + "," + detail::fmt2(py(y[i]));
+        for (std::size_t i = 0; i < x.size(); ++i) {
+            if (i) p += ' ';
+            p += detail::fmt2(px(x[i]));
+            p += ',';
+            p += detail::fmt2(py(y[i]));
+        }
         return p + "\"/>\n";
     };
     std::vector<std::string> colors;

@@ -197,14 +197,14 @@ public:
         double window = 0, norm = NAN;
         std::uint64_t window_n = 0;
         for (std::uint64_t s = step_; s < cfg_.steps; ++s) {
-            zero_grad(m_);
+            train::zero_grad(m_);
             const double loss = static_cast<double>(step_fn(m_, s, rng_));
             detail::drop_spare_normal(rng_);
             VLAT_CHECK(std::isfinite(loss), "trainer: step " << s << ": non-finite loss " << loss << "; stopped before the update"
                                                              << last_checkpoint_note());
-            norm = grad_norm(m_);
+            norm = train::grad_norm(m_);
             if (!std::isfinite(norm)) throw_bad_gradient(s);
-            if (cfg_.clip_norm > 0) (void)clip_grad_norm(m_, cfg_.clip_norm);
+            if (cfg_.clip_norm > 0) (void)train::clip_grad_norm(m_, cfg_.clip_norm);
             const double lr = schedule_(s);
             opt_.set_lr(lr);
             opt_.step(m_);
@@ -220,8 +220,10 @@ public:
             const bool do_ckpt = has_out && (last || (cfg_.checkpoint_every && step_ % cfg_.checkpoint_every == 0));
             const bool do_log = last || do_eval || do_ckpt || (cfg_.log_every && step_ % cfg_.log_every == 0);
             std::map<std::string, double> metrics;
+            if constexpr (!std::is_null_pointer_v<std::remove_cvref_t<EvalFn>>) {
+                if (do_eval) metrics = evaluate(eval_fn);
+            }
             if (do_eval) {
-                metrics = evaluate(eval_fn);
                 sum.last_metrics = metrics;
                 if (bar)
                     for (const auto& [k, v] : metrics) bar->set_field(k, v);
@@ -238,7 +240,9 @@ public:
             }
             if (do_ckpt) {
                 io::checkpoint_meta meta;
-                if (has_meta) meta = call_meta(meta_fn);
+                if constexpr (!std::is_null_pointer_v<std::remove_cvref_t<MetaFn>>) {
+                    if (has_meta) meta = call_meta(meta_fn);
+                }
                 save(checkpoint_path(), meta);
                 last_ckpt_step_ = step_;
                 sum.checkpoint = checkpoint_path();
