@@ -210,11 +210,11 @@ TEST_CASE("trainer: gradient clipping scales the gradient the optimizer sees", "
 }
 
 TEST_CASE("trainer: a resumed run is bitwise identical to an uninterrupted one", "[train][trainer]") {
-    constexpr std::uint64_t k = 40;
+    constexpr std::uint64_t k = 39;  // odd: the generator holds a cached normal after an odd step count
     temp_dir straight_dir, resumed_dir;
     auto cfg = base_config(2 * k);
     cfg.ema_decay = 0.95;
-    cfg.checkpoint_every = 20;
+    cfg.checkpoint_every = 13;
     cfg.log_every = 7;  // rows that do not fall on checkpoint steps
     cfg.metrics = {"mse"};
     cfg.eval_every = 30;
