@@ -266,12 +266,12 @@ inline std::vector<double> nice_ticks(double lo, double hi, std::size_t target =
     const double raw = (hi - lo) / double(target - 1);
     const double mag = std::pow(10.0, std::floor(std::log10(raw)));
     const double r = raw / mag;
-    const double step = (r < 1.5 ? 1 : r < 3 ? 2 : r < 7 ? 5 : 10) * mag;
+    const double m = r < 1.5 ? 1 : r < 3 ? 2 : r < 7 ? 5 : 10;
+    const double step = m * mag;
+    // k m / 10^-e for negative powers: one correctly rounded division gives 0.6, not 0.6000000000000001.
+    const double inv = mag < 1 ? std::round(1 / mag) : 0;
     std::vector<double> t;
-    for (double k = std::ceil(lo / step - 1e-9); k * step <= hi + 1e-9 * step; k += 1) {
-        const double v = k * step;
-        t.push_back(std::abs(v) < 1e-12 * step ? 0.0 : v);
-    }
+    for (double k = std::ceil(lo / step - 1e-9); k * step <= hi + 1e-9 * step; k += 1) t.push_back(inv > 0 ? k * m / inv : k * step);
     return t;
 }
 
