@@ -416,3 +416,23 @@ TEST_CASE("trainer: eval metrics must be declared; meta is stored with the check
                              [&](const net& mm) { return std::map<std::string, double>{{"rmse", std::sqrt(pb.mse(mm))}}; }),
                       Catch::Contains("'rmse', which is not declared"));
 }
+
+TEST_CASE("trainer: a non-finite weight is never checkpointed", "[train][trainer]") {
+    temp_dir dir;
+    lin m;
+    auto cfg = base_config(10);
+    cfg.checkpoint_every = 5;
+    cfg.out_dir = dir.path;
+    vlat::train::trainer<lin> tr(m, cfg);
+    std::vector<std::byte> at_step_5;
+    CHECK_THROWS_WITH(tr.run([&](lin& mm, std::uint64_t s, vlat::rng&) {
+        if (s == 5) at_step_5 = file_bytes(tr.checkpoint_path());
+        if (s == 7) mm.w.value[1] = std::numeric_limits<float>::infinity();  // gradients stay finite
+        mm.w.grad[0] = 1;
+        return 1.f;
+    }),
+                      Catch::Contains("step 9: weight 'w' (element 1) is non-finite after the update; checkpoint not written; "
+                                      "the last checkpoint (step 5"));
+    REQUIRE_FALSE(at_step_5.empty());
+    CHECK(file_bytes(tr.checkpoint_path()) == at_step_5);
+}

@@ -5,7 +5,8 @@
 // One step s (0-based, s = start .. steps-1):
 //   zero_grad -> loss = step_fn(model, s, rng) (ACCUMULATES gradients for one minibatch)
 //   -> guard: a non-finite loss or gradient throws vlat::error naming s and the first offending
-//      parameter, before anything is updated or written -> clip_grad_norm(clip_norm)
+//      parameter, before anything is updated or written (a checkpoint is also refused when an
+//      update made a weight non-finite) -> clip_grad_norm(clip_norm)
 //   -> lr = warmup_cosine(s) -> AdamW step -> EMA update -> log / eval / checkpoint.
 // After step s, step() == s + 1 ("completed steps"); logs, checkpoints and eval_fn use that count.
 //
@@ -146,6 +147,7 @@ public:
           schedule_(make_schedule(cfg_)),
           opt_(m, adamw_config{.lr = cfg_.lr, .beta1 = cfg_.beta1, .beta2 = cfg_.beta2, .eps = cfg_.eps, .weight_decay = cfg_.weight_decay}),
           rng_(cfg_.seed) {
+        VLAT_CHECK(!cfg_.resume || !cfg_.out_dir.empty(), "trainer: resume needs out_dir (where checkpoint.safetensors lives)");
         VLAT_CHECK(cfg_.clip_norm >= 0, "trainer: clip_norm must be >= 0 (0 = off), got " << cfg_.clip_norm);
         VLAT_CHECK(cfg_.ema_decay >= 0 && cfg_.ema_decay < 1, "trainer: ema_decay " << cfg_.ema_decay << " outside [0, 1) (0 = off)");
         for (const auto& name : cfg_.maximize)
@@ -213,7 +215,6 @@ public:
             window += loss;
             ++window_n;
             sum.final_loss = loss;
-            if (bar) bar->update(step_, loss, lr);
 
             const bool last = step_ == cfg_.steps;
             const bool do_eval = has_eval && (last || (cfg_.eval_every && step_ % cfg_.eval_every == 0));
@@ -228,6 +229,7 @@ public:
                 if (bar)
                     for (const auto& [k, v] : metrics) bar->set_field(k, v);
             }
+            if (bar) bar->update(step_, loss, lr);
             if (do_log) {
                 std::map<std::string, double> row = metrics;
                 row["loss"] = window / double(window_n);
@@ -243,6 +245,7 @@ public:
                 if constexpr (!std::is_null_pointer_v<std::remove_cvref_t<MetaFn>>) {
                     if (has_meta) meta = call_meta(meta_fn);
                 }
+                check_finite_weights(s);
                 save(checkpoint_path(), meta);
                 last_ckpt_step_ = step_;
                 sum.checkpoint = checkpoint_path();
@@ -404,6 +407,23 @@ private:
         VLAT_CHECK(false, "trainer: step " << s << ": non-finite gradient in '" << who << "' (element " << at << " = " << value
                                            << "); stopped before the update" << last_checkpoint_note());
         std::abort();  // unreachable
+    }
+
+    // Before a checkpoint: an update that overflowed must not replace the last good file.
+    void check_finite_weights(std::uint64_t s) {
+        std::string who;
+        std::size_t at = 0;
+        m_.visit_params([&](std::string_view name, auto& p) {
+            if (!who.empty()) return;
+            for (std::size_t k = 0; k < p.size(); ++k)
+                if (!std::isfinite(double(p.value[k]))) {
+                    who = std::string(name);
+                    at = k;
+                    return;
+                }
+        });
+        VLAT_CHECK(who.empty(), "trainer: step " << s << ": weight '" << who << "' (element " << at
+                                                 << ") is non-finite after the update; checkpoint not written" << last_checkpoint_note());
     }
 
     template <class EvalFn>
