@@ -53,12 +53,12 @@
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
-#include <cstdlib>
 #include <filesystem>
 #include <functional>
 #include <map>
 #include <optional>
 #include <span>
+#include <sstream>
 #include <string>
 #include <string_view>
 #include <system_error>
@@ -404,9 +404,10 @@ private:
                     return;
                 }
         });
-        VLAT_CHECK(false, "trainer: step " << s << ": non-finite gradient in '" << who << "' (element " << at << " = " << value
-                                           << "); stopped before the update" << last_checkpoint_note());
-        std::abort();  // unreachable
+        std::ostringstream os;
+        os << "trainer: step " << s << ": non-finite gradient in '" << who << "' (element " << at << " = " << value
+           << "); stopped before the update" << last_checkpoint_note();
+        throw vlat::error(os.str());
     }
 
     // Before a checkpoint: an update that overflowed must not replace the last good file.
