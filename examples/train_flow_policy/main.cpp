@@ -1,107 +1,395 @@
-// train_flow_policy -- experiment driver (first version).
+// train_flow_policy -- the flagship: generate demonstrations in the bundled tabletop world, train a
+// flow-matching policy from scratch on the CPU, and evaluate it in closed loop.
+//
+//   train_flow_policy [--quick] [--suite spatial|object|goal|10]... [--full] [--seed N]
+//                     [--out DIR] [--json FILE] [--steps N] [--batch N] [--lr X] [--demos N]
+//                     [--eval-inits N] [--replan K] [--threads N] [--resume] [--min-success P]
+//
+// Per suite (spatial by default; --suite adds one, --full takes all four): expert demonstrations
+// on the train pool (init ids 50 .. 50+demos), normalization statistics (q01/q99), a policy trained
+// with the library's trainer (AdamW, warmup + cosine, clipping, EMA, progress bar, CSV log, SVG
+// loss curve, resumable checkpoint), then closed-loop evaluation on init ids 0 .. eval-inits-1 of
+// every task beside the random policy, a success table with Wilson 95% intervals, an episode strip
+// PNG and the trained policy. --quick is a CI-sized run (2 tasks, few demos and steps).
+// --min-success P exits non-zero when a suite's success rate is below P (tests use it).
+// Files in DIR (default train_flow_policy_out): <suite>/loss.csv, <suite>/loss.svg,
+// <suite>/checkpoint.safetensors (trainer state), <suite>/policy.safetensors (EMA weights,
+// normalizers, vocabulary), <suite>/episode_strip.png; --json FILE: results for scripts.
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
-#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <memory>
 #include <string>
 #include <vector>
 
 #include "vlat/heads/flow_matching.hpp"
+#include "vlat/io/file.hpp"
+#include "vlat/io/json.hpp"
 #include "vlat/kernels/thread_pool.hpp"
 #include "vlat/policies/backbone.hpp"
 #include "vlat/policies/policy.hpp"
 #include "vlat/sim.hpp"
-#include "vlat/train/ema.hpp"
-#include "vlat/train/optim.hpp"
-#include "vlat/train/schedule.hpp"
+#include "vlat/train/trainer.hpp"
 
-#ifndef VLAT_PATCH
-#define VLAT_PATCH 16
-#endif
-#ifndef VLAT_WRIST
-#define VLAT_WRIST true
-#endif
-#ifndef VLAT_BLOCKS
-#define VLAT_BLOCKS 2
-#endif
 namespace {
 using namespace vlat;
-constexpr std::size_t D = 128, C = 8;
-using bb_cfg = policies::backbone_config<D, 4, 4 * D, VLAT_BLOCKS, 20, 1, 1, VLAT_WRIST, false, gelu_erf, 64, VLAT_PATCH, 8>;
+
+// The policy: 64x64 agentview + wrist frames in 16x16 patches (16 tokens each), proprio, a 20-word
+// instruction slot and one CLS token (54 tokens), D = 128, 4 heads, MLP 512, 2 pre-LN blocks;
+// flow head of width 128, 2 blocks over a chunk of 8 actions cross-attending to the 54 tokens.
+#ifndef VLAT_CHUNK
+#define VLAT_CHUNK 8
+#endif
+constexpr std::size_t D = 128, C = VLAT_CHUNK, patch = 16;
+using bb_cfg = policies::backbone_config<D, 4, 4 * D, 2, 20, 1, 1, true, false, gelu_erf, 64, patch, 8>;
 using head_t = heads::flow_matching_head<D, C, 7, D, 4, 4 * D, 2>;
 using policy_t = policies::policy<policies::backbone<bb_cfg>, head_t>;
 
 double now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
+
+struct options {
+    bool quick = false, full = false, resume = false;
+    std::vector<sim::suite> suites;
+    std::uint64_t seed = 7;
+    std::string out = "train_flow_policy_out", json;
+    std::uint64_t steps = 0;   // 0 = the mode's default
+    std::size_t batch = 32;
+    double lr = 1e-3;
+    int demos = 0, eval_inits = 0, tasks = 0, threads = 2;
+    std::size_t replan = 4;
+    double min_success = -1;
+    std::string load;          // evaluate this saved policy instead of training
+    float noise_scale = 1.f;
+    bool ensemble = false;
+};
+
+[[noreturn]] void usage(const std::string& why) {
+    std::fprintf(stderr,
+                 "train_flow_policy: %s\nusage: train_flow_policy [--quick] [--suite spatial|object|goal|10]... [--full] [--seed N]\n"
+                 "  [--out DIR] [--json FILE] [--steps N] [--batch N] [--lr X] [--demos N] [--eval-inits N] [--replan K]\n"
+                 "  [--threads N] [--resume] [--min-success P]\n",
+                 why.c_str());
+    std::exit(2);
+}
+
+sim::suite parse_suite(const std::string& s) {
+    for (auto x : sim::all_suites)
+        if (s == sim::suite_name(x) || "libero_" + s == sim::suite_name(x)) return x;
+    usage("unknown suite '" + s + "' (spatial, object, goal or 10)");
+}
+
+options parse(int argc, char** argv) {
+    options o;
+    for (int i = 1; i < argc; ++i) {
+        const std::string a = argv[i];
+        auto next = [&]() -> std::string {
+            if (i + 1 >= argc) usage(a + " needs a value");
+            return argv[++i];
+        };
+        auto number = [&](const std::string& v) {
+            try {
+                std::size_t used = 0;
+                const double d = std::stod(v, &used);
+                if (used != v.size()) throw std::invalid_argument(v);
+                return d;
+            } catch (const std::exception&) {
+                usage(a + ": '" + v + "' is not a number");
+            }
+        };
+        if (a == "--quick") o.quick = true;
+        else if (a == "--full") o.full = true;
+        else if (a == "--resume") o.resume = true;
+        else if (a == "--suite") o.suites.push_back(parse_suite(next()));
+        else if (a == "--seed") o.seed = std::uint64_t(number(next()));
+        else if (a == "--out") o.out = next();
+        else if (a == "--json") o.json = next();
+        else if (a == "--steps") o.steps = std::uint64_t(number(next()));
+        else if (a == "--batch") o.batch = std::size_t(number(next()));
+        else if (a == "--lr") o.lr = number(next());
+        else if (a == "--demos") o.demos = int(number(next()));
+        else if (a == "--eval-inits") o.eval_inits = int(number(next()));
+        else if (a == "--tasks") o.tasks = int(number(next()));
+        else if (a == "--replan") o.replan = std::size_t(number(next()));
+        else if (a == "--threads") o.threads = int(number(next()));
+        else if (a == "--min-success") o.min_success = number(next());
+        else if (a == "--load") o.load = next();
+        else if (a == "--noise-scale") o.noise_scale = float(number(next()));
+        else if (a == "--ensemble") o.ensemble = true;
+        else if (a == "--help" || a == "-h") usage("help");
+        else usage("unknown option '" + a + "'");
+    }
+    if (o.full) o.suites.assign(sim::all_suites.begin(), sim::all_suites.end());
+    if (o.suites.empty()) o.suites.push_back(sim::suite::spatial);
+    // Mode defaults (explicit flags win).
+    if (o.steps == 0) o.steps = o.quick ? 500 : 4000;
+    if (o.demos == 0) o.demos = o.quick ? 20 : 50;
+    if (o.eval_inits == 0) o.eval_inits = o.quick ? 10 : 50;
+    if (o.tasks == 0) o.tasks = o.quick ? 2 : sim::tasks_per_suite;
+    if (o.batch == 0 || o.demos < 1 || o.demos > sim::demo_pool_end - sim::demo_pool_begin || o.eval_inits < 1 ||
+        o.eval_inits > sim::demo_pool_begin || o.tasks < 1 || o.tasks > sim::tasks_per_suite || o.threads < 1 ||
+        o.replan < 1 || o.replan > C)
+        usage("an option is out of range (demos 1..50, eval-inits 1..50, tasks 1..10, replan 1..8)");
+    return o;
+}
+
+// "spatial", "object", "goal", "10" (the JSON keys).
+std::string short_name(sim::suite s) {
+    std::string n(sim::suite_name(s));
+    return n.substr(n.find('_') + 1);
+}
+
+std::vector<std::string> corpus_all_instructions() {
+    std::vector<std::string> c;
+    for (auto s : sim::all_suites)
+        for (int k = 0; k < sim::tasks_per_suite; ++k) c.push_back(sim::get_task(s, k).language);
+    return c;
+}
+
+// Demonstrations of the first `tasks` tasks of a suite, init ids [50, 50 + demos).
+sim::dataset demos_for(sim::suite s, int tasks, int demos) {
+    sim::dataset all = sim::record_demos({s}, sim::demo_pool_begin, sim::demo_pool_begin + demos, true);
+    sim::dataset d;
+    for (auto& e : all.episodes)
+        if (e.task < tasks) d.episodes.push_back(std::move(e));
+    return d;
+}
+
+std::vector<sim::episode_spec> eval_specs(sim::suite s, int tasks, int inits) {
+    std::vector<sim::episode_spec> v;
+    for (int k = 0; k < tasks; ++k)
+        for (int i = 0; i < inits; ++i) v.push_back({s, k, i, {}});
+    return v;
+}
+
+// Sets the patch tokens' learned positions to 2-D sine-cosine values (MAE) before training.
+void sincos_positions(policy_t& p) {
+    constexpr auto lay = policy_t::backbone_t::layout();
+    constexpr std::size_t g = 64 / patch, q = D / 4;
+    for (auto range : {lay.image, lay.wrist})
+        for (std::size_t t = 0; t < range.size(); ++t) {
+            float* pe = p.backbone.pos_embed.value.data() + (range.begin + t) * D;
+            const double y = double(t / g), x = double(t % g);
+            for (std::size_t i = 0; i < q; ++i) {
+                const double om = 1.0 / std::pow(10000.0, double(i) / double(q));
+                pe[i] = float(std::sin(x * om));
+                pe[q + i] = float(std::cos(x * om));
+                pe[2 * q + i] = float(std::sin(y * om));
+                pe[3 * q + i] = float(std::cos(y * om));
+            }
+        }
+}
+
+struct suite_result {
+    sim::suite s;
+    std::vector<sim::episode_spec> specs;
+    std::vector<sim::episode_result> policy, random;
+    train::trainer_summary summary;
+    std::size_t demo_episodes = 0, demo_steps = 0;
+    double train_seconds = 0, eval_seconds = 0;
+};
+
+std::vector<std::size_t> all_indices(std::size_t n) {
+    std::vector<std::size_t> v(n);
+    for (std::size_t i = 0; i < n; ++i) v[i] = i;
+    return v;
+}
+
+io::json::value config_json(const options& o) {
+    using io::json::value;
+    value c = value::make_object();
+    c.set("steps", value::make_number(o.steps));
+    c.set("batch", value::make_number(std::uint64_t(o.batch)));
+    c.set("lr", value::make_number(o.lr));
+    c.set("demos_per_task", value::make_number(std::uint64_t(o.demos)));
+    c.set("tasks", value::make_number(std::uint64_t(o.tasks)));
+    c.set("eval_inits", value::make_number(std::uint64_t(o.eval_inits)));
+    c.set("replan_every", value::make_number(std::uint64_t(o.replan)));
+    c.set("chunk", value::make_number(std::uint64_t(C)));
+    c.set("width", value::make_number(std::uint64_t(D)));
+    c.set("backbone_blocks", value::make_number(std::uint64_t(bb_cfg::n_blocks)));
+    c.set("head_blocks", value::make_number(std::uint64_t(head_t::num_blocks)));
+    c.set("patch", value::make_number(std::uint64_t(patch)));
+    c.set("flow_steps", value::make_number(std::uint64_t(10)));
+    c.set("quick", value::make_bool(o.quick));
+    return c;
+}
+
+suite_result run_suite(sim::suite s, const options& o) {
+    suite_result res;
+    res.s = s;
+    const std::string name(sim::suite_name(s));
+    const std::string dir = o.out + "/" + name;
+    std::filesystem::create_directories(dir);
+
+    auto pol = std::make_unique<policy_t>(policies::word_tokenizer(corpus_all_instructions()));
+    sim::eval_options eo;
+    eo.threads = o.threads;
+    eo.render = true;
+    eo.replan_every = int(C);
+    const policies::execution_config ex{.replan_every = o.replan, .temporal_ensemble = o.ensemble, .noise_scale = o.noise_scale};
+    if (!o.load.empty()) {
+        policies::load_policy(o.load, *pol);
+    } else {
+    const double t0 = now();
+    const sim::dataset demos = demos_for(s, o.tasks, o.demos);
+    res.demo_episodes = demos.episodes.size();
+    res.demo_steps = demos.steps();
+    std::fprintf(stderr, "[%s] %zu demonstrations (%zu steps) in %.1f s\n", name.c_str(), res.demo_episodes, res.demo_steps,
+                 now() - t0);
+
+    rng init_rng(o.seed);
+    pol->init(init_rng);
+    sincos_positions(*pol);
+    pol->action_norm = policies::normalizer(sim::action_stats(demos), policies::norm_mode::q01_q99);
+    pol->proprio_norm = policies::normalizer(sim::proprio_stats(demos), policies::norm_mode::q01_q99);
+    const policies::demo_set<policy_t> data(demos, *pol, {.shift = 0});
+
+    // Periodic closed-loop check on init 0 of every task (the full evaluation runs after training).
+    const auto quick_specs = eval_specs(s, o.tasks, 1);
+
+    train::trainer_config tc;
+    tc.steps = o.steps;
+    tc.lr = o.lr;
+    tc.warmup_steps = std::min<std::uint64_t>(200, o.steps / 10);
+    tc.final_lr_frac = 0.05;
+    tc.weight_decay = 1e-4;
+    tc.clip_norm = 1.0;
+    tc.ema_decay = 0.999;
+    tc.log_every = 50;
+    tc.eval_every = o.steps / 4;
+    tc.out_dir = dir;
+    tc.resume = o.resume;
+    tc.seed = o.seed;
+    tc.metrics = {"success_init0"};
+    tc.maximize = {"success_init0"};
+    const auto cfg_json = config_json(o);
+
+    kernels::set_default_threads(std::size_t(o.threads));
+    train::trainer<policy_t> tr(*pol, tc);
+    workspace ws;
+    policy_t::batch b;
+    const double t1 = now();
+    res.summary = tr.run(
+        [&](policy_t& p, std::uint64_t, rng& r) {
+            data.sample(b, o.batch, r);
+            ws.reset();
+            return double(p.loss_and_backward(b, ws, r));
+        },
+        [&](const policy_t& p, std::uint64_t) {
+            kernels::set_default_threads(1);  // episodes run on o.threads harness threads
+            policies::policy_runner<policy_t> runner(p, ex, o.seed);
+            const auto r = sim::run_episodes(quick_specs, runner, eo);
+            kernels::set_default_threads(std::size_t(o.threads));
+            const auto rate = sim::summarize(r, all_indices(r.size()));
+            return std::map<std::string, double>{{"success_init0", rate.p()}};
+        },
+        [&](const policy_t& p) { return policies::policy_meta(p, cfg_json); });
+    res.train_seconds = now() - t1;
+    kernels::set_default_threads(1);
+    policies::save_policy(dir + "/policy.safetensors", *pol, cfg_json);
+    }
+
+    // Closed-loop evaluation: the trained policy (EMA weights) and the random policy.
+    const double t2 = now();
+    res.specs = eval_specs(s, o.tasks, o.eval_inits);
+    policies::policy_runner<policy_t> runner(*pol, ex, o.seed);
+    res.policy = sim::run_episodes(res.specs, runner, eo);
+    sim::eval_options ro = eo;
+    ro.render = false;
+    res.random = sim::run_episodes(res.specs, sim::random_policy_factory{o.seed}, ro);
+    res.eval_seconds = now() - t2;
+
+    // Episode strip: every 8th agentview frame of the policy on task 0, init 0.
+    {
+        sim::world w;
+        sim::observer ob;
+        std::vector<sim::rgb_image> frames;
+        policies::policy_runner<policy_t> one(*pol, ex, o.seed);
+        const auto r = sim::run_episode(res.specs.front(), one, eo, w, &ob, &frames);
+        std::vector<sim::rgb_image> picked;
+        for (std::size_t i = 0; i < frames.size(); i += 8) picked.push_back(sim::upscale_nearest(frames[i], 2));
+        if (!picked.empty()) sim::write_png(dir + "/episode_strip.png", sim::hstack(picked));
+        std::fprintf(stderr, "[%s] strip: task 0 init 0 %s in %d steps -> %s/episode_strip.png\n", name.c_str(),
+                     r.success ? "success" : "failure", r.steps, dir.c_str());
+    }
+    return res;
+}
+
+io::json::value results_json(const std::vector<suite_result>& all, const options& o) {
+    using io::json::value;
+    value root = value::make_object();
+    value suites = value::make_object();
+    for (const auto& r : all) {
+        const auto rate = sim::summarize(r.policy, all_indices(r.policy.size()));
+        const auto rnd = sim::summarize(r.random, all_indices(r.random.size()));
+        value s = value::make_object();
+        s.set("success_rate", value::make_number(rate.p()));
+        const auto [lo, hi] = sim::wilson95(rate.successes, rate.n);
+        value ci = value::make_array();
+        ci.push_back(value::make_number(lo));
+        ci.push_back(value::make_number(hi));
+        s.set("wilson95", std::move(ci));
+        s.set("episodes", value::make_number(std::uint64_t(rate.n)));
+        s.set("random_success_rate", value::make_number(rnd.p()));
+        value per = value::make_object();
+        for (int k = 0; k < o.tasks; ++k) {
+            std::vector<std::size_t> idx;
+            for (std::size_t i = 0; i < r.specs.size(); ++i)
+                if (r.specs[i].task == k) idx.push_back(i);
+            const auto t = sim::summarize(r.policy, idx);
+            value pt = value::make_object();
+            pt.set("success_rate", value::make_number(t.p()));
+            pt.set("episodes", value::make_number(std::uint64_t(t.n)));
+            pt.set("language", value::make_string(sim::get_task(r.s, k).language));
+            per.set(std::to_string(k), std::move(pt));
+        }
+        s.set("per_task", std::move(per));
+        s.set("train_seconds", value::make_number(r.train_seconds));
+        s.set("eval_seconds", value::make_number(r.eval_seconds));
+        s.set("final_loss", value::make_number(r.summary.last_logged_loss));
+        s.set("demo_episodes", value::make_number(std::uint64_t(r.demo_episodes)));
+        suites.set(short_name(r.s), std::move(s));
+    }
+    root.set("suites", std::move(suites));
+    root.set("seed", value::make_number(o.seed));
+    root.set("config", config_json(o));
+    return root;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
-    std::uint64_t steps = 2000, seed = 7;
-    std::size_t batch = 32, demos = 50, evals = 10, replan = 4;
-    double lr = 3e-4;
-    int threads = 2;
-    int shift = 0;
-    for (int i = 1; i < argc; ++i) {
-        auto a = std::string(argv[i]);
-        auto next = [&] { return std::string(argv[++i]); };
-        if (a == "--steps") steps = std::stoull(next());
-        else if (a == "--batch") batch = std::stoul(next());
-        else if (a == "--demos") demos = std::stoul(next());
-        else if (a == "--evals") evals = std::stoul(next());
-        else if (a == "--replan") replan = std::stoul(next());
-        else if (a == "--lr") lr = std::stod(next());
-        else if (a == "--seed") seed = std::stoull(next());
-        else if (a == "--threads") threads = std::stoi(next());
-        else if (a == "--shift") shift = std::stoi(next());
+    const options o = parse(argc, argv);
+    try {
+        std::vector<suite_result> all;
+        for (auto s : o.suites) all.push_back(run_suite(s, o));
+        std::printf("## train_flow_policy (seed %llu, %llu steps x batch %zu, %d demos/task)\n\n",
+                    (unsigned long long)o.seed, (unsigned long long)o.steps, o.batch, o.demos);
+        for (const auto& r : all) {
+            std::printf("%s\n", sim::markdown_table(r.specs, {"flow policy", "random"}, {r.policy, r.random}, true).c_str());
+            std::printf("[%s] train %.0f s (%.1f steps/s, final loss %.4f), evaluation %.0f s\n\n", std::string(sim::suite_name(r.s)).c_str(),
+                        r.train_seconds, r.summary.steps_per_s, r.summary.last_logged_loss, r.eval_seconds);
+        }
+        if (!o.json.empty()) {
+            const std::string text = results_json(all, o).dump() + "\n";
+            io::atomic_write_file(o.json, std::as_bytes(std::span(text)));
+        }
+        bool ok = true;
+        for (const auto& r : all) {
+            const auto rate = sim::summarize(r.policy, all_indices(r.policy.size()));
+            if (o.min_success >= 0 && rate.p() < o.min_success) {
+                std::fprintf(stderr, "train_flow_policy: %s success %.3f is below --min-success %.3f\n", std::string(sim::suite_name(r.s)).c_str(),
+                             rate.p(), o.min_success);
+                ok = false;
+            }
+        }
+        return ok ? 0 : 1;
+    } catch (const std::exception& e) {
+        std::fprintf(stderr, "train_flow_policy: %s\n", e.what());
+        return 1;
     }
-    const double t0 = now();
-    std::vector<sim::suite> suites{sim::suite::spatial};
-    sim::dataset demos_d = sim::record_demos(suites, sim::demo_pool_begin, sim::demo_pool_begin + int(demos), true);
-    std::fprintf(stderr, "demos: %zu episodes, %zu steps, %.1fs\n", demos_d.episodes.size(), demos_d.steps(), now() - t0);
-
-    std::vector<std::string> corpus;
-    for (auto s : sim::all_suites)
-        for (int k = 0; k < sim::tasks_per_suite; ++k) corpus.push_back(sim::get_task(s, k).language);
-    auto pol = std::make_unique<policy_t>(policies::word_tokenizer(corpus));
-    rng r(seed);
-    pol->init(r);
-    pol->action_norm = policies::normalizer(sim::action_stats(demos_d), policies::norm_mode::q01_q99);
-    pol->proprio_norm = policies::normalizer(sim::proprio_stats(demos_d), policies::norm_mode::q01_q99);
-    policies::demo_set<policy_t> ds(demos_d, *pol, {.shift = shift});
-
-    kernels::set_default_threads(std::size_t(threads));
-    train::adamw opt(*pol, train::adamw_config{.lr = lr, .weight_decay = 1e-4});
-    train::warmup_cosine_schedule sched(lr, std::min<std::uint64_t>(200, steps / 10), steps, lr * 0.05);
-    train::ema ema(*pol, 0.999);
-    workspace ws;
-    policy_t::batch b;
-    double smooth = 0;
-    const double t1 = now();
-    for (std::uint64_t s = 0; s < steps; ++s) {
-        zero_grad(*pol);
-        ds.sample(b, batch, r);
-        const float loss = pol->loss_and_backward(b, ws, r);
-        ws.reset();
-        train::clip_grad_norm(*pol, 1.0);
-        opt.set_lr(sched(s));
-        opt.step(*pol);
-        ema.update(*pol);
-        smooth = s == 0 ? loss : 0.98 * smooth + 0.02 * loss;
-        if (s % 100 == 0 || s + 1 == steps)
-            std::fprintf(stderr, "step %llu loss %.4f (smooth %.4f) %.1f it/s\n", (unsigned long long)s, loss, smooth,
-                         double(s + 1) / (now() - t1));
-    }
-    std::fprintf(stderr, "train %.1fs\n", now() - t1);
-    ema.copy_to(*pol);
-    kernels::set_default_threads(1);
-    const auto specs = sim::make_specs(suites, 0, int(evals));
-    sim::eval_options eo;
-    eo.threads = 2;
-    eo.render = true;
-    eo.replan_every = int(C);
-    policies::policy_runner<policy_t> runner(*pol, {.replan_every = replan}, seed);
-    const double t2 = now();
-    const auto res = sim::run_episodes(specs, runner, eo);
-    std::printf("%s\n", sim::markdown_table(specs, {"flow"}, {res}, true).c_str());
-    std::fprintf(stderr, "eval %.1fs total %.1fs\n", now() - t2, now() - t0);
-    return 0;
 }

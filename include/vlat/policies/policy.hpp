@@ -67,6 +67,8 @@ struct policy {
     static constexpr std::size_t image_dim = Backbone::image_dim;
     static constexpr std::size_t P = Backbone::proprio_cols;
     static_assert(Head::cond_dim == Backbone::D, "policy: the head's cond_dim must equal the backbone width D");
+    // Heads integrating from a noise sample (flow matching) expose predict_from_noise.
+    static constexpr bool has_noise_input = requires { typename Head::kv_cache; Head::num_blocks; };
 
     Backbone backbone;
     Head head;
@@ -146,13 +148,24 @@ struct policy {
     }
 
     // ---- inference ---------------------------------------------------------------------------------
-    // Normalized chunks (B*C, A) for a batch (its `actions` field is ignored).
-    void predict(const batch& b, matrix_view<float, A> chunk, workspace& ws, rng& r) const {
+    // Normalized chunks (B*C, A) for a batch (its `actions` field is ignored). A flow head starts
+    // from noise_scale * N(0, I) (1 = the trained distribution, 0 = the deterministic mode-seeking
+    // path); other heads ignore noise_scale.
+    void predict(const batch& b, matrix_view<float, A> chunk, workspace& ws, rng& r, float noise_scale = 1.f) const {
         VLAT_CHECK(chunk.rows() == b.size * C, "policy::predict: chunk has " << chunk.rows() << " rows, expected " << b.size * C);
         workspace_scope scope(ws);
         typename Backbone::cache c;
         backbone.forward(backbone_input(b), c, ws);
-        head.predict(c.out, chunk, ws, r);
+        if constexpr (has_noise_input) {
+            thread_local std::array<typename Head::kv_cache, Head::num_blocks> kv;
+            auto noise = ws.alloc_matrix<float, A>(chunk.rows());
+            r.fill_normal({noise.data(), noise.size()});
+            if (noise_scale != 1.f)
+                for (std::size_t i = 0; i < noise.size(); ++i) noise.data()[i] *= noise_scale;
+            head.predict_from_noise(c.out, noise, chunk, kv, ws);
+        } else {
+            head.predict(c.out, chunk, ws, r);
+        }
     }
 
     // Per-thread state of act(): a session is not shared between threads.
@@ -162,6 +175,7 @@ struct policy {
         std::string language;  // instruction whose ids are in in.text
         bool has_language = false;
         std::vector<float> chunk;  // (C, A)
+        float noise_scale = 1.f;   // see predict()
         session() {
             in.resize(1);
             chunk.resize(C * A);
@@ -176,7 +190,7 @@ struct policy {
         VLAT_CHECK(out.size() == C, "policy::act: out holds " << out.size() << " actions, the chunk has " << C);
         fill_observation(obs, s.in, 0, s);
         s.ws.reset();
-        predict(s.in, {s.chunk.data(), C}, s.ws, r);
+        predict(s.in, {s.chunk.data(), C}, s.ws, r, s.noise_scale);
         for (std::size_t i = 0; i < C; ++i)
             for (std::size_t k = 0; k < A; ++k) out[i][k] = action_norm.unnormalize(s.chunk[i * A + k], k);
     }
@@ -338,6 +352,7 @@ struct execution_config {
     std::size_t replan_every = 0;     // actions executed per chunk (open loop); 0 = the whole chunk
     bool temporal_ensemble = false;   // a chunk every step, ensembled (ACT)
     float ensemble_decay = 0.1f;      // m in w_i = exp(-m i), i = 0 the oldest chunk
+    float noise_scale = 1.f;          // flow heads: initial noise scale (policy::predict)
 };
 
 // Factory for sim::run_episodes: one session per copy (each harness thread copies the factory),
@@ -410,6 +425,7 @@ public:
 
     executor operator()(const sim::episode& ep) {
         if (!s_) s_ = std::make_unique<typename Policy::session>();
+        s_->noise_scale = ex_.noise_scale;
         std::uint64_t h = 1469598103934665603ull ^ seed_;
         for (unsigned char ch : ep.task.language) h = (h ^ ch) * 1099511628211ull;
         h = (h ^ std::uint64_t(ep.init_id)) * 1099511628211ull;
