@@ -228,6 +228,7 @@ TEST_CASE("svg_plot: well-formed XML with one polyline per series and the finite
             if (e.attr("class") == "smoothed") smoothed.push_back(point_count(e.attr("points")));
         }
         CHECK(data == std::vector<std::size_t>{49, log_y ? 4u : 5u});
+        CHECK(count_of(svg, "<circle") == (log_y ? 4u : 5u));  // markers on the sparse series only
         CHECK(smoothed == data);
         CHECK(svg.find("train loss &lt;raw&gt; &amp; co") != std::string::npos);
         CHECK(svg.find("loss &quot;curve&quot;") != std::string::npos);

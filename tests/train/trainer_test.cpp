@@ -2,6 +2,7 @@
 // files in out_dir. Model: a GELU MLP 2 -> 16 -> 1 fitting y = sin(2 x1) x2 from a fixed set.
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <cstdlib>
@@ -189,6 +190,12 @@ TEST_CASE("trainer: loss falls on a tiny regression, schedule and EMA wired thro
     // Early losses fall by far more than noise.
     CHECK(t.rows.back()[1] < 0.5 * t.rows.front()[1]);
     CHECK(std::filesystem::exists(tr.plot_path()));
+    const auto bytes = file_bytes(tr.eval_plot_path());
+    const std::string eval_svg(reinterpret_cast<const char*>(bytes.data()), bytes.size());
+    const auto pts = eval_svg.find("class=\"data\"");
+    REQUIRE(pts != std::string::npos);
+    const auto open = eval_svg.find("points=\"", pts), close = eval_svg.find('"', open + 8);
+    CHECK(std::count(eval_svg.begin() + long(open), eval_svg.begin() + long(close), ',') == 3);  // evals at 100, 200, 300
     CHECK(std::filesystem::exists(tr.checkpoint_path()));
 }
 

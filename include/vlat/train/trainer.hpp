@@ -27,6 +27,7 @@
 //                            clipping; a row every log_every steps, at every eval and checkpoint
 //                            and after the last step
 //   loss.svg                 the loss curve, rewritten with every checkpoint
+//   eval.svg                 the eval metrics over steps (when metrics are declared), likewise
 //   checkpoint.safetensors   rewritten atomically every checkpoint_every steps and at the end
 // Checkpoint layout (io/checkpoint.hpp's, plus the trainer's state):
 //   tensors   "<param>"                          live weights, F32
@@ -249,7 +250,7 @@ public:
                 save(checkpoint_path(), meta);
                 last_ckpt_step_ = step_;
                 sum.checkpoint = checkpoint_path();
-                write_loss_plot(log);
+                write_plots(log);
             }
         }
         if (bar) bar->finish();
@@ -371,6 +372,7 @@ public:
     std::string checkpoint_path() const { return cfg_.out_dir + "/checkpoint.safetensors"; }
     std::string csv_path() const { return cfg_.out_dir + "/loss.csv"; }
     std::string plot_path() const { return cfg_.out_dir + "/loss.svg"; }
+    std::string eval_plot_path() const { return cfg_.out_dir + "/eval.svg"; }
 
     static constexpr std::string_view ema_prefix = "ema.";
 
@@ -482,7 +484,7 @@ private:
         return v;
     }
 
-    void write_loss_plot(const csv_log& log) const {
+    void write_plots(const csv_log& log) const {
         if (!log.active() || log.steps().empty()) return;
         plot_series s;
         s.name = "train loss";
@@ -496,6 +498,23 @@ private:
         po.log_y = lo > 0 && hi / lo > 10;
         po.smoothing = s.x.size() >= 30 ? 0.6 : 0.0;
         write_svg_plot(plot_path(), {s}, po);
+        if (cfg_.metrics.empty()) return;
+        std::vector<plot_series> ms;
+        for (const auto& name : cfg_.metrics) {
+            plot_series e;
+            e.name = name;
+            const std::vector<double> v = log.column(name);
+            for (std::size_t i = 0; i < v.size(); ++i)
+                if (!std::isnan(v[i])) {
+                    e.x.push_back(double(log.steps()[i]));
+                    e.y.push_back(v[i]);
+                }
+            ms.push_back(std::move(e));
+        }
+        plot_options eo;
+        eo.title = "evaluation";
+        eo.y_label = "metric";
+        write_svg_plot(eval_plot_path(), ms, eo);
     }
 
     Model& m_;
