@@ -199,6 +199,42 @@ TEST_CASE("trainer: loss falls on a tiny regression, schedule and EMA wired thro
     CHECK(std::filesystem::exists(tr.checkpoint_path()));
 }
 
+TEST_CASE("trainer: equals the hand-written loop of optim, schedule, clipping and EMA bit for bit", "[train][trainer]") {
+    problem pa, pb;
+    net a = make_net(2), b = make_net(2);
+    auto cfg = base_config(60);
+    cfg.ema_decay = 0.9;
+    cfg.ema_into_model = false;
+    cfg.clip_norm = 0.05;  // small enough to clip on most steps
+    vlat::train::trainer<net> tr(a, cfg);
+    std::uint64_t clipped = 0;
+    tr.run([&](net& m, std::uint64_t, vlat::rng& r) {
+        const float loss = pa.step(m, r);
+        clipped += vlat::train::grad_norm(m) > cfg.clip_norm;
+        return loss;
+    });
+    CHECK(clipped > 30);
+
+    vlat::train::adamw opt(b, {.lr = cfg.lr, .beta1 = cfg.beta1, .beta2 = cfg.beta2, .eps = cfg.eps, .weight_decay = cfg.weight_decay});
+    const vlat::train::warmup_cosine_schedule sched(cfg.lr, *cfg.warmup_steps, cfg.steps, cfg.lr * cfg.final_lr_frac);
+    vlat::train::ema avg(b, cfg.ema_decay);
+    vlat::rng r(cfg.seed);
+    for (std::uint64_t s = 0; s < cfg.steps; ++s) {
+        vlat::train::zero_grad(b);
+        (void)pb.step(b, r);
+        vlat::train::detail::drop_spare_normal(r);
+        vlat::train::clip_grad_norm(b, cfg.clip_norm);
+        opt.set_lr(sched(s));
+        opt.step(b);
+        avg.update(b);
+    }
+    const auto wa = weights(a), wb = weights(b);
+    REQUIRE(wa.size() == wb.size());
+    CHECK(std::memcmp(wa.data(), wb.data(), wa.size() * sizeof(float)) == 0);
+    for (std::size_t i = 0; i < 4; ++i)
+        CHECK(std::memcmp(tr.averager()->shadow(i).data(), avg.shadow(i).data(), avg.shadow(i).size() * sizeof(float)) == 0);
+}
+
 TEST_CASE("trainer: gradient clipping scales the gradient the optimizer sees", "[train][trainer]") {
     // After run() the parameters still hold the last step's gradient as the optimizer used it.
     for (const double clip : {0.0, 0.5}) {
