@@ -2,7 +2,8 @@
 //
 // csv_log: header "step,<columns...>", one row per logged step, columns fixed at construction.
 //   Every row is flushed to the OS as it is written, so a run killed at any point keeps all
-//   complete rows. Cells are "%.9g" (a float round-trips exactly); NaN is an empty cell (a metric
+//   complete rows; sync() also forces them to the disk (the trainer does before each
+//   checkpoint). Cells are "%.9g" (a float round-trips exactly); NaN is an empty cell (a metric
 //   not measured at that step). Reopened for a resumed run it keeps the rows with step <= the
 //   resume step, drops later ones (and a half-written last line), checks the header and appends
 //   without writing a second one.
@@ -20,6 +21,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
+#include <iterator>
 #include <map>
 #include <optional>
 #include <span>
@@ -29,6 +31,7 @@
 #include <vector>
 
 #include <sys/stat.h>
+#include <unistd.h>
 
 #include "vlat/core/assert.hpp"
 #include "vlat/io/file.hpp"
@@ -215,6 +218,11 @@ public:
         log(step, std::span<const double>(row));
     }
 
+    // Forces the rows written so far to the disk (fsync), e.g. before a checkpoint that refers to them.
+    void sync() {
+        if (!f_) return;
+        VLAT_CHECK(std::fflush(f_) == 0 && ::fsync(::fileno(f_)) == 0, "csv_log: " << path_ << ": sync failed: " << std::strerror(errno));
+    }
     bool active() const noexcept { return f_ != nullptr; }
     const std::string& path() const noexcept { return path_; }
     const std::vector<std::string>& columns() const noexcept { return columns_; }

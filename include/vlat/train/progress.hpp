@@ -10,6 +10,7 @@
 // are options, so the output is testable.
 #pragma once
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdint>

@@ -247,6 +247,7 @@ public:
                     if (has_meta) meta = call_meta(meta_fn);
                 }
                 check_finite_weights(s);
+                log.sync();  // the rows the checkpoint's step covers survive a power loss too
                 save(checkpoint_path(), meta);
                 last_ckpt_step_ = step_;
                 sum.checkpoint = checkpoint_path();
