@@ -2,14 +2,16 @@
 //
 // csv_log: header "step,<columns...>", one row per logged step, columns fixed at construction.
 //   Every row is flushed to the OS as it is written, so a run killed at any point keeps all
-//   complete rows. Cells are "%.9g" (a float round-trips exactly); NaN is an empty cell (a metric
+//   complete rows; sync() also forces them to the disk (the trainer does before each
+//   checkpoint). Cells are "%.9g" (a float round-trips exactly); NaN is an empty cell (a metric
 //   not measured at that step). Reopened for a resumed run it keeps the rows with step <= the
 //   resume step, drops later ones (and a half-written last line), checks the header and appends
 //   without writing a second one.
 // svg_plot: a self-contained SVG document (no scripts, no external resources) with one polyline
-//   per series, axes with 1-2-5 ticks, labels, title, legend, optional log-y and an optional
-//   smoothed overlay (bias-corrected EMA, as TensorBoard's smoothing slider). Non-finite points,
-//   and points <= 0 on a log axis, are left out. write_svg_plot writes it atomically (io/file.hpp).
+//   per series (with point markers when it has at most 40 points), axes with 1-2-5 ticks, labels,
+//   title, legend, optional log-y and an optional smoothed overlay (bias-corrected EMA, as
+//   TensorBoard's smoothing slider). Non-finite points, and points <= 0 on a log axis, are left
+//   out. write_svg_plot writes it atomically (io/file.hpp).
 #pragma once
 
 #include <algorithm>
@@ -19,6 +21,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
+#include <iterator>
 #include <map>
 #include <optional>
 #include <span>
@@ -28,6 +31,7 @@
 #include <vector>
 
 #include <sys/stat.h>
+#include <unistd.h>
 
 #include "vlat/core/assert.hpp"
 #include "vlat/io/file.hpp"
@@ -214,6 +218,11 @@ public:
         log(step, std::span<const double>(row));
     }
 
+    // Forces the rows written so far to the disk (fsync), e.g. before a checkpoint that refers to them.
+    void sync() {
+        if (!f_) return;
+        VLAT_CHECK(std::fflush(f_) == 0 && ::fsync(::fileno(f_)) == 0, "csv_log: " << path_ << ": sync failed: " << std::strerror(errno));
+    }
     bool active() const noexcept { return f_ != nullptr; }
     const std::string& path() const noexcept { return path_; }
     const std::vector<std::string>& columns() const noexcept { return columns_; }
@@ -412,8 +421,15 @@ inline std::string svg_plot(const std::vector<plot_series>& series, const plot_o
     for (std::size_t s = 0; s < series.size(); ++s)
         colors.push_back(series[s].color.empty() ? std::string(palette[s % std::size(palette)]) : series[s].color);
     const bool smooth = opt.smoothing > 0;
-    for (std::size_t s = 0; s < series.size(); ++s)
+    for (std::size_t s = 0; s < series.size(); ++s) {
         o += polyline(pts[s].x, pts[s].y, colors[s], "data", smooth ? " stroke-opacity=\"0.3\"" : "");
+        if (pts[s].x.size() <= 40) {  // sparse (an eval every k steps): mark the measured points
+            o += "<g class=\"markers\" fill=\"" + detail::xml_escape(colors[s]) + "\">";
+            for (std::size_t i = 0; i < pts[s].x.size(); ++i)
+                o += "<circle cx=\"" + detail::fmt2(px(pts[s].x[i])) + "\" cy=\"" + detail::fmt2(py(pts[s].y[i])) + "\" r=\"2.5\"/>";
+            o += "</g>\n";
+        }
+    }
     if (smooth)
         for (std::size_t s = 0; s < series.size(); ++s) {
             // Smooth the values themselves, then map (on a log axis the EMA is of the raw values).
