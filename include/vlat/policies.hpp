@@ -1,4 +1,7 @@
-// vlat/policies.hpp -- module umbrella: the tiny VLM backbone and its tokenizer.
+// vlat/policies.hpp -- module umbrella: the tiny VLM backbone, its tokenizer and vocabulary, the
+// pretrained-backbone presets and VQA pretraining.
 #pragma once
 #include "vlat/policies/backbone.hpp"
+#include "vlat/policies/presets.hpp"
 #include "vlat/policies/tokenizer.hpp"
+#include "vlat/policies/vocabulary.hpp"
