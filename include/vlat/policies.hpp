@@ -5,3 +5,4 @@
 #include "vlat/policies/presets.hpp"
 #include "vlat/policies/tokenizer.hpp"
 #include "vlat/policies/vocabulary.hpp"
+#include "vlat/policies/vqa.hpp"
