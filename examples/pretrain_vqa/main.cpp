@@ -1,8 +1,9 @@
 // pretrain_vqa -- pretrains the miniature VLM (policies::tiny_vlm_config) from scratch on visual
 // question answering about tabletop scenes, prints the held-out accuracy per question type beside
 // the majority-answer baseline, and saves the backbone with its vocabulary.
-//   usage: pretrain_vqa [--steps N] [--seed S] [--out DIR] [--quick] [--threads T]
-//   defaults: 1500 steps of batch 32, seed 1, DIR = ., 1 thread. --quick: small sets, 60 steps.
+//   usage: pretrain_vqa [--steps N] [--seed S] [--out DIR] [--quick] [--lr X] [--threads T]
+//   defaults: 1500 steps of batch 32, peak lr 2e-3 (warmup 5 %, cosine to 1e-5), seed 1, DIR = .,
+//   1 thread. --quick: one init state per task, 60 steps (a smoke run, not a pretraining).
 // Train scenes come from init states 50.. of every task (the demonstration pool), held-out scenes
 // from init states 0.. (the evaluation states). Writes DIR/backbone_vqa.safetensors, which
 // policies::load_pretrained_backbone reads.
@@ -24,6 +25,7 @@ struct args {
     std::string out = ".";
     bool quick = false;
     std::size_t threads = 1;
+    double lr = 2e-3;
 };
 
 args parse(int argc, char** argv) {
@@ -45,12 +47,14 @@ args parse(int argc, char** argv) {
             a.seed = std::stoull(value());
         } else if (k == "--out") {
             a.out = value();
+        } else if (k == "--lr") {
+            a.lr = std::stod(value());
         } else if (k == "--threads") {
             a.threads = std::stoul(value());
         } else if (k == "--quick") {
             a.quick = true;
         } else {
-            std::fprintf(stderr, "usage: pretrain_vqa [--steps N] [--seed S] [--out DIR] [--quick] [--threads T]\n");
+            std::fprintf(stderr, "usage: pretrain_vqa [--steps N] [--seed S] [--out DIR] [--quick] [--lr X] [--threads T]\n");
             std::exit(2);
         }
     }
@@ -87,6 +91,7 @@ int main(int argc, char** argv) {
     bb.init(r);
     vqa_train_options o;
     o.steps = a.steps;
+    o.lr = a.lr;
     o.warmup = std::max<std::size_t>(1, a.steps / 20);
     o.seed = a.seed;
     const std::size_t every = std::max<std::size_t>(1, a.steps / 15);
@@ -117,7 +122,7 @@ int main(int argc, char** argv) {
     }
     std::printf("| all | %zu | per-type majority %.1f %% | %.1f %% | %.1f %% |\n", held.total, 100 * maj.overall, 100 * held.accuracy(),
                 100 * fit.accuracy());
-    std::printf("\ntraining: %zu steps of batch %zu in %.1f s\n", a.steps, o.batch, seconds);
+    std::printf("\ntraining: %zu steps of batch %zu, peak lr %.1e, in %.1f s\n", a.steps, o.batch, o.lr, seconds);
     std::printf("\nheld-out examples:\n");
     for (std::size_t i = 0; i < eval_set.samples.size() && i < 8; ++i) {
         const auto& s = eval_set.samples[i * (eval_set.samples.size() / 8)];

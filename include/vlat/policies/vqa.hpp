@@ -469,10 +469,10 @@ dmatrix_view<float> vqa_logits(const backbone<Cfg>& bb, const vqa_batch<Cfg>& xb
 }
 
 struct vqa_train_options {
-    std::size_t steps = 1000;
+    std::size_t steps = 1500;
     std::size_t batch = 32;
-    double lr = 1e-3;               // peak of the warmup-cosine schedule
-    std::size_t warmup = 50;
+    double lr = 2e-3;               // peak of the warmup-cosine schedule
+    std::size_t warmup = 75;
     double floor_lr = 1e-5;
     double weight_decay = 0.01;
     double clip_norm = 1.0;
