@@ -6,7 +6,8 @@
 //   1 thread. --quick: one init state per task, 60 steps (a smoke run, not a pretraining).
 // Train scenes come from init states 50.. of every task (the demonstration pool), held-out scenes
 // from init states 0.. (the evaluation states). Writes DIR/backbone_vqa.safetensors, which
-// policies::load_pretrained_backbone reads.
+// policies::load_pretrained_backbone reads. Exits with 1 unless the reloaded checkpoint scores the
+// same and (except --quick) the held-out accuracy beats the per-type majority answers.
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
@@ -139,5 +140,7 @@ int main(int argc, char** argv) {
     const auto back = load_pretrained_backbone<tiny_vlm_config>(path);
     const vqa_scores again = vqa_accuracy(back.model, eval_set);
     std::printf("\nsaved %s (reloaded: held-out accuracy %.1f %%)\n", path.c_str(), 100 * again.accuracy());
-    return again.total_correct == held.total_correct && held.accuracy() > maj.overall ? 0 : 1;
+    // Exit 1 when the reloaded checkpoint scores differently or (except --quick) when the held-out
+    // accuracy does not beat the per-type majority answers.
+    return again.total_correct == held.total_correct && (a.quick || held.accuracy() > maj.overall) ? 0 : 1;
 }
