@@ -13,6 +13,7 @@
 #include "vlat/policies/vqa.hpp"
 #include "vlat/sim/tasks.hpp"
 #include "vlat/sim/world.hpp"
+#include "vlat/train/grad_check.hpp"
 
 using namespace vlat;
 using namespace vlat::test;
@@ -168,6 +169,48 @@ TEST_CASE("vqa: answers are balanced within every type", "[policies]") {
         CHECK(m.share[k] <= 0.5 + 1.0 / double(m.count[k]));
     }
     CHECK(m.overall < 0.5);
+}
+
+TEST_CASE("vqa: the loss is read at the last valid text token, and its gradients check", "[policies]") {
+    using BB = policies::backbone<small_cfg>;
+    const auto& set = small_set();
+    // Three questions of different lengths.
+    std::vector<std::size_t> idx;
+    for (std::size_t i = 0; i < set.samples.size() && idx.size() < 3; ++i)
+        if (std::none_of(idx.begin(), idx.end(), [&](std::size_t j) { return set.samples[j].words == set.samples[i].words; }))
+            idx.push_back(i);
+    REQUIRE(idx.size() == 3);
+    policies::vqa_batch<small_cfg> xb;
+    xb.fill(set, idx);
+    for (std::size_t b = 0; b < 3; ++b) {
+        CHECK(xb.answer_token[b] == BB::layout().text.begin + set.samples[idx[b]].words - 1);
+        CHECK(xb.valid[b * small_cfg::text_tokens + set.samples[idx[b]].words - 1] == 1);
+        CHECK(xb.target[b] == set.samples[idx[b]].answer_id);
+    }
+    BB bb(tok().size());
+    rng r(test_seed(25));
+    bb.init(r);
+    workspace ws;
+    auto loss = [&] {
+        ws.reset();
+        return double(policies::vqa_loss(bb, xb, ws, false));
+    };
+    auto backward = [&] {
+        ws.reset();
+        policies::vqa_loss(bb, xb, ws, true);
+    };
+    grad_check_options o;
+    o.abs_floor = 2e-2;  // as the backbone's own check: float rounding through every block
+    const auto rep = check_gradients(bb, loss, backward, {}, o);
+    INFO(rep.str());
+    CHECK(rep.passed());
+    // A token after the answer position changes nothing when it is padding (masked as a key).
+    const double l0 = loss();
+    const std::size_t pad = xb.answer_token[0] - BB::layout().text.begin + 1;
+    if (pad < small_cfg::text_tokens) {
+        xb.text[pad] = tok().id("plate");
+        CHECK(loss() == l0);
+    }
 }
 
 TEST_CASE("vqa: a short training run beats the majority baseline", "[policies]") {

@@ -468,6 +468,28 @@ dmatrix_view<float> vqa_logits(const backbone<Cfg>& bb, const vqa_batch<Cfg>& xb
     return logits;
 }
 
+// Mean cross-entropy of the batch's answers; with backward, ACCUMULATES the parameter gradients
+// (the answer rows' gradient goes through lm_backward, is scattered into a zero (B*T, D) gradient
+// of c.out, and goes through backbone::backward). Activations live in ws (the caller resets it).
+template <class Cfg>
+float vqa_loss(backbone<Cfg>& bb, const vqa_batch<Cfg>& xb, workspace& ws, bool backward = true) {
+    constexpr std::size_t D = Cfg::dim, T = backbone<Cfg>::T;
+    typename backbone<Cfg>::cache c;
+    typename backbone<Cfg>::lm_cache lc;
+    auto logits = vqa_logits(bb, xb, c, lc, ws);
+    if (!backward) return train::cross_entropy(logits, xb.target);
+    auto dlogits = ws.alloc_dmatrix<float>(xb.batch, bb.vocab_size());
+    const float loss = train::cross_entropy(logits, xb.target, dlogits);
+    auto dh = ws.alloc_matrix<float, D>(xb.batch);
+    bb.lm_backward(lc, dlogits, dh, ws);
+    auto dout = ws.alloc_matrix<float, D>(xb.batch * T);
+    std::fill(dout.data(), dout.data() + dout.rows() * D, 0.f);
+    for (std::size_t b = 0; b < xb.batch; ++b)
+        std::memcpy(dout.row(backbone<Cfg>::row(b, xb.answer_token[b])), dh.row(b), D * sizeof(float));
+    bb.backward(c, dout, ws);
+    return loss;
+}
+
 struct vqa_train_options {
     std::size_t steps = 1500;
     std::size_t batch = 32;
@@ -489,7 +511,6 @@ struct vqa_step_log {
 template <class Cfg>
 double train_vqa(backbone<Cfg>& bb, const vqa_set& set, const vqa_train_options& opt,
                  const std::function<void(const vqa_step_log&)>& on_step = {}) {
-    constexpr std::size_t D = Cfg::dim, T = backbone<Cfg>::T;
     VLAT_CHECK(!set.samples.empty() && opt.batch > 0 && opt.steps > opt.warmup,
                "train_vqa: " << set.samples.size() << " samples, batch " << opt.batch << ", steps " << opt.steps << " (warmup "
                              << opt.warmup << ")");
@@ -503,8 +524,6 @@ double train_vqa(backbone<Cfg>& bb, const vqa_set& set, const vqa_train_options&
     vqa_batch<Cfg> xb;
     std::vector<std::size_t> idx(opt.batch);
     workspace ws;
-    typename backbone<Cfg>::cache c;
-    typename backbone<Cfg>::lm_cache lc;
     const auto t0 = std::chrono::steady_clock::now();
     double tail = 0;
     std::size_t tail_n = 0;
@@ -513,16 +532,7 @@ double train_vqa(backbone<Cfg>& bb, const vqa_set& set, const vqa_train_options&
         xb.fill(set, idx);
         ws.reset();
         train::zero_grad(bb);
-        auto logits = vqa_logits(bb, xb, c, lc, ws);
-        auto dlogits = ws.alloc_dmatrix<float>(xb.batch, bb.vocab_size());
-        const float loss = train::cross_entropy(logits, xb.target, dlogits);
-        auto dh = ws.alloc_matrix<float, D>(xb.batch);
-        bb.lm_backward(lc, dlogits, dh, ws);
-        auto dout = ws.alloc_matrix<float, D>(xb.batch * T);
-        std::fill(dout.data(), dout.data() + dout.rows() * D, 0.f);
-        for (std::size_t b = 0; b < xb.batch; ++b)
-            std::memcpy(dout.row(backbone<Cfg>::row(b, xb.answer_token[b])), dh.row(b), D * sizeof(float));
-        bb.backward(c, dout, ws);
+        const float loss = vqa_loss(bb, xb, ws);
         const double gn = opt.clip_norm > 0 ? train::clip_grad_norm(bb, opt.clip_norm) : train::grad_norm(bb);
         const double lr = sched(step);
         optim.set_lr(lr);
