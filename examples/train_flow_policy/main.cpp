@@ -3,7 +3,8 @@
 //
 //   train_flow_policy [--quick] [--suite spatial|object|goal|10]... [--full] [--seed N]
 //                     [--out DIR] [--json FILE] [--steps N] [--batch N] [--lr X] [--demos N]
-//                     [--eval-inits N] [--replan K] [--threads N] [--resume] [--min-success P]
+//                     [--eval-inits N] [--open-loop K] [--noise-scale S] [--threads N]
+//                     [--resume] [--load POLICY] [--min-success P]
 //
 // Per suite (spatial by default; --suite adds one, --full takes all four): expert demonstrations
 // on the train pool (init ids 50 .. 50+demos), normalization statistics (q01/q99), a policy trained
@@ -11,6 +12,10 @@
 // loss curve, resumable checkpoint), then closed-loop evaluation on init ids 0 .. eval-inits-1 of
 // every task beside the random policy, a success table with Wilson 95% intervals, an episode strip
 // PNG and the trained policy. --quick is a CI-sized run (2 tasks, few demos and steps).
+// Execution: ACT temporal ensembling by default (a 16-action chunk every step, weights
+// exp(-0.1 i)); --open-loop K executes the first K actions of each chunk instead. The Euler
+// integration starts from noise_scale * N(0, I), noise_scale 0 by default (--noise-scale 1
+// samples). --load POLICY skips training and evaluates a saved policy.
 // --min-success P exits non-zero when a suite's success rate is below P (tests use it).
 // Files in DIR (default train_flow_policy_out): <suite>/loss.csv, <suite>/loss.svg,
 // <suite>/checkpoint.safetensors (trainer state), <suite>/policy.safetensors (EMA weights,
@@ -32,6 +37,7 @@
 #include "vlat/kernels/thread_pool.hpp"
 #include "vlat/policies/backbone.hpp"
 #include "vlat/policies/policy.hpp"
+#include "vlat/policies/vocabulary.hpp"
 #include "vlat/sim.hpp"
 #include "vlat/train/trainer.hpp"
 
@@ -40,11 +46,8 @@ using namespace vlat;
 
 // The policy: 64x64 agentview + wrist frames in 16x16 patches (16 tokens each), proprio, a 20-word
 // instruction slot and one CLS token (54 tokens), D = 128, 4 heads, MLP 512, 2 pre-LN blocks;
-// flow head of width 128, 2 blocks over a chunk of 8 actions cross-attending to the 54 tokens.
-#ifndef VLAT_CHUNK
-#define VLAT_CHUNK 8
-#endif
-constexpr std::size_t D = 128, C = VLAT_CHUNK, patch = 16;
+// flow head of width 128, 2 blocks over a chunk of 16 actions cross-attending to the 54 tokens.
+constexpr std::size_t D = 128, C = 16, patch = 16;
 using bb_cfg = policies::backbone_config<D, 4, 4 * D, 2, 20, 1, 1, true, false, gelu_erf, 64, patch, 8>;
 using head_t = heads::flow_matching_head<D, C, 7, D, 4, 4 * D, 2>;
 using policy_t = policies::policy<policies::backbone<bb_cfg>, head_t>;
@@ -57,21 +60,21 @@ struct options {
     std::uint64_t seed = 7;
     std::string out = "train_flow_policy_out", json;
     std::uint64_t steps = 0;   // 0 = the mode's default
-    std::size_t batch = 32;
+    std::size_t batch = 0;     // 0 = the mode's default
     double lr = 1e-3;
     int demos = 0, eval_inits = 0, tasks = 0, threads = 2;
-    std::size_t replan = 4;
+    std::size_t replan = 8;
     double min_success = -1;
     std::string load;          // evaluate this saved policy instead of training
-    float noise_scale = 1.f;
-    bool ensemble = false;
+    float noise_scale = 0.f;   // Euler from the noise mean (see docs/policies.md for 1)
+    bool ensemble = true;      // ACT temporal ensembling; --open-loop K executes K actions per chunk
 };
 
 [[noreturn]] void usage(const std::string& why) {
     std::fprintf(stderr,
                  "train_flow_policy: %s\nusage: train_flow_policy [--quick] [--suite spatial|object|goal|10]... [--full] [--seed N]\n"
-                 "  [--out DIR] [--json FILE] [--steps N] [--batch N] [--lr X] [--demos N] [--eval-inits N] [--replan K]\n"
-                 "  [--threads N] [--resume] [--min-success P]\n",
+                 "  [--out DIR] [--json FILE] [--steps N] [--batch N] [--lr X] [--demos N] [--eval-inits N] [--open-loop K]\n"
+                 "  [--noise-scale S] [--threads N] [--resume] [--load POLICY] [--min-success P]\n",
                  why.c_str());
     std::exit(2);
 }
@@ -113,26 +116,30 @@ options parse(int argc, char** argv) {
         else if (a == "--demos") o.demos = int(number(next()));
         else if (a == "--eval-inits") o.eval_inits = int(number(next()));
         else if (a == "--tasks") o.tasks = int(number(next()));
-        else if (a == "--replan") o.replan = std::size_t(number(next()));
         else if (a == "--threads") o.threads = int(number(next()));
         else if (a == "--min-success") o.min_success = number(next());
         else if (a == "--load") o.load = next();
         else if (a == "--noise-scale") o.noise_scale = float(number(next()));
         else if (a == "--ensemble") o.ensemble = true;
+        else if (a == "--open-loop") {
+            o.ensemble = false;
+            o.replan = std::size_t(number(next()));
+        }
         else if (a == "--help" || a == "-h") usage("help");
         else usage("unknown option '" + a + "'");
     }
     if (o.full) o.suites.assign(sim::all_suites.begin(), sim::all_suites.end());
     if (o.suites.empty()) o.suites.push_back(sim::suite::spatial);
     // Mode defaults (explicit flags win).
-    if (o.steps == 0) o.steps = o.quick ? 500 : 4000;
+    if (o.steps == 0) o.steps = o.quick ? 3000 : 7000;
+    if (o.batch == 0) o.batch = o.quick ? 16 : 32;
     if (o.demos == 0) o.demos = o.quick ? 20 : 50;
     if (o.eval_inits == 0) o.eval_inits = o.quick ? 10 : 50;
     if (o.tasks == 0) o.tasks = o.quick ? 2 : sim::tasks_per_suite;
-    if (o.batch == 0 || o.demos < 1 || o.demos > sim::demo_pool_end - sim::demo_pool_begin || o.eval_inits < 1 ||
+    if (o.demos < 1 || o.demos > sim::demo_pool_end - sim::demo_pool_begin || o.eval_inits < 1 ||
         o.eval_inits > sim::demo_pool_begin || o.tasks < 1 || o.tasks > sim::tasks_per_suite || o.threads < 1 ||
         o.replan < 1 || o.replan > C)
-        usage("an option is out of range (demos 1..50, eval-inits 1..50, tasks 1..10, replan 1..8)");
+        usage("an option is out of range (demos 1..50, eval-inits 1..50, tasks 1..10, open-loop 1..16)");
     return o;
 }
 
@@ -142,12 +149,6 @@ std::string short_name(sim::suite s) {
     return n.substr(n.find('_') + 1);
 }
 
-std::vector<std::string> corpus_all_instructions() {
-    std::vector<std::string> c;
-    for (auto s : sim::all_suites)
-        for (int k = 0; k < sim::tasks_per_suite; ++k) c.push_back(sim::get_task(s, k).language);
-    return c;
-}
 
 // Demonstrations of the first `tasks` tasks of a suite, init ids [50, 50 + demos).
 sim::dataset demos_for(sim::suite s, int tasks, int demos) {
@@ -208,6 +209,9 @@ io::json::value config_json(const options& o) {
     c.set("tasks", value::make_number(std::uint64_t(o.tasks)));
     c.set("eval_inits", value::make_number(std::uint64_t(o.eval_inits)));
     c.set("replan_every", value::make_number(std::uint64_t(o.replan)));
+    c.set("noise_scale", value::make_number(double(o.noise_scale)));
+    c.set("temporal_ensemble", value::make_bool(o.ensemble));
+    c.set("seed", value::make_number(o.seed));
     c.set("chunk", value::make_number(std::uint64_t(C)));
     c.set("width", value::make_number(std::uint64_t(D)));
     c.set("backbone_blocks", value::make_number(std::uint64_t(bb_cfg::n_blocks)));
@@ -225,7 +229,7 @@ suite_result run_suite(sim::suite s, const options& o) {
     const std::string dir = o.out + "/" + name;
     std::filesystem::create_directories(dir);
 
-    auto pol = std::make_unique<policy_t>(policies::word_tokenizer(corpus_all_instructions()));
+    auto pol = std::make_unique<policy_t>(policies::world_tokenizer());
     sim::eval_options eo;
     eo.threads = o.threads;
     eo.render = true;

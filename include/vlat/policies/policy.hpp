@@ -3,7 +3,8 @@
 //
 // Data flow of one chunk (batch B; T backbone tokens, D width, C chunk length, A = 7 actions):
 //   images (B, H*W*3) u8 -> [0, 1] floats; proprio (B, 8) -> proprio normalizer; instruction ->
-//   word ids in the L-token text slot (+ valid mask) -> backbone -> cond = final-normed tokens
+//   word ids in the L-token text slot (+ valid mask; the first L words are kept, see presets.hpp)
+//   -> backbone -> cond = final-normed tokens
 //   (B*T, D) -> head -> normalized chunk (B*C, A) -> action normalizer^-1 -> LIBERO actions.
 // Training (loss_and_backward): the head's loss on the normalized target chunk, its gradient into
 // the conditioning, then the backbone's backward; parameter gradients ACCUMULATE (call zero_grad).
@@ -44,6 +45,7 @@
 #include "vlat/io/safetensors.hpp"
 #include "vlat/layers/common.hpp"
 #include "vlat/policies/normalizer.hpp"
+#include "vlat/policies/presets.hpp"
 #include "vlat/policies/tokenizer.hpp"
 #include "vlat/sim/control.hpp"
 #include "vlat/sim/dataset.hpp"
@@ -202,7 +204,7 @@ struct policy {
         if constexpr (Backbone::has_proprio)
             for (std::size_t k = 0; k < P; ++k) bt.proprio[b * P + k] = proprio_norm.normalize(obs.proprio[k], k);
         if (!s.has_language || s.language != obs.language) {
-            tokenizer.encode_padded(obs.language, {s.in.text.data(), L}, {s.in.text_valid.data(), L});
+            encode_text_slot(tokenizer, obs.language, {s.in.text.data(), L}, {s.in.text_valid.data(), L});
             s.language = obs.language;
             s.has_language = true;
         }
@@ -269,7 +271,7 @@ public:
                                                                    << " wrist frames for " << ep.actions.size() << " steps");
             std::vector<std::int32_t> ids(L);
             std::vector<std::uint8_t> valid(L);
-            p.tokenizer.encode_padded(ep.language, ids, valid);
+            encode_text_slot(p.tokenizer, ep.language, ids, valid);
             text_.insert(text_.end(), ids.begin(), ids.end());
             valid_.insert(valid_.end(), valid.begin(), valid.end());
             for (std::size_t t = 0; t < ep.actions.size(); ++t) samples_.push_back({std::uint32_t(e), std::uint32_t(t)});
