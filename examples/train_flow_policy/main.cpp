@@ -45,10 +45,10 @@ namespace {
 using namespace vlat;
 
 // The policy: 64x64 agentview + wrist frames in 16x16 patches (16 tokens each), proprio, a 20-word
-// instruction slot and one CLS token (54 tokens), D = 128, 4 heads, MLP 512, 2 pre-LN blocks;
+// instruction slot and one CLS token (54 tokens), D = 128, 4 heads, MLP 512, 3 pre-LN blocks;
 // flow head of width 128, 2 blocks over a chunk of 16 actions cross-attending to the 54 tokens.
 constexpr std::size_t D = 128, C = 16, patch = 16;
-using bb_cfg = policies::backbone_config<D, 4, 4 * D, 2, 20, 1, 1, true, false, gelu_erf, 64, patch, 8>;
+using bb_cfg = policies::backbone_config<D, 4, 4 * D, 3, 20, 1, 1, true, false, gelu_erf, 64, patch, 8>;
 using head_t = heads::flow_matching_head<D, C, 7, D, 4, 4 * D, 2>;
 using policy_t = policies::policy<policies::backbone<bb_cfg>, head_t>;
 
