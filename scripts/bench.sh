@@ -5,7 +5,8 @@
 # Peers run single-threaded, like vlat, unless OPENBLAS_NUM_THREADS / OMP_NUM_THREADS are set.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bash scripts/deps.sh libopenblas-dev libdnnl-dev libtorch-dev
+# dnnl-config.cmake looks for OpenCL, so its headers and loader come with libdnnl-dev here.
+bash scripts/deps.sh libopenblas-dev libdnnl-dev libtorch-dev ocl-icd-opencl-dev opencl-headers
 BUILD=${VLAT_BUILD_DIR:-build/bench}
 JOBS=${VLAT_JOBS:-$(nproc)}
 cmake -S . -B "$BUILD" -G Ninja -DCMAKE_BUILD_TYPE=Release \
