@@ -251,6 +251,7 @@ struct demo_set_options {
 
 // Every step t of every episode is a sample: observation at t, target chunk a[t .. t+C) (past the
 // episode's end the chunk holds still: zero motion, the last gripper command), normalized.
+// The set refers to the dataset's frames without copying them: the dataset must outlive it.
 template <class Policy>
 class demo_set {
 public:
