@@ -37,6 +37,7 @@
 #include "vlat/kernels/thread_pool.hpp"
 #include "vlat/policies/backbone.hpp"
 #include "vlat/policies/policy.hpp"
+#include "vlat/policies/recipe.hpp"
 #include "vlat/policies/vocabulary.hpp"
 #include "vlat/sim.hpp"
 #include "vlat/train/trainer.hpp"
@@ -150,40 +151,6 @@ std::string short_name(sim::suite s) {
 }
 
 
-// Demonstrations of the first `tasks` tasks of a suite, init ids [50, 50 + demos).
-sim::dataset demos_for(sim::suite s, int tasks, int demos) {
-    sim::dataset all = sim::record_demos({s}, sim::demo_pool_begin, sim::demo_pool_begin + demos, true);
-    sim::dataset d;
-    for (auto& e : all.episodes)
-        if (e.task < tasks) d.episodes.push_back(std::move(e));
-    return d;
-}
-
-std::vector<sim::episode_spec> eval_specs(sim::suite s, int tasks, int inits) {
-    std::vector<sim::episode_spec> v;
-    for (int k = 0; k < tasks; ++k)
-        for (int i = 0; i < inits; ++i) v.push_back({s, k, i, {}});
-    return v;
-}
-
-// Sets the patch tokens' learned positions to 2-D sine-cosine values (MAE) before training.
-void sincos_positions(policy_t& p) {
-    constexpr auto lay = policy_t::backbone_t::layout();
-    constexpr std::size_t g = 64 / patch, q = D / 4;
-    for (auto range : {lay.image, lay.wrist})
-        for (std::size_t t = 0; t < range.size(); ++t) {
-            float* pe = p.backbone.pos_embed.value.data() + (range.begin + t) * D;
-            const double y = double(t / g), x = double(t % g);
-            for (std::size_t i = 0; i < q; ++i) {
-                const double om = 1.0 / std::pow(10000.0, double(i) / double(q));
-                pe[i] = float(std::sin(x * om));
-                pe[q + i] = float(std::cos(x * om));
-                pe[2 * q + i] = float(std::sin(y * om));
-                pe[3 * q + i] = float(std::cos(y * om));
-            }
-        }
-}
-
 struct suite_result {
     sim::suite s;
     std::vector<sim::episode_spec> specs;
@@ -193,11 +160,6 @@ struct suite_result {
     double train_seconds = 0, eval_seconds = 0;
 };
 
-std::vector<std::size_t> all_indices(std::size_t n) {
-    std::vector<std::size_t> v(n);
-    for (std::size_t i = 0; i < n; ++i) v[i] = i;
-    return v;
-}
 
 io::json::value config_json(const options& o) {
     using io::json::value;
@@ -239,7 +201,7 @@ suite_result run_suite(sim::suite s, const options& o) {
         policies::load_policy(o.load, *pol);
     } else {
     const double t0 = now();
-    const sim::dataset demos = demos_for(s, o.tasks, o.demos);
+    const sim::dataset demos = policies::task_demos(s, o.tasks, o.demos);
     res.demo_episodes = demos.episodes.size();
     res.demo_steps = demos.steps();
     std::fprintf(stderr, "[%s] %zu demonstrations (%zu steps) in %.1f s\n", name.c_str(), res.demo_episodes, res.demo_steps,
@@ -247,13 +209,13 @@ suite_result run_suite(sim::suite s, const options& o) {
 
     rng init_rng(o.seed);
     pol->init(init_rng);
-    sincos_positions(*pol);
+    policies::sincos_patch_positions(*pol);
     pol->action_norm = policies::normalizer(sim::action_stats(demos), policies::norm_mode::q01_q99);
     pol->proprio_norm = policies::normalizer(sim::proprio_stats(demos), policies::norm_mode::q01_q99);
     const policies::demo_set<policy_t> data(demos, *pol, {.shift = 0});
 
     // Periodic closed-loop check on init 0 of every task (the full evaluation runs after training).
-    const auto quick_specs = eval_specs(s, o.tasks, 1);
+    const auto quick_specs = policies::task_specs(s, o.tasks, 0, 1);
 
     train::trainer_config tc;
     tc.steps = o.steps;
@@ -288,7 +250,7 @@ suite_result run_suite(sim::suite s, const options& o) {
             policies::policy_runner<policy_t> runner(p, ex, o.seed);
             const auto r = sim::run_episodes(quick_specs, runner, eo);
             kernels::set_default_threads(std::size_t(o.threads));
-            const auto rate = sim::summarize(r, all_indices(r.size()));
+            const auto rate = sim::summarize(r, policies::all_indices(r.size()));
             return std::map<std::string, double>{{"success_init0", rate.p()}};
         },
         [&](const policy_t& p) { return policies::policy_meta(p, cfg_json); });
@@ -299,7 +261,7 @@ suite_result run_suite(sim::suite s, const options& o) {
 
     // Closed-loop evaluation: the trained policy (EMA weights) and the random policy.
     const double t2 = now();
-    res.specs = eval_specs(s, o.tasks, o.eval_inits);
+    res.specs = policies::task_specs(s, o.tasks, 0, o.eval_inits);
     policies::policy_runner<policy_t> runner(*pol, ex, o.seed);
     res.policy = sim::run_episodes(res.specs, runner, eo);
     sim::eval_options ro = eo;
@@ -328,8 +290,8 @@ io::json::value results_json(const std::vector<suite_result>& all, const options
     value root = value::make_object();
     value suites = value::make_object();
     for (const auto& r : all) {
-        const auto rate = sim::summarize(r.policy, all_indices(r.policy.size()));
-        const auto rnd = sim::summarize(r.random, all_indices(r.random.size()));
+        const auto rate = sim::summarize(r.policy, policies::all_indices(r.policy.size()));
+        const auto rnd = sim::summarize(r.random, policies::all_indices(r.random.size()));
         value s = value::make_object();
         s.set("success_rate", value::make_number(rate.p()));
         const auto [lo, hi] = sim::wilson95(rate.successes, rate.n);
@@ -384,7 +346,7 @@ int main(int argc, char** argv) {
         }
         bool ok = true;
         for (const auto& r : all) {
-            const auto rate = sim::summarize(r.policy, all_indices(r.policy.size()));
+            const auto rate = sim::summarize(r.policy, policies::all_indices(r.policy.size()));
             if (o.min_success >= 0 && rate.p() < o.min_success) {
                 std::fprintf(stderr, "train_flow_policy: %s success %.3f is below --min-success %.3f\n", std::string(sim::suite_name(r.s)).c_str(),
                              rate.p(), o.min_success);

@@ -1,8 +1,10 @@
 // vlat/policies.hpp -- module umbrella: the tiny VLM backbone, its tokenizer and vocabulary, the
-// pretrained-backbone presets and VQA pretraining.
+// pretrained-backbone presets, VQA pretraining, the policy template and the recipe helpers.
 #pragma once
 #include "vlat/policies/backbone.hpp"
+#include "vlat/policies/policy.hpp"
 #include "vlat/policies/presets.hpp"
+#include "vlat/policies/recipe.hpp"
 #include "vlat/policies/tokenizer.hpp"
 #include "vlat/policies/vocabulary.hpp"
 #include "vlat/policies/vqa.hpp"

@@ -8,10 +8,10 @@
 //   resume step, drops later ones (and a half-written last line), checks the header and appends
 //   without writing a second one.
 // svg_plot: a self-contained SVG document (no scripts, no external resources) with one polyline
-//   per series (with point markers when it has at most 40 points), axes with 1-2-5 ticks, labels,
-//   title, legend, optional log-y and an optional smoothed overlay (bias-corrected EMA, as
-//   TensorBoard's smoothing slider). Non-finite points, and points <= 0 on a log axis, are left
-//   out. write_svg_plot writes it atomically (io/file.hpp).
+//   per series (with point markers when it has at most 40 points; a scatter series has markers
+//   only), axes with 1-2-5 ticks, labels, title, legend, optional log-y and an optional smoothed
+//   overlay (bias-corrected EMA, as TensorBoard's smoothing slider). Non-finite points, and points
+//   <= 0 on a log axis, are left out. write_svg_plot writes it atomically (io/file.hpp).
 #pragma once
 
 #include <algorithm>
@@ -257,6 +257,7 @@ struct plot_series {
     std::string name;
     std::vector<double> x, y;  // same length
     std::string color;         // CSS color; empty = the next of the tab10 palette
+    bool scatter = false;      // markers only, no line (a 2-D projection, say)
 };
 
 struct plot_options {
@@ -422,8 +423,8 @@ inline std::string svg_plot(const std::vector<plot_series>& series, const plot_o
         colors.push_back(series[s].color.empty() ? std::string(palette[s % std::size(palette)]) : series[s].color);
     const bool smooth = opt.smoothing > 0;
     for (std::size_t s = 0; s < series.size(); ++s) {
-        o += polyline(pts[s].x, pts[s].y, colors[s], "data", smooth ? " stroke-opacity=\"0.3\"" : "");
-        if (pts[s].x.size() <= 40) {  // sparse (an eval every k steps): mark the measured points
+        if (!series[s].scatter) o += polyline(pts[s].x, pts[s].y, colors[s], "data", smooth ? " stroke-opacity=\"0.3\"" : "");
+        if (series[s].scatter || pts[s].x.size() <= 40) {  // sparse (an eval every k steps): mark the measured points
             o += "<g class=\"markers\" fill=\"" + detail::xml_escape(colors[s]) + "\">";
             for (std::size_t i = 0; i < pts[s].x.size(); ++i)
                 o += "<circle cx=\"" + detail::fmt2(px(pts[s].x[i])) + "\" cy=\"" + detail::fmt2(py(pts[s].y[i])) + "\" r=\"2.5\"/>";
