@@ -18,13 +18,17 @@
 //   h += pos_embed[c]                                                    learned (C, D)
 //   Blocks x transformer_block: bidirectional self-attention over the chunk, cross-attention to
 //     cond (B*N_cond, CondDim), MLP; pre-LayerNorm
-//   v = decoder(h) with decoder = final_norm -> action_out_proj (D -> A)
+//   v = decoder(h), a row-wise module D -> A: flow_action_decoder = final_norm -> action_out_proj
+//     (pi0's action_out_proj after the expert's final norm; the default) or flow_mlp_decoder =
+//     final_norm -> action_decoder.layer1 (D -> H) -> ReLU -> action_decoder.layer2 (H -> A)
+//     (GR00T's two-layer action decoder after its DiT; ActAlign's "two-layer MLP action decoder")
 // The cross-attention keys/values of cond are projected once per predict() and reused by all
 // Euler steps (multi_head_attention::kv_cache); predict_uncached() recomputes them each step.
 //
-// Sharing: `decoder` (flow_action_decoder, params "final_norm.*" and "action_out_proj.*") is a
-// trainable layer D -> A that another module may call on its own features (ActAlign maps CLS
-// queries through W, b and this decoder); its parameter gradients accumulate (+=) across users.
+// Sharing: `decoder` (type decoder_t, params "final_norm.*" and "action_out_proj.*" or
+// "action_decoder.*") is a trainable layer D -> A that another module may call on its own
+// features (ActAlign maps CLS states through W, b and this decoder, policies/actalign.hpp); its
+// parameter gradients accumulate (+=) across users.
 #pragma once
 
 #include <array>
@@ -83,6 +87,55 @@ struct flow_action_decoder {
 };
 static_assert(trainable<flow_action_decoder<8, 2>>);
 
+// Two-layer decoder: y = action_decoder.layer2(relu(action_decoder.layer1(final_norm(h)))),
+// h: (N, D) -> y: (N, A), hidden width H.
+template <std::size_t D, std::size_t H, std::size_t A>
+struct flow_mlp_decoder {
+    using scalar = float;
+    static constexpr std::size_t in_dim = D;
+    static constexpr std::size_t out_dim = A;
+    layer_norm<D> final_norm;
+    linear<D, H> layer1;
+    linear<H, A> layer2;
+
+    struct cache {
+        typename layer_norm<D>::cache norm;
+        typename linear<D, H>::cache l1;
+        typename linear<H, A>::cache l2;
+        matrix_view<const float, H> pre;  // (N, H) layer1 output
+    };
+    void init(rng& r) {
+        layer1.init(r);
+        layer2.init(r);
+    }
+    void forward(matrix_view<const float, D> h, matrix_view<float, A> y, cache& c, workspace& ws) const {
+        auto n = ws.alloc_matrix<float, D>(h.rows());
+        final_norm.forward(h, n, c.norm, ws);
+        auto pre = ws.alloc_matrix<float, H>(h.rows());
+        layer1.forward(n, pre, c.l1, ws);
+        auto act = ws.alloc_matrix<float, H>(h.rows());
+        relu::forward(pre.data(), act.data(), pre.size());
+        layer2.forward(act, y, c.l2, ws);
+        c.pre = pre;
+    }
+    void backward(const cache& c, matrix_view<const float, A> dy, matrix_view<float, D> dh, workspace& ws) {
+        workspace_scope scope(ws);
+        auto dact = ws.alloc_matrix<float, H>(dy.rows());
+        layer2.backward(c.l2, dy, dact, ws);
+        relu::backward(c.pre.data(), dact.data(), dact.data(), dact.size());
+        auto dn = ws.alloc_matrix<float, D>(dy.rows());
+        layer1.backward(c.l1, dact, dn, ws);
+        final_norm.backward(c.norm, dn, dh, ws);
+    }
+    template <class F>
+    void visit_params(F&& f) {
+        visit_prefixed("final_norm", final_norm, f);
+        visit_prefixed("action_decoder.layer1", layer1, f);
+        visit_prefixed("action_decoder.layer2", layer2, f);
+    }
+};
+static_assert(trainable<flow_mlp_decoder<8, 8, 2>>);
+
 struct flow_config {
     float time_alpha = 1.5f, time_beta = 1.f;      // t ~ Beta(alpha, beta) * scale + offset
     float time_scale = 0.999f, time_offset = 0.001f;
@@ -90,9 +143,12 @@ struct flow_config {
 };
 
 template <std::size_t CondDim, std::size_t C, std::size_t A, std::size_t D = 64, std::size_t Heads = 4,
-          std::size_t MlpDim = 4 * D, std::size_t Blocks = 2, time_fusion Fusion = time_fusion::mlp>
+          std::size_t MlpDim = 4 * D, std::size_t Blocks = 2, time_fusion Fusion = time_fusion::mlp,
+          class Decoder = flow_action_decoder<D, A>>
 struct flow_matching_head {
     static_assert(Blocks >= 1, "flow_matching_head: needs at least one block");
+    static_assert(Decoder::in_dim == D && Decoder::out_dim == A, "flow_matching_head: the decoder must map D -> A");
+    using decoder_t = Decoder;
     using scalar = float;
     static constexpr std::size_t chunk_len = C;
     static constexpr std::size_t action_dim = A;
@@ -114,7 +170,7 @@ struct flow_matching_head {
     [[no_unique_address]] std::conditional_t<ada, time_embedding_mlp<D, D, silu>, no_param> time_mlp;
     param<float, C, D> pos_embed;
     std::array<block_t, Blocks> blocks;
-    flow_action_decoder<D, A> decoder;
+    Decoder decoder;
     flow_config cfg;
 
     // Activations of one velocity evaluation (training); all views into the workspace.
@@ -126,7 +182,7 @@ struct flow_matching_head {
         typename time_embedding_mlp<D, D, silu>::cache tmlp;
         matrix_view<const float, D> fuse_pre;        // (B*C, D) action_time_mlp_in output
         std::array<typename block_t::cache, Blocks> blk;
-        typename flow_action_decoder<D, A>::cache dec;
+        typename Decoder::cache dec;
         matrix_view<const float, D> cvec;            // (B, D) adaRMS condition
         matrix_view<const float, CondDim> cond;
         std::size_t B = 0;
