@@ -10,6 +10,12 @@
 // policy_train/<impl>/B32/threads:<n>  one training step at batch 32 (forward, flow-matching loss,
 //                                   backward, AdamW); counter samples/s
 // policy_part/vlat/{backbone,head_10_steps}  the two parts of a chunk alone
+// actalign_chunk/{flow,actalign}    one chunk of the actalign example's policy (70 tokens, CLS
+//                                   repeated to the chunk of 16) through policy::predict: the plain
+//                                   flow policy, and the policy member of an ActAlign model (the
+//                                   alignment module is not called at inference)
+// actalign_train/{flow,actalign}/B16  one forward + backward of the same model at batch 16: the
+//                                   flow loss alone, and L_flow + 0.1 L_align (shared decoder)
 // fma_peak/native                    register-only FMA loop (the machine's single-core peak)
 // The LibTorch model is the same architecture in torch::nn modules with the same parameter names;
 // at start-up the vlat weights are copied into it and both chunks are computed from the same
@@ -25,6 +31,7 @@
 #include <cmath>
 #include <cstdio>
 #include <map>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -33,7 +40,10 @@
 #include "fma_peak.hpp"
 #include "vlat/kernels/thread_pool.hpp"
 #include "vlat/layers/common.hpp"
+#include "vlat/policies/actalign.hpp"
 #include "vlat/policies/backbone.hpp"
+#include "vlat/policies/policy.hpp"
+#include "vlat/policies/vocabulary.hpp"
 #include "vlat/train/optim.hpp"
 
 #if defined(VLAT_HAVE_LIBTORCH)
@@ -194,6 +204,70 @@ void bm_part_head(benchmark::State& st) {
         benchmark::DoNotOptimize(chunk.data());
     }
     set_chunk_counters(st, kv_flops(1) + n_steps * head_step_flops(1), 1);
+}
+
+// ---- ActAlign: the example's policy with and without the alignment module ----------------------
+namespace aa {
+constexpr std::size_t D = 128, C = 16;
+using bb_cfg = vlat::policies::backbone_config<D, 4, 4 * D, 2, 20, 1, C, true, false, vlat::gelu_erf, 64, 16, 8>;
+using head_t = vlat::heads::flow_matching_head<D, C, 7, D, 4, 4 * D, 2, vlat::heads::time_fusion::mlp,
+                                               vlat::heads::flow_mlp_decoder<D, D, 7>>;
+using policy_t = vlat::policies::policy<vlat::policies::backbone<bb_cfg>, head_t>;
+using model_t = vlat::policies::actalign<policy_t>;
+
+std::unique_ptr<model_t> make(bool align) {
+    auto m = std::make_unique<model_t>(vlat::policies::world_tokenizer(),
+                                       vlat::policies::actalign_config{.align = align, .share_decoder = true, .lambda = 0.1f});
+    vlat::rng r(5);
+    m->init(r);
+    return m;
+}
+policy_t::batch batch(std::size_t B) {
+    policy_t::batch b;
+    b.resize(B);
+    vlat::rng r(6);
+    r.fill_uniform(b.image, 0.f, 1.f);
+    r.fill_uniform(b.wrist, 0.f, 1.f);
+    r.fill_normal(b.proprio);
+    r.fill_uniform(b.actions, -1.f, 1.f);
+    for (std::size_t i = 0; i < b.text.size(); ++i) {
+        b.text[i] = std::int32_t(2 + i % 20);
+        b.text_valid[i] = 1;
+    }
+    return b;
+}
+}  // namespace aa
+
+void bm_actalign_chunk(benchmark::State& st) {
+    const auto m = aa::make(st.range(0) != 0);
+    const auto b = aa::batch(1);
+    std::vector<float> chunk(aa::C * 7);
+    vlat::workspace ws;
+    vlat::rng r(3);
+    m->policy.predict(b, {chunk.data(), aa::C}, ws, r, 0.f);
+    for (auto _ : st) {
+        ws.reset();
+        m->policy.predict(b, {chunk.data(), aa::C}, ws, r, 0.f);
+        benchmark::DoNotOptimize(chunk.data());
+    }
+    std::size_t n = 0;
+    m->policy.visit_params([&](std::string_view, auto& q) { n += q.value.size(); });
+    st.counters["inference_params"] = double(n);
+}
+void bm_actalign_train(benchmark::State& st) {
+    auto m = aa::make(st.range(0) != 0);
+    const auto b = aa::batch(16);
+    vlat::workspace ws;
+    vlat::rng r(4);
+    for (auto _ : st) {
+        vlat::zero_grad(*m);
+        ws.reset();
+        benchmark::DoNotOptimize(m->loss_and_backward(b, ws, r).total);
+    }
+    std::size_t n = 0;
+    m->visit_params([&](std::string_view, auto& q) { n += q.value.size(); });
+    st.counters["trained_params"] = double(n);
+    st.counters["samples/s"] = benchmark::Counter(16.0, benchmark::Counter::kIsIterationInvariantRate);
 }
 
 struct vlat_trainer {
@@ -504,6 +578,11 @@ int main(int argc, char** argv) {
 #if defined(VLAT_HAVE_LIBTORCH)
         benchmark::RegisterBenchmark(("policy_train/libtorch" + s).c_str(), bm_train_torch)->Arg(th)->Unit(benchmark::kMillisecond)->UseRealTime();
 #endif
+    }
+    for (long align : {0L, 1L}) {
+        const std::string k = align ? "actalign" : "flow";
+        benchmark::RegisterBenchmark(("actalign_chunk/" + k).c_str(), bm_actalign_chunk)->Arg(align)->Unit(benchmark::kMillisecond)->UseRealTime();
+        benchmark::RegisterBenchmark(("actalign_train/" + k + "/B16").c_str(), bm_actalign_train)->Arg(align)->Unit(benchmark::kMillisecond)->UseRealTime();
     }
     benchmark::AddCustomContext("vlat_simd_abi", vlat::simd::abi::name(vlat::simd::abi::native{}));
     benchmark::AddCustomContext("fma_peak_GFLOP/s", std::to_string(g_peak_gflops));

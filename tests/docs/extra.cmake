@@ -2,16 +2,19 @@
 # exactly the marker
 #   <!-- vlat:example -->
 # is a complete program. It is extracted into the build tree, compiled with vlat's flags and run
-# as ctest `docs_<page>_<k>` (k counts examples within the page from 1), so the examples in the
-# docs cannot drift from the code: exit code 0 passes. Blocks without the marker are not compiled.
-file(GLOB _doc_pages CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/docs/*.md)
+# as ctest `docs_<page>_<k>` (docs/recipes/<page>.md: `docs_recipes_<page>_<k>`; k counts
+# examples within the page from 1), so the examples in the docs cannot drift from the code: exit
+# code 0 passes. Blocks without the marker are not compiled.
+file(GLOB _doc_pages CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/docs/*.md ${PROJECT_SOURCE_DIR}/docs/recipes/*.md)
 set(_marker "\n<!-- vlat:example -->")  # only at the start of a line, not quoted in prose
 set(_fence "```cpp\n")
 string(LENGTH "${_marker}" _marker_len)
 string(LENGTH "${_fence}" _fence_len)
 foreach(md IN LISTS _doc_pages)
   set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${md})
-  get_filename_component(_page ${md} NAME_WE)
+  # docs/<page>.md -> <page>, docs/recipes/<page>.md -> recipes_<page>
+  file(RELATIVE_PATH _page ${PROJECT_SOURCE_DIR}/docs ${md})
+  string(REGEX REPLACE "\\.md$" "" _page "${_page}")
   string(MAKE_C_IDENTIFIER "${_page}" _page)
   file(READ ${md} _rest)
   set(_k 0)

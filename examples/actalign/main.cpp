@@ -1,0 +1,557 @@
+// actalign -- ActAlign against the plain flow policy in miniature: the ablation of alignment and
+// decoder sharing, success under LIBERO-Plus-style perturbations, the lambda sweep, and a 2-D
+// projection of the CLS states.
+//
+//   actalign [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N] [--demos N]
+//            [--steps N] [--batch N] [--lr X] [--eval-inits N] [--axis-inits N] [--level L]
+//            [--threads N] [--only KEY[,KEY...]] [--out DIR] [--json FILE] [--min-success P]
+//
+// Training set: the first --tasks tasks of each --suite (task 0 of libero_spatial and of
+// libero_object by default), --demos expert demonstrations per task. Every variant trains the same
+// policy (the backbone's single CLS query repeated to the chunk length, a flow head whose decoder
+// is the two-layer MLP), from the same initial weights per seed, for the same steps and batches:
+//   flow       the plain flow policy (L_flow)
+//   separate   L_flow + 0.1 L_align, the alignment branch with its own decoder
+//   actalign   L_flow + 0.1 L_align through the flow head's decoder (ActAlign)
+//   lambda0.3 / lambda0.5  ActAlign with a larger weight
+// (--only runs a subset of these keys.)
+// Evaluation (EMA weights, temporal ensembling, noise-free Euler): in-domain episodes on init ids
+// 0 .. eval-inits-1 of every training task, and each of the eight LIBERO-Plus axes at level
+// --level on init ids 0 .. axis-inits-1. Rates are pooled over seeds with Wilson 95% intervals.
+// The CLS states (mean of the C CLS tokens) of demonstration samples are projected on their two
+// principal components and plotted coloured by target object and by action pattern (the dominant
+// direction of the chunk's mean translation); the table reports, for each coloring, how often
+// the 5 nearest neighbours (in the full D-dim space) share a sample's label.
+// Files in DIR (default actalign_out): <variant>/seed<k>/{loss.csv,loss.svg,checkpoint.safetensors},
+// pca_<variant>_{object,action}.svg; --json FILE: every number of the tables.
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <map>
+#include <memory>
+#include <set>
+#include <string>
+#include <vector>
+
+#include "vlat/heads/flow_matching.hpp"
+#include "vlat/io/file.hpp"
+#include "vlat/io/json.hpp"
+#include "vlat/kernels/thread_pool.hpp"
+#include "vlat/policies/actalign.hpp"
+#include "vlat/policies/backbone.hpp"
+#include "vlat/policies/policy.hpp"
+#include "vlat/policies/recipe.hpp"
+#include "vlat/policies/vocabulary.hpp"
+#include "vlat/sim.hpp"
+#include "vlat/train/log_plot.hpp"
+#include "vlat/train/trainer.hpp"
+
+namespace {
+using namespace vlat;
+using io::json::value;
+
+// The flagship's observation path (64x64 agentview + wrist in 16x16 patches, proprio, 20-word
+// slot), D = 128, 2 backbone blocks, one CLS query repeated C = 16 times (70 tokens); flow head of
+// width 128, 2 blocks, decoder final_norm -> 128 -> ReLU -> 7.
+constexpr std::size_t D = 128, C = 16, patch = 16;
+using bb_cfg = policies::backbone_config<D, 4, 4 * D, 2, 20, 1, C, true, false, gelu_erf, 64, patch, 8>;
+using head_t = heads::flow_matching_head<D, C, 7, D, 4, 4 * D, 2, heads::time_fusion::mlp, heads::flow_mlp_decoder<D, D, 7>>;
+using policy_t = policies::policy<policies::backbone<bb_cfg>, head_t>;
+using model_t = policies::actalign<policy_t>;
+
+double now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
+
+struct options {
+    bool quick = false;
+    int seeds = 3;
+    std::vector<sim::suite> suites;
+    int tasks = 0, demos = 0, eval_inits = 0, axis_inits = 0, level = 2, threads = 2;
+    std::uint64_t steps = 0;
+    std::size_t batch = 16;
+    double lr = 1e-3, min_success = -1;
+    std::string out = "actalign_out", json;
+    std::vector<std::string> only;  // variant keys; empty = all
+};
+
+[[noreturn]] void usage(const std::string& why) {
+    std::fprintf(stderr,
+                 "actalign: %s\nusage: actalign [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N] [--demos N]\n"
+                 "  [--steps N] [--batch N] [--lr X] [--eval-inits N] [--axis-inits N] [--level 1..5] [--threads N]\n"
+                 "  [--only KEY[,KEY...]] [--out DIR] [--json FILE] [--min-success P]\n"
+                 "  variant keys: flow, separate, actalign, lambda0.3, lambda0.5\n",
+                 why.c_str());
+    std::exit(2);
+}
+
+options parse(int argc, char** argv) {
+    options o;
+    for (int i = 1; i < argc; ++i) {
+        const std::string a = argv[i];
+        auto next = [&]() -> std::string {
+            if (i + 1 >= argc) usage(a + " needs a value");
+            return argv[++i];
+        };
+        auto number = [&](const std::string& v) {
+            try {
+                std::size_t used = 0;
+                const double d = std::stod(v, &used);
+                if (used != v.size()) throw std::invalid_argument(v);
+                return d;
+            } catch (const std::exception&) {
+                usage(a + ": '" + v + "' is not a number");
+            }
+        };
+        if (a == "--quick") o.quick = true;
+        else if (a == "--seeds") o.seeds = int(number(next()));
+        else if (a == "--suite") {
+            const std::string s = next();
+            bool found = false;
+            for (auto x : sim::all_suites)
+                if (s == sim::suite_name(x) || "libero_" + s == sim::suite_name(x)) {
+                    o.suites.push_back(x);
+                    found = true;
+                }
+            if (!found) usage("unknown suite '" + s + "' (spatial, object, goal or 10)");
+        }
+        else if (a == "--tasks") o.tasks = int(number(next()));
+        else if (a == "--demos") o.demos = int(number(next()));
+        else if (a == "--steps") o.steps = std::uint64_t(number(next()));
+        else if (a == "--batch") o.batch = std::size_t(number(next()));
+        else if (a == "--lr") o.lr = number(next());
+        else if (a == "--eval-inits") o.eval_inits = int(number(next()));
+        else if (a == "--axis-inits") o.axis_inits = int(number(next()));
+        else if (a == "--level") o.level = int(number(next()));
+        else if (a == "--threads") o.threads = int(number(next()));
+        else if (a == "--out") o.out = next();
+        else if (a == "--json") o.json = next();
+        else if (a == "--min-success") o.min_success = number(next());
+        else if (a == "--only") {
+            std::string list = next();
+            std::size_t p = 0;
+            while (p <= list.size()) {
+                const std::size_t q = std::min(list.find(',', p), list.size());
+                if (q > p) o.only.push_back(list.substr(p, q - p));
+                p = q + 1;
+            }
+        }
+        else if (a == "--help" || a == "-h") usage("help");
+        else usage("unknown option '" + a + "'");
+    }
+    if (o.suites.empty()) o.suites = o.quick ? std::vector<sim::suite>{sim::suite::spatial}
+                                             : std::vector<sim::suite>{sim::suite::spatial, sim::suite::object};
+    if (o.tasks == 0) o.tasks = 1;
+    if (o.demos == 0) o.demos = o.quick ? 10 : 20;
+    if (o.steps == 0) o.steps = o.quick ? 300 : 2000;
+    if (o.eval_inits == 0) o.eval_inits = o.quick ? 2 : 8;
+    if (o.axis_inits == 0) o.axis_inits = o.quick ? 1 : 3;
+    if (o.quick && o.seeds == 3) o.seeds = 1;
+    if (o.seeds < 1 || o.tasks < 1 || o.tasks > sim::tasks_per_suite || o.demos < 1 ||
+        o.demos > sim::demo_pool_end - sim::demo_pool_begin || o.eval_inits < 1 || o.eval_inits > sim::demo_pool_begin ||
+        o.axis_inits < 1 || o.axis_inits > sim::demo_pool_begin || o.level < 1 || o.level > 5 || o.threads < 1 ||
+        o.batch < 1 || o.steps < 1)
+        usage("an option is out of range (tasks 1..10, demos 1..50, inits 1..50, level 1..5, seeds/threads/batch/steps >= 1)");
+    return o;
+}
+
+struct variant {
+    std::string key, label;
+    policies::actalign_config cfg;
+    bool in_ablation;  // part of the alignment/sharing ablation and the per-axis table
+};
+
+std::vector<variant> variants(bool quick, const std::vector<std::string>& only) {
+    std::vector<variant> v = {
+        {"flow", "flow policy", {.align = false, .share_decoder = true, .lambda = 0.1f}, true},
+        {"separate", "+ L_align, separate decoder", {.align = true, .share_decoder = false, .lambda = 0.1f}, true},
+        {"actalign", "ActAlign (shared decoder)", {.align = true, .share_decoder = true, .lambda = 0.1f}, true},
+    };
+    if (!quick) {
+        v.push_back({"lambda0.3", "ActAlign, lambda 0.3", {.align = true, .share_decoder = true, .lambda = 0.3f}, false});
+        v.push_back({"lambda0.5", "ActAlign, lambda 0.5", {.align = true, .share_decoder = true, .lambda = 0.5f}, false});
+    }
+    if (only.empty()) return v;
+    std::vector<variant> picked;
+    for (const auto& k : only) {
+        const auto it = std::find_if(v.begin(), v.end(), [&](const variant& x) { return x.key == k; });
+        if (it == v.end()) usage("--only: unknown variant '" + k + "' (flow, separate, actalign, lambda0.3, lambda0.5; not lambda* with --quick)");
+        picked.push_back(*it);
+    }
+    return picked;
+}
+
+struct run_result {
+    policies::pooled_rate in_domain, ood;
+    std::map<sim::axis, policies::pooled_rate> per_axis;
+    double flow_loss = 0, align_loss = 0;  // mean of the last 10% of steps, averaged over seeds
+    double train_seconds = 0, eval_seconds = 0;
+    double knn_object = 0, knn_action = 0;  // seed 0 only
+};
+
+// The target object's noun of a task ("black bowl", "alphabet soup", ...).
+std::string target_noun(const sim::task_def& t) {
+    sim::world w;
+    sim::make_init_state(w, t, 0);
+    const int i = w.find(t.of_interest.front());
+    return i >= 0 ? w[i].noun : t.of_interest.front();
+}
+
+// Dominant direction of the mean translation of a normalized-unit chunk; "hold" when none dominates.
+std::string action_pattern(const std::vector<float>& chunk) {
+    sim::vec3 m = sim::vec3::Zero();
+    for (std::size_t c = 0; c < C; ++c)
+        for (int k = 0; k < 3; ++k) m[k] += chunk[c * 7 + std::size_t(k)] / double(C);
+    const auto w = policies::vocab::direction_word(m, false, 0.15, 1.2);
+    return w.empty() ? std::string("hold") : std::string(w);
+}
+
+struct projection {
+    std::vector<std::array<double, 2>> xy;
+    std::vector<std::string> object, action;
+    double knn_object = 0, knn_action = 0;
+};
+
+// Mean CLS state of demonstration samples (every 4th step) -> PCA 2-D, kNN label agreement.
+projection project_cls(const model_t& m, const sim::dataset& demos, const std::vector<std::string>& nouns_by_episode) {
+    policies::demo_set<policy_t> set(demos, m.policy, {.shift = 0});
+    std::vector<std::size_t> picks;
+    std::vector<std::size_t> ep_of;
+    {
+        std::size_t i = 0, e = 0;
+        for (const auto& ep : demos.episodes) {
+            for (std::size_t t = 0; t < ep.actions.size(); ++t, ++i)
+                if (t % 4 == 0) {
+                    picks.push_back(i);
+                    ep_of.push_back(e);
+                }
+            ++e;
+        }
+    }
+    const std::size_t N = picks.size(), B = 32;
+    std::vector<double> X(N * D);  // (N, D) row-major
+    projection pr;
+    policy_t::batch b;
+    workspace ws;
+    rng r(0);
+    for (std::size_t s = 0; s < N; s += B) {
+        const std::size_t nb = std::min(B, N - s);
+        b.resize(nb);
+        for (std::size_t j = 0; j < nb; ++j) set.fill(b, j, picks[s + j], r);
+        ws.reset();
+        typename policy_t::backbone_t::cache c;
+        m.policy.backbone.forward(m.policy.backbone_input(b), c, ws);
+        auto h = ws.alloc_matrix<float, D>(nb * C);
+        model_t::gather_cls(c.out, nb, h);
+        for (std::size_t j = 0; j < nb; ++j) {
+            for (std::size_t d = 0; d < D; ++d) {
+                double acc = 0;
+                for (std::size_t k = 0; k < C; ++k) acc += h(j * C + k, d);
+                X[(s + j) * D + d] = acc / double(C);
+            }
+            std::vector<float> chunk(b.actions.begin() + std::ptrdiff_t(j * C * 7), b.actions.begin() + std::ptrdiff_t((j + 1) * C * 7));
+            pr.action.push_back(action_pattern(chunk));
+            pr.object.push_back(nouns_by_episode[ep_of[s + j]]);
+        }
+    }
+    // PCA: covariance (D, D) of the centred rows, its top two eigenvectors by power iteration
+    // with deflation (400 iterations from a fixed start; D = 128).
+    std::vector<double> mean(D, 0.0), Xc(N * D), S(D * D, 0.0);
+    for (std::size_t i = 0; i < N; ++i)
+        for (std::size_t d = 0; d < D; ++d) mean[d] += X[i * D + d] / double(N);
+    for (std::size_t i = 0; i < N; ++i)
+        for (std::size_t d = 0; d < D; ++d) Xc[i * D + d] = X[i * D + d] - mean[d];
+    for (std::size_t i = 0; i < N; ++i)
+        for (std::size_t a = 0; a < D; ++a)
+            for (std::size_t c2 = 0; c2 < D; ++c2) S[a * D + c2] += Xc[i * D + a] * Xc[i * D + c2];
+    std::array<std::vector<double>, 2> pc;
+    for (int k = 0; k < 2; ++k) {
+        std::vector<double> v(D), w(D);
+        for (std::size_t d = 0; d < D; ++d) v[d] = 1.0 + 0.01 * double(d);
+        double lambda = 0;
+        for (int it = 0; it < 400; ++it) {
+            for (std::size_t a = 0; a < D; ++a) {
+                double acc = 0;
+                for (std::size_t c2 = 0; c2 < D; ++c2) acc += S[a * D + c2] * v[c2];
+                w[a] = acc;
+            }
+            double nrm = 0;
+            for (double x : w) nrm += x * x;
+            nrm = std::sqrt(nrm);
+            if (nrm == 0) break;
+            lambda = nrm;
+            for (std::size_t d = 0; d < D; ++d) v[d] = w[d] / nrm;
+        }
+        for (std::size_t a = 0; a < D; ++a)
+            for (std::size_t c2 = 0; c2 < D; ++c2) S[a * D + c2] -= lambda * v[a] * v[c2];
+        pc[std::size_t(k)] = v;
+    }
+    for (std::size_t i = 0; i < N; ++i) {
+        double p0 = 0, p1 = 0;
+        for (std::size_t d = 0; d < D; ++d) {
+            p0 += Xc[i * D + d] * pc[0][d];
+            p1 += Xc[i * D + d] * pc[1][d];
+        }
+        pr.xy.push_back({p0, p1});
+    }
+    // 5-NN label agreement in the full space.
+    const std::size_t k = std::min<std::size_t>(5, N - 1);
+    std::size_t agree_o = 0, agree_a = 0;
+    std::vector<std::pair<double, std::size_t>> dist(N);
+    for (std::size_t i = 0; i < N; ++i) {
+        for (std::size_t j = 0; j < N; ++j) {
+            double d2 = 0;
+            for (std::size_t d = 0; d < D; ++d) {
+                const double e = X[i * D + d] - X[j * D + d];
+                d2 += e * e;
+            }
+            dist[j] = {j == i ? 1e300 : d2, j};
+        }
+        std::partial_sort(dist.begin(), dist.begin() + std::ptrdiff_t(k), dist.end());
+        for (std::size_t q = 0; q < k; ++q) {
+            agree_o += pr.object[dist[q].second] == pr.object[i];
+            agree_a += pr.action[dist[q].second] == pr.action[i];
+        }
+    }
+    pr.knn_object = double(agree_o) / double(N * k);
+    pr.knn_action = double(agree_a) / double(N * k);
+    return pr;
+}
+
+void write_projection(const projection& pr, const std::string& path, const std::vector<std::string>& labels, const std::string& title) {
+    std::map<std::string, train::plot_series> by;
+    for (std::size_t i = 0; i < pr.xy.size(); ++i) {
+        auto& s = by[labels[i]];
+        s.name = labels[i];
+        s.scatter = true;
+        s.x.push_back(pr.xy[i][0]);
+        s.y.push_back(pr.xy[i][1]);
+    }
+    std::vector<train::plot_series> series;
+    for (auto& [k, s] : by) series.push_back(std::move(s));
+    train::plot_options po;
+    po.title = title;
+    po.x_label = "PC 1";
+    po.y_label = "PC 2";
+    train::write_svg_plot(path, series, po);
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+    const options o = parse(argc, argv);
+    try {
+        std::filesystem::create_directories(o.out);
+        // Demonstrations (the same for every variant and seed).
+        const double t0 = now();
+        sim::dataset demos;
+        std::vector<std::pair<sim::suite, int>> tasks;
+        for (auto s : o.suites) {
+            sim::dataset d = policies::task_demos(s, o.tasks, o.demos);
+            for (auto& e : d.episodes) demos.episodes.push_back(std::move(e));
+            for (int k = 0; k < o.tasks; ++k) tasks.push_back({s, k});
+        }
+        std::vector<std::string> nouns;
+        for (const auto& e : demos.episodes) nouns.push_back(target_noun(sim::get_task(sim::suite(e.suite), e.task)));
+        std::fprintf(stderr, "actalign: %zu demonstrations (%zu steps) of %zu tasks in %.1f s\n", demos.episodes.size(),
+                     demos.steps(), tasks.size(), now() - t0);
+
+        std::vector<sim::episode_spec> in_specs;
+        for (auto [s, k] : tasks)
+            for (int i = 0; i < o.eval_inits; ++i) in_specs.push_back({s, k, i, {}});
+        std::vector<std::pair<sim::axis, std::vector<sim::episode_spec>>> axis_specs;
+        for (sim::axis ax : sim::plus_axes) {
+            std::vector<sim::episode_spec> v;
+            for (auto [s, k] : tasks)
+                for (int i = 0; i < o.axis_inits; ++i) v.push_back({s, k, i, {ax, o.level, i}});
+            axis_specs.push_back({ax, std::move(v)});
+        }
+        const policies::execution_config ex{.replan_every = C, .temporal_ensemble = true, .noise_scale = 0.f};
+
+        const auto vars = variants(o.quick, o.only);
+        std::map<std::string, run_result> res;
+        for (const auto& v : vars) {
+            run_result& rr = res[v.key];
+            for (int seed = 0; seed < o.seeds; ++seed) {
+                const std::uint64_t sd = std::uint64_t(seed + 1);
+                auto m = std::make_unique<model_t>(policies::world_tokenizer(), v.cfg);
+                rng init_rng(sd);
+                m->init(init_rng);
+                policies::sincos_patch_positions(m->policy);
+                policies::fit_normalizers(m->policy, demos);
+                const policies::demo_set<policy_t> data(demos, m->policy, {.shift = 0});
+                const std::string dir = o.out + "/" + v.key + "/seed" + std::to_string(sd);
+                auto tc = policies::recipe_trainer_config(o.steps, o.lr, sd, dir);
+                kernels::set_default_threads(std::size_t(o.threads));
+                train::trainer<model_t> tr(*m, tc);
+                workspace ws;
+                policy_t::batch b;
+                double fl = 0, al = 0;
+                std::uint64_t tail = 0;
+                const std::uint64_t tail_from = o.steps - std::max<std::uint64_t>(1, o.steps / 10);
+                const double t1 = now();
+                tr.run(
+                    [&](model_t& mm, std::uint64_t step, rng& r) {
+                        data.sample(b, o.batch, r);
+                        ws.reset();
+                        const auto l = mm.loss_and_backward(b, ws, r);
+                        if (step >= tail_from) {
+                            fl += l.flow;
+                            al += l.align;
+                            ++tail;
+                        }
+                        return double(l.total);
+                    },
+                    nullptr, nullptr);
+                rr.train_seconds += now() - t1;
+                rr.flow_loss += fl / double(std::max<std::uint64_t>(tail, 1)) / o.seeds;
+                rr.align_loss += al / double(std::max<std::uint64_t>(tail, 1)) / o.seeds;
+                const double t2 = now();
+                rr.in_domain.add(policies::success_of(policies::evaluate(m->policy, in_specs, ex, sd, o.threads)));
+                if (v.in_ablation || !o.quick) {
+                    policies::pooled_rate ood_seed;
+                    for (const auto& [ax, specs] : axis_specs) {
+                        const auto r = policies::success_of(policies::evaluate(m->policy, specs, ex, sd, o.threads));
+                        rr.per_axis[ax].add(r);
+                        ood_seed.add(r);
+                    }
+                    rr.ood.add(ood_seed.as_rate());
+                }
+                rr.eval_seconds += now() - t2;
+                if (seed == 0) {
+                    const auto pr = project_cls(*m, demos, nouns);
+                    rr.knn_object = pr.knn_object;
+                    rr.knn_action = pr.knn_action;
+                    write_projection(pr, o.out + "/pca_" + v.key + "_object.svg", pr.object, v.label + ": CLS states by object");
+                    write_projection(pr, o.out + "/pca_" + v.key + "_action.svg", pr.action, v.label + ": CLS states by action");
+                }
+                std::fprintf(stderr, "actalign: %s seed %llu: in-domain %s, train %.0f s\n", v.key.c_str(), (unsigned long long)sd,
+                             sim::format_rate(rr.in_domain.as_rate()).c_str(), now() - t1);
+            }
+        }
+
+        // ---- tables ---------------------------------------------------------------------------
+        std::string suites;
+        for (auto s : o.suites) suites += (suites.empty() ? "" : " + ") + std::string(sim::suite_name(s));
+        std::printf("## ActAlign in miniature (%s, %d tasks each, %d demos/task, %llu steps x batch %zu, seeds 1..%d)\n\n",
+                    suites.c_str(), o.tasks, o.demos, (unsigned long long)o.steps, o.batch, o.seeds);
+        std::printf("### Alignment and decoder sharing (in-domain: %d inits/task; out-of-domain: 8 axes at level %d, %d inits/task)\n\n",
+                    o.eval_inits, o.level, o.axis_inits);
+        {
+            std::vector<std::vector<std::string>> rows;
+            for (const auto& v : vars) {
+                if (!v.in_ablation) continue;
+                const auto& r = res[v.key];
+                rows.push_back({v.label, v.cfg.align ? "yes" : "no", v.cfg.align ? (v.cfg.share_decoder ? "yes" : "no") : "-",
+                                r.in_domain.cell(), r.in_domain.seeds_cell(), r.ood.cell(), r.ood.seeds_cell(),
+                                policies::fixed(r.flow_loss, 4), v.cfg.align ? policies::fixed(r.align_loss, 4) : "-"});
+            }
+            std::printf("%s\n", policies::markdown_table({"variant", "L_align", "shared decoder", "in-domain SR [95% CI]", "per seed %",
+                                                          "out-of-domain SR [95% CI]", "per seed %", "L_flow", "L_align"},
+                                                         rows)
+                                    .c_str());
+        }
+        std::printf("### Success per perturbation axis (level %d)\n\n", o.level);
+        {
+            std::vector<std::string> header = {"axis"};
+            for (const auto& v : vars)
+                if (v.in_ablation) header.push_back(v.label);
+            std::vector<std::vector<std::string>> rows;
+            for (const auto& [ax, specs] : axis_specs) {
+                std::vector<std::string> row = {std::string(sim::axis_name(ax))};
+                for (const auto& v : vars)
+                    if (v.in_ablation) row.push_back(res[v.key].per_axis[ax].cell());
+                rows.push_back(std::move(row));
+            }
+            std::vector<std::string> clean = {"clean (in-domain)"};
+            for (const auto& v : vars)
+                if (v.in_ablation) clean.push_back(res[v.key].in_domain.cell());
+            rows.push_back(std::move(clean));
+            std::printf("%s\n", policies::markdown_table(header, rows).c_str());
+        }
+        if (!o.quick) {
+            std::printf("### Loss weight lambda\n\n");
+            std::vector<std::vector<std::string>> rows;
+            for (const auto& v : vars) {
+                if (!v.cfg.align || !v.cfg.share_decoder) continue;
+                const auto& r = res[v.key];
+                rows.push_back({policies::fixed(v.cfg.lambda, 1), r.in_domain.cell(), r.ood.cell(), r.ood.seeds_cell(),
+                                policies::fixed(r.align_loss, 4)});
+            }
+            std::printf("%s\n", policies::markdown_table({"lambda", "in-domain SR [95% CI]", "out-of-domain SR [95% CI]", "per seed %",
+                                                          "L_align"},
+                                                         rows)
+                                    .c_str());
+        }
+        std::printf("### CLS states: 5-nearest-neighbour label agreement (seed 1; projections in %s/pca_*.svg)\n\n", o.out.c_str());
+        {
+            std::vector<std::vector<std::string>> rows;
+            for (const auto& v : vars)
+                if (v.in_ablation)
+                    rows.push_back({v.label, policies::fixed(100 * res[v.key].knn_object, 1) + "%",
+                                    policies::fixed(100 * res[v.key].knn_action, 1) + "%"});
+            std::printf("%s\n", policies::markdown_table({"variant", "same object", "same action pattern"}, rows).c_str());
+        }
+        double train_s = 0, eval_s = 0;
+        for (auto& [k, r] : res) {
+            train_s += r.train_seconds;
+            eval_s += r.eval_seconds;
+        }
+        std::printf("training %.0f s, evaluation %.0f s in all\n", train_s, eval_s);
+
+        if (!o.json.empty()) {
+            value root = value::make_object();
+            value cfg = value::make_object();
+            cfg.set("steps", value::make_number(o.steps));
+            cfg.set("batch", value::make_number(std::uint64_t(o.batch)));
+            cfg.set("lr", value::make_number(o.lr));
+            cfg.set("tasks_per_suite", value::make_number(std::uint64_t(o.tasks)));
+            cfg.set("demos_per_task", value::make_number(std::uint64_t(o.demos)));
+            cfg.set("eval_inits", value::make_number(std::uint64_t(o.eval_inits)));
+            cfg.set("axis_inits", value::make_number(std::uint64_t(o.axis_inits)));
+            cfg.set("level", value::make_number(std::uint64_t(o.level)));
+            cfg.set("seeds", value::make_number(std::uint64_t(o.seeds)));
+            value sl = value::make_array();
+            for (auto s : o.suites) sl.push_back(value::make_string(std::string(sim::suite_name(s))));
+            cfg.set("suites", std::move(sl));
+            root.set("config", std::move(cfg));
+            value vs = value::make_object();
+            for (const auto& v : vars) {
+                const auto& r = res[v.key];
+                value x = value::make_object();
+                x.set("label", value::make_string(v.label));
+                x.set("align", value::make_bool(v.cfg.align));
+                x.set("share_decoder", value::make_bool(v.cfg.share_decoder));
+                x.set("lambda", value::make_number(double(v.cfg.lambda)));
+                x.set("in_domain", r.in_domain.to_json());
+                if (r.ood.n) x.set("out_of_domain", r.ood.to_json());
+                value pa = value::make_object();
+                for (const auto& [ax, pr] : r.per_axis) pa.set(std::string(sim::axis_name(ax)), pr.to_json());
+                x.set("per_axis", std::move(pa));
+                x.set("flow_loss", value::make_number(r.flow_loss));
+                x.set("align_loss", value::make_number(r.align_loss));
+                x.set("knn_object", value::make_number(r.knn_object));
+                x.set("knn_action", value::make_number(r.knn_action));
+                x.set("train_seconds", value::make_number(r.train_seconds));
+                x.set("eval_seconds", value::make_number(r.eval_seconds));
+                vs.set(v.key, std::move(x));
+            }
+            root.set("variants", std::move(vs));
+            const std::string text = root.dump() + "\n";
+            io::atomic_write_file(o.json, std::as_bytes(std::span(text)));
+        }
+        if (o.min_success >= 0)
+            for (const auto& v : vars)
+                if (v.cfg.align && v.cfg.share_decoder && res[v.key].in_domain.p() < o.min_success) {
+                    std::fprintf(stderr, "actalign: %s in-domain success %.3f is below --min-success %.3f\n", v.key.c_str(),
+                                 res[v.key].in_domain.p(), o.min_success);
+                    return 1;
+                }
+        return 0;
+    } catch (const std::exception& e) {
+        std::fprintf(stderr, "actalign: %s\n", e.what());
+        return 1;
+    }
+}
