@@ -1,0 +1,545 @@
+// action_heads -- the action-head study (paper 003): one backbone, eight heads swapped at compile
+// time, equal compute, closed-loop success with Wilson intervals pooled over seeds, smoothness,
+// reconstruction error and latency; two ablations (normalization, history conditioning).
+//
+//   action_heads [--quick] [--seeds N] [--steps N] [--batch N] [--lr X] [--tasks N] [--demos N]
+//                [--eval-inits N] [--heldout N] [--heads LIST] [--ablation-heads LIST]
+//                [--no-ablations] [--history K] [--latency-repeats N] [--threads N]
+//                [--out DIR] [--json FILE] [--help]
+//
+// Setup (the flagship's, policies/recipe.hpp): libero_spatial, the first `tasks` tasks,
+// `demos` expert demonstrations per task (init ids 50 ..), q01/q99 normalization, sine-cosine
+// patch positions, the flagship's trainer settings (AdamW, warmup, cosine, clip 1, EMA 0.999),
+// 64x64 agentview + wrist in 16x16 patches, chunk 16, ACT temporal ensembling, no noise.
+// Backbone: D = 128, 4 heads, MLP 512, 2 blocks (the flagship has 3). Every head trains the same
+// steps x batch with the same slot width (64). Evaluation: init ids 0 .. eval-inits-1 of each task
+// (held out from training); reconstruction errors on `heldout` further demonstrations per task
+// (init ids after the training ones); latency of act() at batch 1 on one kernel thread.
+// Ablations (on --ablation-heads, default l1 and bins): mean/std instead of q01/q99
+// normalization, and the last K executed actions (K = 4) as extra conditioning tokens.
+// Output: Markdown tables on stdout; DIR/trajectory_<head>.svg (end-effector x/y/z of the first
+// seed on task 0, init 0, against the expert's demonstration of that init); --json FILE: all runs.
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <memory>
+#include <sstream>
+#include <string>
+#include <tuple>
+#include <vector>
+
+#include "vlat/io/file.hpp"
+#include "vlat/io/json.hpp"
+#include "vlat/kernels/thread_pool.hpp"
+#include "vlat/policies/backbone.hpp"
+#include "vlat/policies/policy.hpp"
+#include "vlat/policies/recipe.hpp"
+#include "vlat/policies/regression_vla.hpp"
+#include "vlat/policies/vocabulary.hpp"
+#include "vlat/sim.hpp"
+#include "vlat/train/log_plot.hpp"
+#include "vlat/train/trainer.hpp"
+
+namespace {
+using namespace vlat;
+using policies::head_variant;
+using policies::norm_mode;
+
+// 64x64 agentview + wrist in 16x16 patches (16 tokens each), proprio, 20 words, 1 CLS: T = 54,
+// D = 128, 4 heads, MLP 512, 2 pre-LN blocks. Heads: chunk 16 x 7, slot width 64, 32 anchors.
+constexpr std::size_t D = 128, C = 16, patch = 16, width = 64, anchors = 32, history_k = 4;
+using bb_cfg = policies::backbone_config<D, 4, 4 * D, 2, 20, 1, 1, true, false, gelu_erf, 64, patch, 8>;
+using study = policies::head_study<bb_cfg, C, 7, width, anchors>;
+
+double now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
+
+struct options {
+    bool quick = false, ablations = true;
+    int seeds = 0, tasks = 0, demos = 0, eval_inits = 0, heldout = 0, threads = 2, latency_repeats = 0;
+    std::uint64_t steps = 0;
+    std::size_t batch = 0;
+    double lr = 1e-3;
+    std::vector<head_variant> heads, ablation_heads;
+    std::string out = "action_heads_out", json;
+};
+
+const char* usage_text =
+    "usage: action_heads [--quick] [--seeds N] [--steps N] [--batch N] [--lr X] [--tasks N] [--demos N]\n"
+    "                    [--eval-inits N] [--heldout N] [--heads LIST] [--ablation-heads LIST] [--no-ablations]\n"
+    "                    [--latency-repeats N] [--threads N] [--out DIR] [--json FILE] [--help]\n"
+    "  --quick              CI-sized run: 1 task, 8 demos, 200 steps x batch 8, 1 seed, 3 eval inits,\n"
+    "                       ablations on l1 only\n"
+    "  --seeds N            seeds 1..N (default 3; quick 1)\n"
+    "  --steps N, --batch N training steps and batch of every head (default 800 x 16; quick 200 x 8)\n"
+    "  --lr X               peak learning rate (default 1e-3)\n"
+    "  --tasks N            first N libero_spatial tasks (default 2; quick 1)\n"
+    "  --demos N            expert demonstrations per task, init ids 50.. (default 20; quick 8)\n"
+    "  --eval-inits N       closed-loop init ids 0..N-1 per task (default 10; quick 3)\n"
+    "  --heldout N          held-out demonstrations per task for the chunk errors (default 3; quick 1)\n"
+    "  --heads LIST         comma-separated heads (default all): bins,mse,rmse,l1,huber,expectation,xval,fone\n"
+    "  --ablation-heads L   heads of the two ablations, among bins,mse,rmse,l1,huber (default l1,bins)\n"
+    "  --no-ablations       skip the normalization and history ablations\n"
+    "  --latency-repeats N  act() calls timed per head (median; default 50; quick 20)\n"
+    "  --threads N          kernel threads in training, harness threads in evaluation (default 2)\n"
+    "  --out DIR            SVG trajectory plots (default action_heads_out)\n"
+    "  --json FILE          every run's numbers and the configuration\n";
+
+[[noreturn]] void usage(const std::string& why, int code = 2) {
+    if (!why.empty()) std::fprintf(stderr, "action_heads: %s\n", why.c_str());
+    std::fputs(usage_text, code == 0 ? stdout : stderr);
+    std::exit(code);
+}
+
+std::vector<head_variant> parse_heads(const std::string& flag, const std::string& list) {
+    std::vector<head_variant> v;
+    std::stringstream ss(list);
+    std::string item;
+    while (std::getline(ss, item, ',')) {
+        head_variant h{};
+        if (!policies::parse_head_variant(item, h))
+            usage(flag + ": unknown head '" + item + "' (bins, mse, rmse, l1, huber, expectation, xval, fone)");
+        if (std::find(v.begin(), v.end(), h) == v.end()) v.push_back(h);
+    }
+    if (v.empty()) usage(flag + " needs at least one head");
+    return v;
+}
+
+options parse(int argc, char** argv) {
+    options o;
+    for (int i = 1; i < argc; ++i) {
+        const std::string a = argv[i];
+        auto next = [&]() -> std::string {
+            if (i + 1 >= argc) usage(a + " needs a value");
+            return argv[++i];
+        };
+        auto integer = [&](const std::string& v) -> long long {
+            try {
+                std::size_t used = 0;
+                const long long d = std::stoll(v, &used);
+                if (used != v.size()) throw std::invalid_argument(v);
+                return d;
+            } catch (const std::exception&) {
+                usage(a + ": '" + v + "' is not an integer");
+            }
+        };
+        auto positive = [&](const std::string& v) -> long long {
+            const long long d = integer(v);
+            if (d < 1) usage(a + " must be >= 1, got " + v);
+            return d;
+        };
+        if (a == "--quick") o.quick = true;
+        else if (a == "--no-ablations") o.ablations = false;
+        else if (a == "--seeds") o.seeds = int(positive(next()));
+        else if (a == "--steps") o.steps = std::uint64_t(positive(next()));
+        else if (a == "--batch") o.batch = std::size_t(positive(next()));
+        else if (a == "--lr") {
+            const std::string v = next();
+            try {
+                std::size_t used = 0;
+                o.lr = std::stod(v, &used);
+                if (used != v.size() || !(o.lr > 0)) throw std::invalid_argument(v);
+            } catch (const std::exception&) {
+                usage("--lr: '" + v + "' is not a positive number");
+            }
+        }
+        else if (a == "--tasks") o.tasks = int(positive(next()));
+        else if (a == "--demos") o.demos = int(positive(next()));
+        else if (a == "--eval-inits") o.eval_inits = int(positive(next()));
+        else if (a == "--heldout") o.heldout = int(positive(next()));
+        else if (a == "--latency-repeats") o.latency_repeats = int(positive(next()));
+        else if (a == "--threads") o.threads = int(positive(next()));
+        else if (a == "--heads") o.heads = parse_heads(a, next());
+        else if (a == "--ablation-heads") o.ablation_heads = parse_heads(a, next());
+        else if (a == "--out") o.out = next();
+        else if (a == "--json") o.json = next();
+        else if (a == "--help" || a == "-h") usage("", 0);
+        else usage("unknown option '" + a + "'");
+    }
+    if (o.seeds == 0) o.seeds = o.quick ? 1 : 3;
+    if (o.steps == 0) o.steps = o.quick ? 200 : 800;
+    if (o.batch == 0) o.batch = o.quick ? 8 : 16;
+    if (o.tasks == 0) o.tasks = o.quick ? 1 : 2;
+    if (o.demos == 0) o.demos = o.quick ? 8 : 20;
+    if (o.eval_inits == 0) o.eval_inits = o.quick ? 3 : 10;
+    if (o.heldout == 0) o.heldout = o.quick ? 1 : 3;
+    if (o.latency_repeats == 0) o.latency_repeats = o.quick ? 20 : 50;
+    if (o.heads.empty()) o.heads.assign(policies::all_head_variants.begin(), policies::all_head_variants.end());
+    if (o.ablation_heads.empty())
+        o.ablation_heads = o.quick ? std::vector<head_variant>{head_variant::l1} : std::vector<head_variant>{head_variant::l1, head_variant::bins};
+    const int pool = sim::demo_pool_end - sim::demo_pool_begin;
+    if (o.tasks > sim::tasks_per_suite) usage("--tasks " + std::to_string(o.tasks) + " exceeds the suite's " + std::to_string(sim::tasks_per_suite) + " tasks");
+    if (o.demos + o.heldout > pool)
+        usage("--demos " + std::to_string(o.demos) + " + --heldout " + std::to_string(o.heldout) + " exceed the demonstration pool of " +
+              std::to_string(pool) + " init ids");
+    if (o.eval_inits > sim::demo_pool_begin)
+        usage("--eval-inits " + std::to_string(o.eval_inits) + " exceeds the " + std::to_string(sim::demo_pool_begin) + " evaluation init ids");
+    for (auto h : o.ablation_heads)
+        if (h != head_variant::bins && !policies::is_regression_variant(h))
+            usage(std::string("--ablation-heads: '") + policies::head_variant_name(h) + "' is not one of bins, mse, rmse, l1, huber");
+    return o;
+}
+
+// The data every run shares.
+struct setup {
+    sim::dataset demos, heldout, plot_demo;
+    std::vector<sim::episode_spec> specs;
+    sim::observation latency_obs;
+};
+
+sim::dataset first_tasks(sim::dataset all, int tasks) {
+    sim::dataset d;
+    for (auto& e : all.episodes)
+        if (e.task < tasks) d.episodes.push_back(std::move(e));
+    return d;
+}
+
+setup make_setup(const options& o) {
+    setup s;
+    const double t0 = now();
+    s.demos = policies::task_demos(sim::suite::spatial, o.tasks, o.demos);
+    const int hb = sim::demo_pool_begin + o.demos;
+    s.heldout = first_tasks(sim::record_demos({sim::suite::spatial}, hb, hb + o.heldout, true), o.tasks);
+    s.plot_demo = first_tasks(sim::record_demos({sim::suite::spatial}, 0, 1, false), 1);
+    s.specs = policies::task_specs(sim::suite::spatial, o.tasks, 0, o.eval_inits);
+    const auto& e = s.heldout.episodes.front();
+    s.latency_obs.agentview = e.agentview.front();
+    s.latency_obs.wrist = e.wrist.front();
+    s.latency_obs.proprio = e.proprio.front();
+    s.latency_obs.language = e.language;
+    std::fprintf(stderr, "[setup] %zu training demonstrations (%zu steps), %zu held-out (%zu steps) in %.1f s\n",
+                 s.demos.episodes.size(), s.demos.steps(), s.heldout.episodes.size(), s.heldout.steps(), now() - t0);
+    return s;
+}
+
+struct run_result {
+    head_variant head{};
+    norm_mode norm = norm_mode::q01_q99;
+    std::size_t history = 0;
+    std::uint64_t seed = 0;
+    sim::rate rate;
+    policies::executed_smoothness smooth;
+    policies::chunk_error err, bins;
+    double latency_ms = 0, train_s = 0, eval_s = 0, final_loss = 0;
+    policies::executed_trajectory plot_traj;  // task 0, init 0
+};
+
+template <class P>
+run_result run_one(const setup& su, const options& o, head_variant v, norm_mode m, std::uint64_t seed) {
+    run_result res;
+    res.head = v;
+    res.norm = m;
+    res.seed = seed;
+    if constexpr (policies::is_history_policy<P>) res.history = P::history_len;
+    auto p = std::make_unique<P>(policies::world_tokenizer());
+    rng init_rng(seed);
+    p->init(init_rng);
+    auto& bp = policies::base_policy(*p);
+    policies::set_head_variant(bp.head, v);
+    policies::sincos_patch_positions(bp);
+    policies::fit_normalizers(bp, su.demos, m);
+    const policies::study_data_t<P> data(su.demos, *p, {.shift = 0});
+
+    auto tc = policies::recipe_trainer_config(o.steps, o.lr, seed);
+    tc.progress = false;
+    kernels::set_default_threads(std::size_t(o.threads));
+    workspace ws;
+    typename P::batch b;
+    const double t0 = now();
+    {
+        train::trainer<P> tr(*p, tc);
+        const auto sum = tr.run([&](P& mdl, std::uint64_t, rng& r) {
+            data.sample(b, o.batch, r);
+            ws.reset();
+            return double(mdl.loss_and_backward(b, ws, r));
+        });
+        res.final_loss = sum.last_logged_loss;
+    }
+    res.train_s = now() - t0;
+
+    const double t1 = now();
+    const policies::execution_config ex{.replan_every = C, .temporal_ensemble = true, .noise_scale = 0.f};
+    auto [episodes, trajs] = policies::evaluate_recorded(*p, su.specs, ex, seed, o.threads, std::size_t(o.threads));
+    res.rate = policies::success_of(episodes);
+    res.smooth = policies::executed_trajectory_smoothness(trajs);
+    res.plot_traj = trajs.front();
+    res.eval_s = now() - t1;
+
+    const policies::study_data_t<P> held(su.heldout, *p, {.shift = 0});
+    std::tie(res.err, res.bins) = policies::chunk_errors(*p, held, 1);
+    res.latency_ms = policies::chunk_latency_ms(*p, su.latency_obs, 5, o.latency_repeats, std::size_t(o.threads));
+    std::fprintf(stderr, "[%s%s%s seed %llu] train %.1f s (loss %.4f), %d/%d successes, chunk MAE %.4f, %.2f ms/chunk, eval %.1f s\n",
+                 policies::head_variant_name(v), m == norm_mode::mean_std ? " mean/std" : "",
+                 res.history ? " +history" : "", (unsigned long long)seed, res.train_s, res.final_loss, res.rate.successes,
+                 res.rate.n, res.err.mae_norm, res.latency_ms, res.eval_s);
+    return res;
+}
+
+run_result run_variant(const setup& su, const options& o, head_variant v, norm_mode m, bool history, std::uint64_t seed) {
+    if (history) {
+        if (v == head_variant::bins)
+            return run_one<policies::history_policy<study::bin_policy, history_k>>(su, o, v, m, seed);
+        return run_one<policies::history_policy<study::regression_policy, history_k>>(su, o, v, m, seed);
+    }
+    switch (v) {
+        case head_variant::bins: return run_one<study::bin_policy>(su, o, v, m, seed);
+        case head_variant::expectation: return run_one<study::expectation_policy>(su, o, v, m, seed);
+        case head_variant::xval: return run_one<study::xval_policy>(su, o, v, m, seed);
+        case head_variant::fone: return run_one<study::fone_policy>(su, o, v, m, seed);
+        default: return run_one<study::regression_policy>(su, o, v, m, seed);
+    }
+}
+
+// Runs of one configuration over all seeds, with the pooled and averaged numbers.
+struct config_result {
+    head_variant head{};
+    norm_mode norm = norm_mode::q01_q99;
+    std::size_t history = 0;
+    std::vector<run_result> runs;
+    policies::pooled_rate pooled;
+    double mae_norm = 0, mae_action = 0, bins_mae_action = 0, delta_var = 0, jerk = 0, eef_jerk_mm = 0, latency_ms = 0,
+           final_loss = 0, train_s = 0;
+    void finish() {
+        const double inv = 1.0 / double(runs.size());
+        for (const auto& r : runs) {
+            pooled.add(r.rate);
+            mae_norm += inv * r.err.mae_norm;
+            mae_action += inv * r.err.mae_action;
+            bins_mae_action += inv * r.bins.mae_action;
+            delta_var += inv * r.smooth.action.delta_var;
+            jerk += inv * r.smooth.action.rms_jerk;
+            eef_jerk_mm += inv * 1000.0 * r.smooth.eef.rms_jerk;
+            latency_ms += inv * r.latency_ms;
+            final_loss += inv * r.final_loss;
+            train_s += inv * r.train_s;
+        }
+    }
+};
+
+config_result run_config(const setup& su, const options& o, head_variant v, norm_mode m, bool history) {
+    config_result c;
+    c.head = v;
+    c.norm = m;
+    c.history = history ? history_k : 0;
+    for (int s = 1; s <= o.seeds; ++s) c.runs.push_back(run_variant(su, o, v, m, history, std::uint64_t(s)));
+    c.finish();
+    return c;
+}
+
+using policies::fixed;
+
+std::string sci(double v) {
+    char buf[32];
+    std::snprintf(buf, sizeof buf, "%.2e", v);
+    return buf;
+}
+
+io::json::value error_json(const policies::chunk_error& e) {
+    using io::json::value;
+    value o = value::make_object();
+    o.set("mae_normalized", value::make_number(e.mae_norm));
+    o.set("mae_action", value::make_number(e.mae_action));
+    o.set("max_action", value::make_number(e.max_action));
+    o.set("values", value::make_number(std::uint64_t(e.values)));
+    return o;
+}
+
+io::json::value config_result_json(const config_result& c) {
+    using io::json::value;
+    value o = value::make_object();
+    o.set("head", value::make_string(policies::head_variant_name(c.head)));
+    o.set("normalization", value::make_string(policies::norm_mode_name(c.norm)));
+    o.set("history", value::make_number(std::uint64_t(c.history)));
+    o.set("success", c.pooled.to_json());
+    o.set("chunk_mae_normalized", value::make_number(c.mae_norm));
+    o.set("chunk_mae_action", value::make_number(c.mae_action));
+    o.set("bin_roundtrip_mae_action", value::make_number(c.bins_mae_action));
+    o.set("action_delta_variance", value::make_number(c.delta_var));
+    o.set("action_rms_jerk", value::make_number(c.jerk));
+    o.set("eef_rms_jerk_mm", value::make_number(c.eef_jerk_mm));
+    o.set("latency_ms_per_chunk", value::make_number(c.latency_ms));
+    value runs = value::make_array();
+    for (const auto& r : c.runs) {
+        value x = value::make_object();
+        x.set("seed", value::make_number(r.seed));
+        x.set("successes", value::make_number(std::uint64_t(r.rate.successes)));
+        x.set("episodes", value::make_number(std::uint64_t(r.rate.n)));
+        x.set("chunk_error", error_json(r.err));
+        x.set("bin_roundtrip_error", error_json(r.bins));
+        x.set("action_delta_variance", value::make_number(r.smooth.action.delta_var));
+        x.set("action_rms_jerk", value::make_number(r.smooth.action.rms_jerk));
+        x.set("eef_delta_variance", value::make_number(r.smooth.eef.delta_var));
+        x.set("eef_rms_jerk", value::make_number(r.smooth.eef.rms_jerk));
+        x.set("latency_ms_per_chunk", value::make_number(r.latency_ms));
+        x.set("final_loss", value::make_number(r.final_loss));
+        x.set("train_seconds", value::make_number(r.train_s));
+        x.set("eval_seconds", value::make_number(r.eval_s));
+        runs.push_back(std::move(x));
+    }
+    o.set("runs", std::move(runs));
+    return o;
+}
+
+// End-effector x/y/z of the policy (first seed, task 0 init 0) against the expert's demonstration.
+void write_trajectory_plot(const options& o, const setup& su, const config_result& c) {
+    const auto& t = c.runs.front().plot_traj;
+    const auto& demo = su.plot_demo.episodes.front();
+    std::vector<train::plot_series> series;
+    const char* axis[3] = {"x", "y", "z"};
+    const char* colors[3] = {"#1f77b4", "#2ca02c", "#d62728"};
+    for (int k = 0; k < 3; ++k) {
+        train::plot_series pol{std::string("policy ") + axis[k], {}, {}, colors[k], false};
+        for (std::size_t i = 0; i < t.eef.size(); ++i) {
+            pol.x.push_back(double(i));
+            pol.y.push_back(double(t.eef[i][std::size_t(k)]));
+        }
+        train::plot_series dem{std::string("demo ") + axis[k], {}, {}, colors[k], true};
+        for (std::size_t i = 0; i < demo.proprio.size(); i += 2) {
+            dem.x.push_back(double(i));
+            dem.y.push_back(double(demo.proprio[i][std::size_t(k)]));
+        }
+        if (!pol.x.empty()) series.push_back(std::move(pol));
+        series.push_back(std::move(dem));
+    }
+    train::plot_options po;
+    po.title = std::string(policies::head_variant_label(c.head)) + ": end effector, task 0 init 0 (seed 1; demo = markers)";
+    po.y_label = "position (m)";
+    const std::string path = o.out + "/trajectory_" + policies::head_variant_name(c.head) + ".svg";
+    train::write_svg_plot(path, series, po);
+}
+
+std::string seeds_list(int n) {
+    std::string s;
+    for (int i = 1; i <= n; ++i) s += (i > 1 ? "," : "") + std::to_string(i);
+    return s;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+    const options o = parse(argc, argv);
+    try {
+        const double t0 = now();
+        std::filesystem::create_directories(o.out);
+        const setup su = make_setup(o);
+
+        std::vector<config_result> main_runs, norm_runs, hist_runs;
+        for (auto v : o.heads) main_runs.push_back(run_config(su, o, v, norm_mode::q01_q99, false));
+        for (const auto& c : main_runs) write_trajectory_plot(o, su, c);
+        if (o.ablations)
+            for (auto v : o.ablation_heads) {
+                norm_runs.push_back(run_config(su, o, v, norm_mode::mean_std, false));
+                hist_runs.push_back(run_config(su, o, v, norm_mode::q01_q99, true));
+            }
+        auto base_of = [&](head_variant v) -> const config_result* {
+            for (const auto& c : main_runs)
+                if (c.head == v) return &c;
+            return nullptr;
+        };
+
+        const int episodes = o.tasks * o.eval_inits;
+        std::printf("## action_heads%s: libero_spatial tasks 0..%d, %d demos/task, %llu steps x batch %zu per head, seeds %s\n\n",
+                    o.quick ? " --quick" : "", o.tasks - 1, o.demos, (unsigned long long)o.steps, o.batch, seeds_list(o.seeds).c_str());
+        std::printf("Backbone D=%zu, 2 blocks, 16x16 patches, wrist camera; chunk %zu, slot width %zu; ACT temporal "
+                    "ensembling; %d episodes per seed (init ids 0..%d of each task), pooled over %d seed(s). "
+                    "Chunk errors on %zu held-out demonstration steps per run (all %zu x 7 values).\n\n",
+                    D, C, width, episodes, o.eval_inits - 1, o.seeds, su.heldout.steps(), C);
+
+        {
+            std::vector<std::vector<std::string>> rows;
+            for (const auto& c : main_runs)
+                rows.push_back({policies::head_variant_label(c.head), c.pooled.cell(), c.pooled.seeds_cell(), fixed(c.mae_norm, 4),
+                                fixed(c.mae_action, 4), sci(c.delta_var), sci(c.jerk), fixed(c.eef_jerk_mm, 3),
+                                fixed(c.latency_ms, 2), fixed(c.final_loss, 4)});
+            std::printf("### Heads (q01/q99 normalization)\n\n%s\n",
+                        policies::markdown_table({"head", "success (Wilson 95%)", "per seed %", "chunk MAE (norm)",
+                                                  "chunk MAE (action)", "action delta var", "action RMS jerk",
+                                                  "eef RMS jerk (mm)", "latency (ms/chunk)", "final loss"},
+                                                 rows)
+                            .c_str());
+        }
+        {
+            // The bin quantization floor: encode-decode of the held-out demonstration chunks.
+            const auto& r = main_runs.front().runs.front();
+            std::printf("Bin round trip (256 bins) of the held-out demonstration chunks, q01/q99: MAE %.5f normalized, "
+                        "%.5f action units, max %.5f action units.\n\n",
+                        r.bins.mae_norm, r.bins.mae_action, r.bins.max_action);
+        }
+        if (o.ablations) {
+            std::string heads_used;
+            for (auto v : o.ablation_heads) heads_used += (heads_used.empty() ? "" : ", ") + std::string(policies::head_variant_name(v));
+            std::vector<std::vector<std::string>> rows;
+            for (const auto& c : norm_runs) {
+                for (const config_result* x : {base_of(c.head), &c}) {
+                    if (!x) continue;
+                    rows.push_back({policies::head_variant_label(x->head), x->norm == norm_mode::q01_q99 ? "q01/q99" : "mean/std",
+                                    x->pooled.cell(), x->pooled.seeds_cell(), fixed(x->mae_norm, 4), fixed(x->mae_action, 4),
+                                    fixed(x->bins_mae_action, 5)});
+                }
+            }
+            std::printf("### Ablation: normalization (heads %s only)\n\n%s\n", heads_used.c_str(),
+                        policies::markdown_table({"head", "normalization", "success (Wilson 95%)", "per seed %",
+                                                  "chunk MAE (norm)", "chunk MAE (action)", "bin round trip MAE (action)"},
+                                                 rows)
+                            .c_str());
+            rows.clear();
+            for (const auto& c : hist_runs) {
+                for (const config_result* x : {base_of(c.head), &c}) {
+                    if (!x) continue;
+                    rows.push_back({policies::head_variant_label(x->head), x->history ? "k = " + std::to_string(x->history) : "none",
+                                    x->pooled.cell(), x->pooled.seeds_cell(), fixed(x->mae_action, 4), sci(x->delta_var),
+                                    sci(x->jerk), fixed(x->latency_ms, 2)});
+                }
+            }
+            std::printf("### Ablation: history conditioning, last k executed actions as tokens (heads %s only)\n\n%s\n",
+                        heads_used.c_str(),
+                        policies::markdown_table({"head", "history", "success (Wilson 95%)", "per seed %", "chunk MAE (action)",
+                                                  "action delta var", "action RMS jerk", "latency (ms/chunk)"},
+                                                 rows)
+                            .c_str());
+        }
+        const double total = now() - t0;
+        std::printf("Total %.0f s. Trajectory plots: %s/trajectory_<head>.svg\n", total, o.out.c_str());
+
+        if (!o.json.empty()) {
+            using io::json::value;
+            value root = value::make_object();
+            value cfg = value::make_object();
+            cfg.set("quick", value::make_bool(o.quick));
+            cfg.set("suite", value::make_string("libero_spatial"));
+            cfg.set("tasks", value::make_number(std::uint64_t(o.tasks)));
+            cfg.set("demos_per_task", value::make_number(std::uint64_t(o.demos)));
+            cfg.set("heldout_per_task", value::make_number(std::uint64_t(o.heldout)));
+            cfg.set("eval_inits", value::make_number(std::uint64_t(o.eval_inits)));
+            cfg.set("seeds", value::make_number(std::uint64_t(o.seeds)));
+            cfg.set("steps", value::make_number(o.steps));
+            cfg.set("batch", value::make_number(std::uint64_t(o.batch)));
+            cfg.set("lr", value::make_number(o.lr));
+            cfg.set("width", value::make_number(std::uint64_t(D)));
+            cfg.set("backbone_blocks", value::make_number(std::uint64_t(bb_cfg::n_blocks)));
+            cfg.set("chunk", value::make_number(std::uint64_t(C)));
+            cfg.set("slot_width", value::make_number(std::uint64_t(width)));
+            cfg.set("expectation_anchors", value::make_number(std::uint64_t(anchors)));
+            cfg.set("history_k", value::make_number(std::uint64_t(history_k)));
+            cfg.set("temporal_ensemble", value::make_bool(true));
+            root.set("config", std::move(cfg));
+            auto arr = [&](const std::vector<config_result>& v) {
+                value a = value::make_array();
+                for (const auto& c : v) a.push_back(config_result_json(c));
+                return a;
+            };
+            root.set("heads", arr(main_runs));
+            root.set("ablation_normalization", arr(norm_runs));
+            root.set("ablation_history", arr(hist_runs));
+            root.set("total_seconds", value::make_number(total));
+            const std::string text = root.dump() + "\n";
+            io::atomic_write_file(o.json, std::as_bytes(std::span(text)));
+        }
+        return 0;
+    } catch (const std::exception& e) {
+        std::fprintf(stderr, "action_heads: %s\n", e.what());
+        return 1;
+    }
+}
