@@ -1,10 +1,13 @@
 // vlat/policies.hpp -- module umbrella: the tiny VLM backbone, its tokenizer and vocabulary, the
-// pretrained-backbone presets, VQA pretraining, the policy template and the recipe helpers.
+// pretrained-backbone presets, VQA pretraining, the policy template, the recipe helpers, ActAlign
+// and the action-head study.
 #pragma once
+#include "vlat/policies/actalign.hpp"
 #include "vlat/policies/backbone.hpp"
 #include "vlat/policies/policy.hpp"
 #include "vlat/policies/presets.hpp"
 #include "vlat/policies/recipe.hpp"
+#include "vlat/policies/regression_vla.hpp"
 #include "vlat/policies/tokenizer.hpp"
 #include "vlat/policies/vocabulary.hpp"
 #include "vlat/policies/vqa.hpp"
