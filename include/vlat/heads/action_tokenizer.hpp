@@ -13,6 +13,7 @@
 //   x_hat = dec_out(g)                                     linear H -> A
 //   loss  = MSE(x_hat, x) + ||sg(z) - e||^2 + beta ||z - sg(e)||^2   (VQ-VAE; DIVA Eq. 4)
 // encode(chunk) -> L ids; decode(ids) -> chunk (a codec for masked_diffusion_head).
+// decode_latents / decode_latents_backward expose the decoder alone (DIVA's latent decoder D_lat).
 // DIVA's defaults: L = 8 tokens per chunk.
 #pragma once
 
@@ -150,20 +151,31 @@ struct action_tokenizer {
         c.drecon = d;
         return l;
     }
-    // Parameter grads += d total / d params (no input gradient: the chunk is data).
-    void backward(const cache& c, workspace& ws) {
+    // Backward of decode_latents: dxhat (B*C, A) -> dzq (B*L, Dz) overwritten (skipped without
+    // data); ACCUMULATES into the decoder's parameter grads. c is the cache decode_latents filled.
+    void decode_latents_backward(const cache& c, matrix_view<const float, A> dxhat, matrix_view<float, Dz> dzq,
+                                 workspace& ws) {
+        VLAT_CHECK(dxhat.rows() == c.dc_pre.rows() && dxhat.rows() % C == 0,
+                   "action_tokenizer::decode_latents_backward: dxhat has " << dxhat.rows() << " rows, the cache "
+                                                                           << c.dc_pre.rows());
         workspace_scope scope(ws);
-        const std::size_t B = c.B, n = B * C;
-        auto dxhat = ws.alloc_matrix<float, A>(n);
-        for (std::size_t i = 0; i < n * A; ++i) dxhat.data()[i] = c.drecon[i];
+        const std::size_t n = dxhat.rows(), B = n / C;
         auto dg2 = ws.alloc_matrix<float, H>(n);
         dec_out.backward(c.dout, dxhat, dg2, ws);
         gelu_erf::backward(c.dc_pre.data(), dg2.data(), dg2.data(), n * H);
         auto dg1 = ws.alloc_matrix<float, H>(n);
         dec_conv.backward(c.dc, dg2, dg1, ws);
         gelu_erf::backward(c.dx_pre.data(), dg1.data(), dg1.data(), n * H);
-        auto dzq = ws.alloc_matrix<float, Dz>(B * L);
         dec_expand.backward(c.dx, matrix_view<const float, S * H>(dg1.data(), B * L), dzq, ws);
+    }
+    // Parameter grads += d total / d params (no input gradient: the chunk is data).
+    void backward(const cache& c, workspace& ws) {
+        workspace_scope scope(ws);
+        const std::size_t B = c.B, n = B * C;
+        auto dxhat = ws.alloc_matrix<float, A>(n);
+        for (std::size_t i = 0; i < n * A; ++i) dxhat.data()[i] = c.drecon[i];
+        auto dzq = ws.alloc_matrix<float, Dz>(B * L);
+        decode_latents_backward(c, dxhat, dzq, ws);
         auto dz = ws.alloc_matrix<float, Dz>(B * L);
         if (bypass_quantizer)
             for (std::size_t i = 0; i < B * L * Dz; ++i) dz.data()[i] = dzq.data()[i];
