@@ -1,0 +1,683 @@
+// vlat/policies/diva.hpp -- DIVA: a discrete diffusion VLA over learned action tokens that live in
+// the backbone's vocabulary, with a continuous policy head on the action hidden states.
+//
+// Vocabulary (V_w words of the word tokenizer, K action codes of the tokenizer, one MASK):
+//   ids 0 .. V_w - 1 words, V_w + k action code k (k < K), V_w + K the MASK token; the backbone's
+//   text embedding and LM head have V_w + K + 1 rows (set_vocab), so the codes are K new rows of
+//   both tables and the MASK one more.
+// Sequence (the backbone's text slot holds L_w + L_act positions, Cfg::text_tokens):
+//   [ image | wrist | proprio | w_1 .. w_Lw (instruction, padded) | a_1 .. a_Lact | (no CLS) ]
+//   The instruction's padding is masked as a key (text_valid); the action positions are always
+//   valid. The backbone has no CLS query (n_cls = 0) and no prefix-LM flags, so attention is
+//   bidirectional over the whole sequence (the all-zero ar_flags of the prefix-LM convention).
+//   H'_A = final-normed backbone output at the L_act action positions, (B*L_act, D).
+//   The code logits are H'_A W_codes^T with W_codes = rows V_w .. V_w + K - 1 of the LM head: the
+//   cross-entropy runs over the K codes only.
+// Stage 1 (train_action_tokenizer): heads::action_tokenizer (VQ-VAE, DIVA Eq. 3) on normalized
+//   demonstration chunks: an autoencoder warm-up with the quantizer bypassed, k-means init of the
+//   codebook from the encoder's latents, then VQ training with dead-code restart until the
+//   reconstruction MSE on a fixed subset improves by less than `tol` (relative) between checks.
+// Stage 2 (diva::loss_and_backward), per sample, x_0 = tokenizer codes of the target chunk S_A:
+//   t ~ U(0, 1), p = (1 - eps) t + eps (eps = 1e-3); each action token masked with probability p.
+//   L_ce    = sum over masked tokens of CE(code logits, x_0) / p, divided by B * L_act   (Eq. 4)
+//   L_recon = MSE(D_lat(H_A), S_A) + MSE(sg[H_A], H'_A) + MSE(H_A, sg[H'_A])               (Eq. 5)
+//             H_A = text-embedding rows of the ground-truth codes (the action token embeddings),
+//             D_lat = the tokenizer's decoder after latent_proj (linear D -> Dz): the decoder and
+//             the code rows are trained by it; the tokenizer's encoder and codebook are frozen.
+//             Term 2 pulls the hidden states toward the embeddings, term 3 the embeddings toward
+//             the hidden states (stop-gradient on the other side in each).
+//   L_reg   = the policy head's loss on H'_A against S_A                                    (Eq. 6)
+//             conv head: MSE(O_A, S_A); flow (diffusion-policy) head: its flow-matching MSE.
+//   L_total = L_ce + L_recon + L_reg                                                        (Eq. 7)
+//   Modes: plain (the action positions always hold MASK: learned queries without action tokens;
+//   L_reg only), tokens (L_ce only; the chunk is the tokenizer's decoding), latent (all three).
+// Decoding: all L_act positions MASK, then heads::masked_decode (PD, STU, SGU; cfg.decoding,
+//   default SGU with G = 4) with one backbone forward per step over the code logits; then in
+//   latent and plain mode one more forward of the fully unmasked sequence gives H'_A and the
+//   policy head turns it into the chunk (flow head: Euler from noise_scale * N(0, I)).
+// Closed loop: diva has the members policy_runner needs (C, session, act), so
+//   policy_runner<diva<...>> and policies::evaluate work unchanged, temporal ensembling included.
+// Names: "backbone.*", "action_tokenizer.*", "latent_proj.*", "head.*" ("head.conv.*",
+//   "head.out.*" or "head.flow.*").
+#pragma once
+
+#include <array>
+#include <cmath>
+#include <cstddef>
+#include <cstdint>
+#include <cstring>
+#include <span>
+#include <string>
+#include <vector>
+
+#include "vlat/core/assert.hpp"
+#include "vlat/core/rng.hpp"
+#include "vlat/core/tensor.hpp"
+#include "vlat/core/workspace.hpp"
+#include "vlat/heads/action_tokenizer.hpp"
+#include "vlat/heads/bins.hpp"
+#include "vlat/heads/common.hpp"
+#include "vlat/heads/masked_decoding.hpp"
+#include "vlat/kernels/gemm.hpp"
+#include "vlat/layers/common.hpp"
+#include "vlat/layers/conv.hpp"
+#include "vlat/layers/linear.hpp"
+#include "vlat/policies/normalizer.hpp"
+#include "vlat/policies/policy.hpp"
+#include "vlat/policies/presets.hpp"
+#include "vlat/policies/tokenizer.hpp"
+#include "vlat/sim/control.hpp"
+#include "vlat/train/optim.hpp"
+
+namespace vlat::policies {
+
+// ---------------------------------------------------------------------------------------------
+// Policy heads on the action hidden states h: (B*L, D), L action positions per sample.
+
+// Convolutional head: y = out(gelu(conv(h))) per sample, conv1d D -> H (kernel 3, padding 1) over
+// the L positions; out: linear H -> S*A, position l gives chunk steps l S .. l S + S - 1 (S = C / L).
+template <std::size_t D, std::size_t L, std::size_t C, std::size_t A, std::size_t H = 128>
+struct diva_conv_head {
+    static_assert(C % L == 0, "diva_conv_head: the chunk length must be a multiple of the action positions");
+    static constexpr std::size_t S = C / L;
+    static constexpr std::size_t cond_dim = D, num_positions = L, chunk_len = C, action_dim = A;
+    conv1d<D, H, 3, 1, 1> conv;
+    linear<H, S * A> out;
+
+    struct cache {
+        typename conv1d<D, H, 3, 1, 1>::cache cv;
+        typename linear<H, S * A>::cache lo;
+        matrix_view<const float, H> pre;  // (B*L, H) conv output
+        const float* dy = nullptr;        // (B*C*A) d loss / d y
+        std::size_t rows = 0;             // B*L
+    };
+    void init(rng& r) {
+        conv.init(r);
+        out.init(r);
+    }
+    template <class F>
+    void visit_params(F&& f) {
+        visit_prefixed("conv", conv, f);
+        visit_prefixed("out", out, f);
+    }
+    // h: (B*L, D) -> y: (B*C, A).
+    void forward(matrix_view<const float, D> h, matrix_view<float, A> y, cache& c, workspace& ws) const {
+        VLAT_CHECK(h.rows() % L == 0 && y.rows() == h.rows() / L * C,
+                   "diva_conv_head: h has " << h.rows() << " rows (need a multiple of L = " << L << "), y " << y.rows()
+                                            << " (need " << h.rows() / L * C << ")");
+        const std::size_t B = h.rows() / L;
+        auto pre = ws.alloc_matrix<float, H>(B * L);
+        conv.forward(h, B, pre, c.cv, ws);
+        auto act = ws.alloc_matrix<float, H>(B * L);
+        gelu_erf::forward(pre.data(), act.data(), pre.size());
+        out.forward(act, matrix_view<float, S * A>(y.data(), B * L), c.lo, ws);
+        c.pre = pre;
+        c.rows = B * L;
+    }
+    // L_reg = MSE(y, target) over (B, C, A).
+    float loss(matrix_view<const float, D> h, matrix_view<const float, A> target, cache& c, workspace& ws, rng&) const {
+        auto y = ws.alloc_matrix<float, A>(target.rows());
+        forward(h, y, c, ws);
+        float* d = ws.alloc<float>(y.size());
+        c.dy = d;
+        return heads::regression_loss(heads::regression_loss_kind::mse, {y.data(), y.size()},
+                                      {target.data(), target.rows() * A}, {d, y.size()});
+    }
+    // dh: (B*L, D) overwritten; params +=. scale multiplies the loss gradient.
+    void backward(const cache& c, matrix_view<float, D> dh, workspace& ws, float scale = 1.f) {
+        workspace_scope scope(ws);
+        auto dy = ws.alloc_matrix<float, S * A>(c.rows);
+        for (std::size_t i = 0; i < dy.size(); ++i) dy.data()[i] = scale * c.dy[i];
+        auto dact = ws.alloc_matrix<float, H>(c.rows);
+        out.backward(c.lo, dy, dact, ws);
+        gelu_erf::backward(c.pre.data(), dact.data(), dact.data(), dact.size());
+        conv.backward(c.cv, dact, dh, ws);
+    }
+    void predict(matrix_view<const float, D> h, matrix_view<float, A> chunk, workspace& ws, rng&, float) const {
+        workspace_scope scope(ws);
+        cache c;
+        forward(h, chunk, c, ws);
+    }
+};
+
+// Diffusion-policy head: a flow_matching_head whose cross-attention reads the L action hidden
+// states of its sample (cond = h, B*L rows). L_reg is its flow-matching loss.
+template <class Flow>
+struct diva_flow_head {
+    static constexpr std::size_t cond_dim = Flow::cond_dim, chunk_len = Flow::chunk_len, action_dim = Flow::action_dim;
+    static constexpr std::size_t D = cond_dim, A = action_dim;
+    Flow flow;
+    using cache = typename Flow::cache;
+    void init(rng& r) { flow.init(r); }
+    template <class F>
+    void visit_params(F&& f) {
+        visit_prefixed("flow", flow, f);
+    }
+    float loss(matrix_view<const float, D> h, matrix_view<const float, A> target, cache& c, workspace& ws, rng& r) const {
+        return flow.loss(h, target, c, ws, r);
+    }
+    void backward(const cache& c, matrix_view<float, D> dh, workspace& ws, float scale = 1.f) { flow.backward(c, dh, ws, scale); }
+    // Euler from noise_scale * N(0, I) (0: the deterministic path from the noise mean).
+    void predict(matrix_view<const float, D> h, matrix_view<float, A> chunk, workspace& ws, rng& r, float noise_scale) const {
+        thread_local std::array<typename Flow::kv_cache, Flow::num_blocks> kv;
+        workspace_scope scope(ws);
+        auto noise = ws.alloc_matrix<float, A>(chunk.rows());
+        r.fill_normal({noise.data(), noise.size()});
+        for (std::size_t i = 0; i < noise.size(); ++i) noise.data()[i] *= noise_scale;
+        flow.predict_from_noise(h, noise, chunk, kv, ws);
+    }
+};
+
+// ---------------------------------------------------------------------------------------------
+// Stage 1: the tokenizer's cold start.
+
+struct tokenizer_training {
+    std::size_t batch = 32;           // chunks per step
+    std::size_t warmup = 100;         // autoencoder steps (quantizer bypassed) before k-means init
+    std::size_t min_steps = 400;      // VQ steps before convergence is tested
+    std::size_t max_steps = 3000;     // VQ steps at most
+    std::size_t check_every = 100;    // VQ steps between reconstruction checks
+    double tol = 0.02;                // converged when the MSE improves by less than this fraction
+    double lr = 1e-3;
+    std::size_t eval_chunks = 256;    // fixed subset for the checks
+    float dead_threshold = 0.1f;      // dead-code restart (vq_config)
+};
+struct tokenizer_report {
+    std::size_t steps = 0;            // warm-up + VQ steps run
+    bool converged = false;
+    double mse = 0;                   // decode(encode(x)) MSE on every chunk
+    double bins_mse = 0, bins_mean_abs = 0;  // 256-bin round trip of the same values
+    double used_fraction = 0;         // codes used over all chunks / K
+    std::vector<std::pair<std::size_t, double>> curve;  // (step, subset MSE)
+};
+
+// Trains tok on chunks (N*C, A) (normalized), reports its reconstruction beside 256 bins.
+template <class Tok>
+tokenizer_report train_action_tokenizer(Tok& tok, matrix_view<const float, Tok::action_dim> chunks, const tokenizer_training& o,
+                                        rng& r) {
+    constexpr std::size_t C = Tok::chunk_len, A = Tok::action_dim, L = Tok::num_tokens, Dz = Tok::latent_dim;
+    VLAT_CHECK(chunks.rows() >= C && chunks.rows() % C == 0,
+               "train_action_tokenizer: chunks has " << chunks.rows() << " rows, not a positive multiple of C = " << C);
+    VLAT_CHECK(o.batch > 0 && o.check_every > 0, "train_action_tokenizer: batch and check_every must be > 0");
+    const std::size_t N = chunks.rows() / C;
+    tokenizer_report rep;
+    std::vector<float> xb(o.batch * C * A);
+    std::vector<std::int32_t> ids(o.batch * L);
+    std::vector<float> sub;
+    for (std::size_t i = 0; i < std::min(N, o.eval_chunks); ++i) {
+        const std::size_t k = i * N / std::min(N, o.eval_chunks);
+        sub.insert(sub.end(), chunks.row(k * C), chunks.row(k * C) + C * A);
+    }
+    const matrix_view<const float, A> subv(sub.data(), sub.size() / A);
+    train::adamw opt(tok, train::adamw_config{.lr = o.lr, .weight_decay = 0.0});
+    workspace ws;
+    auto draw = [&] {
+        for (std::size_t b = 0; b < o.batch; ++b) {
+            const std::size_t k = std::size_t(r.below(N));
+            std::memcpy(xb.data() + b * C * A, chunks.row(k * C), C * A * sizeof(float));
+        }
+    };
+    auto step = [&] {
+        draw();
+        zero_grad(tok);
+        ws.reset();
+        typename Tok::cache c;
+        tok.forward(matrix_view<const float, A>(xb.data(), o.batch * C), ids, c, ws);
+        tok.backward(c, ws);
+        opt.step(tok);
+        if (!tok.bypass_quantizer) tok.update(c, r);
+        ++rep.steps;
+    };
+    tok.bypass_quantizer = true;
+    for (std::size_t s = 0; s < o.warmup; ++s) step();
+    {
+        // k-means init of the codebook from the latents of (up to) 64 K rows of chunks.
+        const std::size_t n = std::min(N, std::max<std::size_t>(64, (8 * Tok::vocab_size + L - 1) / L));
+        ws.reset();
+        typename Tok::cache c;
+        std::vector<float> x(n * C * A);
+        for (std::size_t b = 0; b < n; ++b) std::memcpy(x.data() + b * C * A, chunks.row((b * N / n) * C), C * A * sizeof(float));
+        auto z = ws.alloc_matrix<float, Dz>(n * L);
+        tok.encode_latents(matrix_view<const float, A>(x.data(), n * C), n, z, c, ws);
+        if (n * L >= Tok::vocab_size) tok.vq.kmeans_init(z, r);
+    }
+    tok.bypass_quantizer = false;
+    tok.vq.cfg.dead_threshold = o.dead_threshold;
+    double prev = tok.reconstruction_error(subv, ws);
+    rep.curve.push_back({rep.steps, prev});
+    for (std::size_t s = 1; s <= o.max_steps; ++s) {
+        step();
+        if (s % o.check_every == 0) {
+            const double e = tok.reconstruction_error(subv, ws);
+            rep.curve.push_back({rep.steps, e});
+            if (s >= o.min_steps && e > (1.0 - o.tol) * prev) {
+                rep.converged = true;
+                break;
+            }
+            prev = std::min(prev, e);
+        }
+    }
+    rep.mse = tok.reconstruction_error(chunks, ws);
+    std::vector<char> used(Tok::vocab_size, 0);
+    std::vector<std::int32_t> one(L);
+    double se = 0, ae = 0;
+    for (std::size_t k = 0; k < N; ++k) {
+        tok.encode(chunks.middle_rows(k * C, C), one, ws);
+        for (auto id : one) used[std::size_t(id)] = 1;
+        for (std::size_t i = 0; i < C * A; ++i) {
+            const float v = chunks.row(k * C)[i];
+            const double d = double(v) - double(heads::uniform_bins::decode(heads::uniform_bins::encode(v)));
+            se += d * d;
+            ae += std::fabs(d);
+        }
+    }
+    rep.bins_mse = se / double(N * C * A);
+    rep.bins_mean_abs = ae / double(N * C * A);
+    std::size_t nu = 0;
+    for (char u : used) nu += u != 0;
+    rep.used_fraction = double(nu) / double(Tok::vocab_size);
+    return rep;
+}
+
+// ---------------------------------------------------------------------------------------------
+// The model
+
+enum class diva_mode : std::uint8_t {
+    plain,   // the policy head on MASK-only action positions (L_reg)
+    tokens,  // discrete tokens, L_ce only, decoded by the tokenizer
+    latent,  // latent-driven policy learning: L_ce + L_recon + L_reg, decoded by the policy head
+};
+inline const char* diva_mode_name(diva_mode m) {
+    switch (m) {
+        case diva_mode::plain: return "plain";
+        case diva_mode::tokens: return "tokens";
+        case diva_mode::latent: return "latent";
+    }
+    return "?";
+}
+
+struct diva_config {
+    diva_mode mode = diva_mode::latent;
+    float mask_eps = 1e-3f;  // LLaDA's eps
+    heads::decode_options decoding{heads::unmask_strategy::group, 0, 4};
+};
+
+template <class Backbone, class Tokenizer, class Head, std::size_t Words>
+struct diva {
+    using backbone_t = Backbone;
+    using tokenizer_t = Tokenizer;
+    using head_t = Head;
+    static constexpr std::size_t D = Backbone::D, T = Backbone::T;
+    static constexpr std::size_t L = Words;                       // instruction words (the word slot)
+    static constexpr std::size_t L_act = Tokenizer::num_tokens;   // action positions
+    static constexpr std::size_t K = Tokenizer::vocab_size;       // action codes
+    static constexpr std::size_t C = Tokenizer::chunk_len, A = Tokenizer::action_dim;
+    static constexpr std::size_t Dz = Tokenizer::latent_dim;
+    static constexpr std::size_t image_dim = Backbone::image_dim;
+    static constexpr std::size_t P = Backbone::proprio_cols;
+    static constexpr std::size_t text_len = Backbone::text_tokens;
+    static_assert(Backbone::text_tokens == Words + Tokenizer::num_tokens,
+                  "diva: the backbone's text slot must hold the instruction words plus the action positions");
+    static_assert(Backbone::n_cls_tokens == 0, "diva: the backbone must have no CLS tokens (n_cls = 0)");
+    static_assert(Head::cond_dim == Backbone::D, "diva: the policy head's cond_dim must equal the backbone width D");
+    static_assert(Head::chunk_len == C && Head::action_dim == A, "diva: the policy head and the tokenizer disagree on (C, A)");
+    static constexpr std::size_t action_begin = Backbone::layout().text.begin + Words;  // first action position
+
+    Backbone backbone;
+    Tokenizer action_tokenizer;
+    linear<D, Dz> latent_proj;  // D_lat's input map H_A -> tokenizer latent
+    Head head;
+    normalizer action_norm = normalizer::identity(A);
+    normalizer proprio_norm = normalizer::identity(libero_proprio_dim);
+    word_tokenizer tokenizer;
+    diva_config cfg;
+
+    diva() = default;
+    explicit diva(word_tokenizer tok, diva_config c = {}) : tokenizer(std::move(tok)), cfg(c) {
+        backbone.set_vocab(vocab_size());
+    }
+
+    std::size_t words() const noexcept { return tokenizer.size(); }                 // V_w
+    std::size_t vocab_size() const noexcept { return tokenizer.size() + K + 1; }     // V_w + K + 1
+    std::int32_t code_id(std::int32_t k) const noexcept { return std::int32_t(words()) + k; }
+    std::int32_t mask_token() const noexcept { return std::int32_t(words() + K); }
+
+    void init(rng& r) {
+        if (backbone.vocab_size() != vocab_size()) backbone.set_vocab(vocab_size());
+        backbone.init(r);
+        action_tokenizer.init(r);
+        latent_proj.init(r);
+        head.init(r);
+    }
+    // Stage 2 keeps the codes fixed: the tokenizer's encoder and codebook are frozen.
+    void freeze_tokenizer_encoder() {
+        action_tokenizer.visit_params([](std::string_view n, auto& p) {
+            if (n.rfind("decoder.", 0) != 0) p.frozen = true;
+        });
+    }
+
+    template <class F>
+    void visit_params(F&& f) {
+        visit_prefixed("backbone", backbone, f);
+        visit_prefixed("action_tokenizer", action_tokenizer, f);
+        visit_prefixed("latent_proj", latent_proj, f);
+        visit_prefixed("head", head, f);
+    }
+
+    // Same fields as policy<...>::batch (text is the L-word instruction slot).
+    struct batch {
+        std::size_t size = 0;
+        std::vector<float> image;              // (B, H*W*3)
+        std::vector<float> wrist;              // (B, H*W*3), Backbone::has_wrist only
+        std::vector<float> proprio;            // (B, P)
+        std::vector<std::int32_t> text;        // (B*L) word ids
+        std::vector<std::uint8_t> text_valid;  // (B*L)
+        std::vector<float> actions;            // (B*C, A) normalized target chunks
+        void resize(std::size_t B) {
+            size = B;
+            image.resize(B * image_dim);
+            if constexpr (Backbone::has_wrist) wrist.resize(B * image_dim);
+            proprio.resize(B * P);
+            text.resize(B * L);
+            text_valid.resize(B * L);
+            actions.resize(B * C * A);
+        }
+    };
+
+    struct losses {
+        float ce = 0, recon = 0, reg = 0;  // terms that are off in a mode stay 0
+        float recon_chunk = 0, recon_to_embed = 0, recon_to_hidden = 0;  // the three terms of L_recon
+        float total = 0;
+    };
+
+    // Forward, the mode's losses, backward; parameter gradients ACCUMULATE (zero_grad first).
+    losses loss_and_backward(const batch& b, workspace& ws, rng& r) { return run(b, ws, r, true); }
+    losses eval_losses(const batch& b, workspace& ws, rng& r) { return run(b, ws, r, false); }
+
+    // Backbone input for samples [first, first + n) of b with action-slot ids act (n*L_act, vocabulary
+    // ids); text and validity are written to ws.
+    typename Backbone::input backbone_input(const batch& b, std::size_t first, std::size_t n, std::span<const std::int32_t> act,
+                                            workspace& ws) const {
+        check_batch(b);
+        VLAT_CHECK(first + n <= b.size && act.size() == n * L_act,
+                   "diva::backbone_input: samples [" << first << ", " << first + n << ") of " << b.size << ", " << act.size()
+                                                      << " action ids (need " << n * L_act << ")");
+        auto text = ws.alloc_span<std::int32_t>(n * text_len);
+        auto* valid = ws.alloc<std::uint8_t>(n * text_len);
+        for (std::size_t i = 0; i < n; ++i) {
+            for (std::size_t t = 0; t < L; ++t) {
+                text[i * text_len + t] = b.text[(first + i) * L + t];
+                valid[i * text_len + t] = b.text_valid[(first + i) * L + t];
+            }
+            for (std::size_t t = 0; t < L_act; ++t) {
+                text[i * text_len + L + t] = act[i * L_act + t];
+                valid[i * text_len + L + t] = 1;
+            }
+        }
+        typename Backbone::input in;
+        in.batch = n;
+        in.image = {b.image.data() + first * image_dim, n};
+        if constexpr (Backbone::has_wrist) in.wrist = {b.wrist.data() + first * image_dim, n};
+        if constexpr (Backbone::has_proprio) in.proprio = {b.proprio.data() + first * P, n};
+        in.text = text;
+        in.text_valid = valid;
+        return in;
+    }
+
+    // H'_A: rows of out (B*T, D) at the action positions -> h (B*L_act, D).
+    static void gather_actions(matrix_view<const float, D> out, std::size_t B, matrix_view<float, D> h) {
+        VLAT_CHECK(out.rows() == B * T && h.rows() == B * L_act, "diva::gather_actions: out has " << out.rows() << " rows (need "
+                                                                 << B * T << "), h " << h.rows() << " (need " << B * L_act << ")");
+        for (std::size_t b = 0; b < B; ++b)
+            for (std::size_t i = 0; i < L_act; ++i)
+                std::memcpy(h.row(b * L_act + i), out.row(Backbone::row(b, action_begin + i)), D * sizeof(float));
+    }
+
+    // Code logits z (N, K) = h W_codes^T, h: (N, D).
+    void code_logits(matrix_view<const float, D> h, dmatrix_view<float> z) const {
+        VLAT_CHECK(z.rows() == h.rows() && z.cols() == K, "diva::code_logits: z (" << z.rows() << ", " << z.cols() << ") for "
+                                                                                   << h.rows() << " rows and " << K << " codes");
+        kernels::gemm_nt(h, codes_weight(), z);
+    }
+
+    // ---- decoding -------------------------------------------------------------------------------
+    // Decodes the codes of sample i of b (codes: L_act, code space, K = MASK). observe(codes, logits)
+    // is called after every model call with the sequence it saw and its (L_act, K) logits. step_of
+    // (L_act, optional) as masked_decode. Returns the number of model calls.
+    template <class Observer>
+    std::size_t decode_codes(const batch& b, std::size_t i, std::span<std::int32_t> codes, const heads::decode_options& opt,
+                             workspace& ws, Observer&& observe, std::span<std::int32_t> step_of = {}) const {
+        VLAT_CHECK(codes.size() == L_act, "diva::decode_codes: codes has " << codes.size() << " entries, need " << L_act);
+        for (auto& c : codes) c = std::int32_t(K);
+        auto fn = [&](std::span<const std::int32_t> cur, dmatrix_view<float> out) {
+            workspace_scope s(ws);
+            auto ids = ws.alloc_span<std::int32_t>(L_act);
+            for (std::size_t t = 0; t < L_act; ++t) ids[t] = cur[t] == std::int32_t(K) ? mask_token() : code_id(cur[t]);
+            typename Backbone::cache c;
+            backbone.forward(backbone_input(b, i, 1, ids, ws), c, ws);
+            auto h = ws.alloc_matrix<float, D>(L_act);
+            gather_actions(c.out, 1, h);
+            code_logits(h, out);
+            observe(cur, dmatrix_view<const float>(out));
+        };
+        return heads::masked_decode(codes, K, std::int32_t(K), fn, opt, ws, step_of);
+    }
+    std::size_t decode_codes(const batch& b, std::size_t i, std::span<std::int32_t> codes, const heads::decode_options& opt,
+                             workspace& ws) const {
+        return decode_codes(b, i, codes, opt, ws, [](std::span<const std::int32_t>, dmatrix_view<const float>) {});
+    }
+
+    // Normalized chunks (B*C, A) for a batch (actions ignored) with cfg.decoding (or opt).
+    // Returns the model calls of the last sample (decoding steps + the final forward).
+    std::size_t predict(const batch& b, matrix_view<float, A> chunk, workspace& ws, rng& r, float noise_scale = 0.f,
+                        const heads::decode_options* opt = nullptr) const {
+        VLAT_CHECK(chunk.rows() == b.size * C, "diva::predict: chunk has " << chunk.rows() << " rows, expected " << b.size * C);
+        heads::decode_options o = opt ? *opt : cfg.decoding;
+        std::size_t calls = 0;
+        for (std::size_t i = 0; i < b.size; ++i) {
+            workspace_scope scope(ws);
+            auto out = chunk.middle_rows(i * C, C);
+            auto codes = ws.alloc_span<std::int32_t>(L_act);
+            auto ids = ws.alloc_span<std::int32_t>(L_act);
+            calls = 0;
+            if (cfg.mode == diva_mode::plain) {
+                for (auto& t : ids) t = mask_token();
+            } else {
+                if (o.temperature > 0.f || o.random_order) o.seed = r.next();
+                calls = decode_codes(b, i, codes, o, ws);
+                if (cfg.mode == diva_mode::tokens) {
+                    action_tokenizer.decode(codes, out, ws);
+                    continue;
+                }
+                for (std::size_t t = 0; t < L_act; ++t) ids[t] = code_id(codes[t]);
+            }
+            typename Backbone::cache c;
+            backbone.forward(backbone_input(b, i, 1, ids, ws), c, ws);
+            ++calls;
+            auto h = ws.alloc_matrix<float, D>(L_act);
+            gather_actions(c.out, 1, h);
+            head.predict(h, out, ws, r, noise_scale);
+        }
+        return calls;
+    }
+
+    // ---- closed loop (the members policy_runner uses) ----------------------------------------------
+    struct session {
+        workspace ws;
+        batch in;
+        std::string language;
+        bool has_language = false;
+        std::vector<float> chunk;  // (C, A)
+        float noise_scale = 0.f;   // flow head: initial noise scale
+        session() {
+            in.resize(1);
+            chunk.resize(C * A);
+        }
+    };
+
+    void act(const sim::observation& obs, session& s, std::span<sim::action> out, rng& r) const
+        requires(A == libero_action_dim)
+    {
+        VLAT_CHECK(out.size() == C, "diva::act: out holds " << out.size() << " actions, the chunk has " << C);
+        fill_observation(obs, s.in, 0, s);
+        s.ws.reset();
+        predict(s.in, {s.chunk.data(), C}, s.ws, r, s.noise_scale);
+        for (std::size_t i = 0; i < C; ++i)
+            for (std::size_t k = 0; k < A; ++k) out[i][k] = action_norm.unnormalize(s.chunk[i * A + k], k);
+    }
+
+    void fill_observation(const sim::observation& obs, batch& bt, std::size_t b, session& s) const {
+        put_image(obs.agentview, bt.image.data() + b * image_dim, "agentview");
+        if constexpr (Backbone::has_wrist) put_image(obs.wrist, bt.wrist.data() + b * image_dim, "wrist");
+        if constexpr (Backbone::has_proprio)
+            for (std::size_t k = 0; k < P; ++k) bt.proprio[b * P + k] = proprio_norm.normalize(obs.proprio[k], k);
+        if (!s.has_language || s.language != obs.language) {
+            encode_text_slot(tokenizer, obs.language, {s.in.text.data(), L}, {s.in.text_valid.data(), L});
+            s.language = obs.language;
+            s.has_language = true;
+        }
+        if (&bt != &s.in || b != 0) {
+            std::memcpy(bt.text.data() + b * L, s.in.text.data(), L * sizeof(std::int32_t));
+            std::memcpy(bt.text_valid.data() + b * L, s.in.text_valid.data(), L);
+        }
+    }
+
+private:
+    static void put_image(const sim::rgb_image& img, float* dst, const char* which) {
+        VLAT_CHECK(std::size_t(img.width) == Backbone::image_size && std::size_t(img.height) == Backbone::image_size &&
+                       img.pixels.size() == image_dim,
+                   "diva: " << which << " image is " << img.width << "x" << img.height << ", the backbone takes "
+                            << Backbone::image_size << "x" << Backbone::image_size << " RGB");
+        for (std::size_t i = 0; i < image_dim; ++i) dst[i] = float(img.pixels[i]) * (1.f / 255.f);
+    }
+    static void check_batch(const batch& b) {
+        const std::size_t B = b.size;
+        VLAT_CHECK(B > 0, "diva: empty batch");
+        VLAT_CHECK(b.image.size() == B * image_dim && (!Backbone::has_wrist || b.wrist.size() == B * image_dim) &&
+                       b.proprio.size() == B * P,
+                   "diva: batch image/wrist/proprio hold " << b.image.size() << "/" << b.wrist.size() << "/" << b.proprio.size()
+                                                           << " floats for " << B << " samples");
+        VLAT_CHECK(b.text.size() == B * L && b.text_valid.size() == B * L,
+                   "diva: batch text holds " << b.text.size() << " ids / " << b.text_valid.size() << " flags, expected " << B
+                                             << " x " << L);
+        VLAT_CHECK(b.actions.size() == B * C * A, "diva: batch actions hold " << b.actions.size() << " floats, expected " << B
+                                                                             << " x " << C << " x " << A);
+    }
+
+    // Rows V_w .. V_w + K - 1 of the LM head (K, D) and of its gradient.
+    dmatrix_view<const float> codes_weight() const {
+        return dmatrix_view<const float>(backbone.lm_weight().row(words()), K, D);
+    }
+    dparam<float>& lm_param() {
+        if constexpr (Backbone::tied_lm_head)
+            return backbone.text_embed.weight;
+        else
+            return backbone.lm_head_weight;
+    }
+
+    losses run(const batch& b, workspace& ws, rng& r, bool back) {
+        check_batch(b);
+        workspace_scope scope(ws);
+        const std::size_t B = b.size, n = B * L_act;
+        const matrix_view<const float, A> target{b.actions.data(), B * C};
+        const bool tokens_on = cfg.mode != diva_mode::plain;
+        const bool reg_on = cfg.mode != diva_mode::tokens;
+        const bool recon_on = cfg.mode == diva_mode::latent;
+        // Codes of the targets and the masked action slot.
+        auto x0 = ws.alloc_span<std::int32_t>(n);
+        auto ids = ws.alloc_span<std::int32_t>(n);
+        auto labels = ws.alloc_span<std::int32_t>(n);
+        auto w = ws.alloc_span<float>(n);
+        for (std::size_t s = 0; s < B; ++s) {
+            if (!tokens_on) {
+                for (std::size_t i = 0; i < L_act; ++i) ids[s * L_act + i] = mask_token();
+                continue;
+            }
+            action_tokenizer.encode(target.middle_rows(s * C, C), x0.subspan(s * L_act, L_act), ws);
+            const double p = (1.0 - double(cfg.mask_eps)) * r.uniform_d() + double(cfg.mask_eps);
+            for (std::size_t i = 0; i < L_act; ++i) {
+                const std::size_t k = s * L_act + i;
+                const bool masked = r.uniform_d() < p;
+                ids[k] = masked ? mask_token() : code_id(x0[k]);
+                labels[k] = masked ? x0[k] : heads::ignore_index;
+                w[k] = float(1.0 / p);
+            }
+        }
+        typename Backbone::cache c;
+        backbone.forward(backbone_input(b, 0, B, ids, ws), c, ws);
+        auto h = ws.alloc_matrix<float, D>(n);  // H'_A
+        gather_actions(c.out, B, h);
+        auto dh = ws.alloc_matrix<float, D>(n);
+        std::memset(dh.data(), 0, dh.size() * sizeof(float));
+        losses Ls;
+        auto& emb = backbone.text_embed.weight;
+        if (tokens_on) {
+            auto z = ws.alloc_dmatrix<float>(n, K);
+            code_logits(h, z);
+            auto dz = ws.alloc_dmatrix<float>(n, K);
+            Ls.ce = heads::cross_entropy_rows(z, labels, w, dz, double(n));
+            if (back) {
+                auto& lw = lm_param();
+                if (!lw.frozen) kernels::gemm_tn(dz, h, dmatrix_view<float>(lw.grad.data() + words() * D, K, D), 1.f);
+                kernels::gemm_nn(dz, codes_weight(), dh, 1.f);  // dh += dz W_codes
+            }
+        }
+        if (recon_on) {
+            // H_A = embedding rows of the ground-truth codes.
+            auto ha = ws.alloc_matrix<float, D>(n);
+            for (std::size_t k = 0; k < n; ++k) std::memcpy(ha.row(k), emb.value.data() + std::size_t(code_id(x0[k])) * D, D * sizeof(float));
+            auto zl = ws.alloc_matrix<float, Dz>(n);
+            typename linear<D, Dz>::cache pc;
+            latent_proj.forward(ha, zl, pc, ws);
+            auto xhat = ws.alloc_matrix<float, A>(B * C);
+            typename Tokenizer::cache tc;
+            action_tokenizer.decode_latents(zl, xhat, tc, ws);
+            auto dxhat = ws.alloc_matrix<float, A>(B * C);
+            Ls.recon_chunk = heads::regression_loss(heads::regression_loss_kind::mse, {xhat.data(), xhat.size()},
+                                                    {target.data(), B * C * A}, {dxhat.data(), dxhat.size()});
+            double se = 0;
+            for (std::size_t i = 0; i < n * D; ++i) {
+                const double d = double(h.data()[i]) - double(ha.data()[i]);
+                se += d * d;
+            }
+            const float m = float(se / double(n * D));
+            Ls.recon_to_embed = m;   // MSE(sg[H_A], H'_A): moves H'_A
+            Ls.recon_to_hidden = m;  // MSE(H_A, sg[H'_A]): moves H_A
+            Ls.recon = Ls.recon_chunk + Ls.recon_to_embed + Ls.recon_to_hidden;
+            if (back) {
+                const float g = 2.f / float(n * D);
+                for (std::size_t i = 0; i < n * D; ++i) dh.data()[i] += g * (h.data()[i] - ha.data()[i]);
+                auto dzl = ws.alloc_matrix<float, Dz>(n);
+                action_tokenizer.decode_latents_backward(tc, dxhat, dzl, ws);
+                auto dha = ws.alloc_matrix<float, D>(n);
+                latent_proj.backward(pc, dzl, dha, ws);
+                if (!emb.frozen)
+                    for (std::size_t k = 0; k < n; ++k) {
+                        float* ge = emb.grad.data() + std::size_t(code_id(x0[k])) * D;
+                        for (std::size_t j = 0; j < D; ++j) ge[j] += dha(k, j) + g * (ha(k, j) - h(k, j));
+                    }
+            }
+        }
+        if (reg_on) {
+            typename Head::cache hc;
+            Ls.reg = head.loss(h, target, hc, ws, r);
+            if (back) {
+                auto dr = ws.alloc_matrix<float, D>(n);
+                head.backward(hc, dr, ws);
+                for (std::size_t i = 0; i < n * D; ++i) dh.data()[i] += dr.data()[i];
+            }
+        }
+        Ls.total = Ls.ce + Ls.recon + Ls.reg;
+        if (back) {
+            auto dout = ws.alloc_matrix<float, D>(B * T);
+            std::memset(dout.data(), 0, dout.size() * sizeof(float));
+            for (std::size_t s = 0; s < B; ++s)
+                for (std::size_t i = 0; i < L_act; ++i)
+                    std::memcpy(dout.row(Backbone::row(s, action_begin + i)), dh.row(s * L_act + i), D * sizeof(float));
+            backbone.backward(c, dout, ws);
+        }
+        return Ls;
+    }
+};
+
+}  // namespace vlat::policies
