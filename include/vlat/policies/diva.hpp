@@ -390,9 +390,20 @@ struct diva {
         float total = 0;
     };
 
+    // The stop-gradient sides of L_recon's last two terms held fixed: the first eval_losses call
+    // with hold = false records sg[H_A] (embed) and sg[H'_A] (hidden) and sets hold; later calls
+    // use the recorded values there. Their total is then a surrogate whose gradient (at the
+    // recorded point) is exactly what loss_and_backward accumulates, which finite differences
+    // can check (the plain total counts both terms' dependence on every parameter).
+    struct stop_gradient_sides {
+        std::vector<float> embed, hidden;  // (B*L_act, D) each
+        bool hold = false;
+    };
+
     // Forward, the mode's losses, backward; parameter gradients ACCUMULATE (zero_grad first).
-    losses loss_and_backward(const batch& b, workspace& ws, rng& r) { return run(b, ws, r, true); }
-    losses eval_losses(const batch& b, workspace& ws, rng& r) { return run(b, ws, r, false); }
+    losses loss_and_backward(const batch& b, workspace& ws, rng& r) { return run(b, ws, r, true, nullptr); }
+    losses eval_losses(const batch& b, workspace& ws, rng& r) { return run(b, ws, r, false, nullptr); }
+    losses eval_losses(const batch& b, workspace& ws, rng& r, stop_gradient_sides& sg) { return run(b, ws, r, false, &sg); }
 
     // Backbone input for samples [first, first + n) of b with action-slot ids act (n*L_act, vocabulary
     // ids); text and validity are written to ws.
@@ -575,7 +586,7 @@ private:
             return backbone.lm_head_weight;
     }
 
-    losses run(const batch& b, workspace& ws, rng& r, bool back) {
+    losses run(const batch& b, workspace& ws, rng& r, bool back, stop_gradient_sides* sg) {
         check_batch(b);
         workspace_scope scope(ws);
         const std::size_t B = b.size, n = B * L_act;
@@ -635,14 +646,28 @@ private:
             auto dxhat = ws.alloc_matrix<float, A>(B * C);
             Ls.recon_chunk = heads::regression_loss(heads::regression_loss_kind::mse, {xhat.data(), xhat.size()},
                                                     {target.data(), B * C * A}, {dxhat.data(), dxhat.size()});
-            double se = 0;
-            for (std::size_t i = 0; i < n * D; ++i) {
-                const double d = double(h.data()[i]) - double(ha.data()[i]);
-                se += d * d;
+            const float* sg_embed = ha.data();  // sg[H_A]
+            const float* sg_hidden = h.data();  // sg[H'_A]
+            if (sg) {
+                if (!sg->hold) {
+                    sg->embed.assign(ha.data(), ha.data() + n * D);
+                    sg->hidden.assign(h.data(), h.data() + n * D);
+                    sg->hold = true;
+                }
+                VLAT_CHECK(sg->embed.size() == n * D && sg->hidden.size() == n * D,
+                           "diva::eval_losses: stop-gradient sides hold " << sg->embed.size() << " values, need " << n * D);
+                sg_embed = sg->embed.data();
+                sg_hidden = sg->hidden.data();
             }
-            const float m = float(se / double(n * D));
-            Ls.recon_to_embed = m;   // MSE(sg[H_A], H'_A): moves H'_A
-            Ls.recon_to_hidden = m;  // MSE(H_A, sg[H'_A]): moves H_A
+            double se_h = 0, se_e = 0;
+            for (std::size_t i = 0; i < n * D; ++i) {
+                const double dh_ = double(h.data()[i]) - double(sg_embed[i]);
+                const double de_ = double(ha.data()[i]) - double(sg_hidden[i]);
+                se_h += dh_ * dh_;
+                se_e += de_ * de_;
+            }
+            Ls.recon_to_embed = float(se_h / double(n * D));   // MSE(sg[H_A], H'_A): moves H'_A
+            Ls.recon_to_hidden = float(se_e / double(n * D));  // MSE(H_A, sg[H'_A]): moves H_A
             Ls.recon = Ls.recon_chunk + Ls.recon_to_embed + Ls.recon_to_hidden;
             if (back) {
                 const float g = 2.f / float(n * D);

@@ -1,0 +1,283 @@
+// DIVA: stage-1 tokenizer round trip, the three decoders through the policy's decode path
+// (SGU one whole group per step, never re-masking; STU most confident first; PD one step;
+// determinism under a seed), the three losses falling on a tiny model, gradient checks of the
+// new backward paths (L_ce through the code rows, L_recon's three terms, both policy heads).
+#include <catch2/catch.hpp>
+
+#include <algorithm>
+#include <cmath>
+#include <string>
+#include <vector>
+
+#include "support/test_util.hpp"
+#include "vlat/heads/action_tokenizer.hpp"
+#include "vlat/heads/flow_matching.hpp"
+#include "vlat/policies/backbone.hpp"
+#include "vlat/policies/diva.hpp"
+#include "vlat/train/grad_check.hpp"
+#include "vlat/train/optim.hpp"
+
+using namespace vlat;
+using namespace vlat::test;
+
+namespace {
+
+// 8x8 frames in 4x4 patches, D = 16, 1 block, 3 words + 4 action positions, no CLS; chunk 4 x 7,
+// 4 tokens over 8 codes (one step per token).
+constexpr std::size_t Dm = 16, C = 4, A = 7, Lw = 3, La = 4, K = 8;
+using bb_cfg = policies::backbone_config<Dm, 2, 32, 1, Lw + La, 0, 1, false, false, gelu_erf, 8, 4, 8>;
+using bb_t = policies::backbone<bb_cfg>;
+using tok_t = heads::action_tokenizer<C, A, La, K, 4, 8>;
+using conv_t = policies::diva_conv_head<Dm, La, C, A, 8>;
+using flow_t = policies::diva_flow_head<heads::flow_matching_head<Dm, C, A, 8, 2, 16, 1>>;
+using conv_model = policies::diva<bb_t, tok_t, conv_t, Lw>;
+using flow_model = policies::diva<bb_t, tok_t, flow_t, Lw>;
+
+policies::word_tokenizer tiny_tokenizer() { return policies::word_tokenizer(std::vector<std::string>{"pick up the bowl", "open drawer"}); }
+
+template <class M>
+typename M::batch random_batch(std::size_t B, std::uint64_t seed) {
+    typename M::batch b;
+    b.resize(B);
+    b.image = random_vector(b.image.size(), seed, 0.f, 1.f);
+    b.proprio = random_vector(b.proprio.size(), seed + 1);
+    b.actions = random_vector(b.actions.size(), seed + 2, -0.8f, 0.8f);
+    for (std::size_t i = 0; i < b.text.size(); ++i) {
+        b.text[i] = std::int32_t(2 + (i * 3 + seed) % 4);
+        b.text_valid[i] = i % Lw != Lw - 1 || i % 2 == 0;
+    }
+    return b;
+}
+
+template <class M>
+M make_model(std::uint64_t seed, policies::diva_mode mode) {
+    M m(tiny_tokenizer(), {.mode = mode});
+    rng r(seed);
+    m.init(r);
+    // Larger token rows and positions than the N(0, 0.02) default: their gradients then sit well
+    // above the checker's absolute floor, and the code logits are far from uniform.
+    r.fill_normal(m.backbone.pos_embed.value.span(), 0.f, 0.5f);
+    r.fill_normal(m.backbone.text_embed.weight.value.span(), 0.f, 0.5f);
+    r.fill_normal(m.backbone.lm_head_weight.value.span(), 0.f, 0.5f);
+    r.fill_normal(m.action_tokenizer.vq.embed.value.span(), 0.f, 0.5f);
+    m.freeze_tokenizer_encoder();
+    return m;
+}
+
+template <class M>
+grad_check_report check_model(M& m, const typename M::batch& b, double eps) {
+    workspace ws;
+    typename M::stop_gradient_sides sg;  // sg[H_A], sg[H'_A] held at the unperturbed point
+    auto loss = [&] {
+        ws.reset();
+        rng noise(5);  // the same mask and flow draws in every evaluation: a fixed objective
+        return double(m.eval_losses(b, ws, noise, sg).total);
+    };
+    loss();
+    auto backward = [&] {
+        ws.reset();
+        rng noise(5);
+        m.loss_and_backward(b, ws, noise);
+    };
+    grad_check_options o;
+    o.eps = eps;
+    o.abs_floor = 2e-2;
+    return check_gradients(m, loss, backward, std::span<const grad_input>{}, o);
+}
+
+// Smooth chunks: a few prototypes (ramps and sines per dim) with small noise.
+std::vector<float> smooth_chunks(std::size_t n, std::uint64_t seed) {
+    rng r(seed);
+    std::vector<float> x(n * C * A);
+    for (std::size_t b = 0; b < n; ++b) {
+        const std::size_t proto = b % 6;
+        for (std::size_t c = 0; c < C; ++c)
+            for (std::size_t a = 0; a < A; ++a)
+                x[(b * C + c) * A + a] = 0.6f * std::sin(0.7f * float(proto + 1) * float(a + 1) + 0.4f * float(c) * float(proto % 3)) +
+                                         0.02f * r.normal();
+    }
+    return x;
+}
+
+double softmax_max(const float* z, std::size_t V) {
+    double mx = z[0], s = 0;
+    for (std::size_t v = 1; v < V; ++v) mx = std::max(mx, double(z[v]));
+    for (std::size_t v = 0; v < V; ++v) s += std::exp(double(z[v]) - mx);
+    return 1.0 / s;
+}
+
+}  // namespace
+
+TEST_CASE("diva: the stage-1 tokenizer reconstructs the chunks it was trained on", "[recipes]") {
+    heads::action_tokenizer<C, A, La, 32, 8, 16> t;  // 32 codes: room for the 24 (prototype, step) vectors
+    rng r(test_seed(1));
+    t.init(r);
+    const auto x = smooth_chunks(96, test_seed(2));
+    policies::tokenizer_training o;
+    o.batch = 16;
+    o.warmup = 100;
+    o.min_steps = 300;
+    o.max_steps = 1500;
+    o.lr = 3e-3;
+    const auto rep = policies::train_action_tokenizer(t, matrix_view<const float, A>(x.data(), 96 * C), o, r);
+    double var = 0;
+    for (float v : x) var += double(v) * v / double(x.size());
+    INFO("steps " << rep.steps << ", MSE " << rep.mse << ", data mean square " << var << ", bins MSE " << rep.bins_mse
+                  << ", codes used " << rep.used_fraction);
+    // 6 prototypes x 4 steps through 32 codes: well under a tenth of the data's mean square.
+    CHECK(rep.mse < 0.1 * var);
+    CHECK(rep.bins_mse < 1e-5);  // half an interval of 2/255 at most
+    CHECK(rep.curve.size() >= 2);
+}
+
+TEST_CASE("diva: SGU commits exactly one whole group per step and never re-masks", "[recipes]") {
+    auto m = make_model<conv_model>(test_seed(3), policies::diva_mode::latent);
+    const auto b = random_batch<conv_model>(1, test_seed(4));
+    workspace ws;
+    for (std::size_t G : {std::size_t(2), std::size_t(4)}) {
+        heads::decode_options opt{heads::unmask_strategy::group, 0, G};
+        std::vector<std::vector<std::int32_t>> seen;
+        std::vector<std::int32_t> codes(La), step_of(La);
+        const auto calls = m.decode_codes(b, 0, codes, opt, ws,
+                                          [&](std::span<const std::int32_t> cur, dmatrix_view<const float>) {
+                                              seen.emplace_back(cur.begin(), cur.end());
+                                          },
+                                          step_of);
+        seen.push_back(codes);
+        REQUIRE(calls == G);
+        REQUIRE(seen.size() == G + 1);
+        const std::size_t glen = La / G;
+        for (std::size_t s = 0; s < G; ++s) {
+            std::vector<std::size_t> changed;
+            for (std::size_t i = 0; i < La; ++i) {
+                if (seen[s][i] != std::int32_t(K)) CHECK(seen[s + 1][i] == seen[s][i]);  // never re-masked or changed
+                if (seen[s][i] != seen[s + 1][i]) changed.push_back(i);
+            }
+            REQUIRE(changed.size() == glen);
+            CHECK(changed.front() % glen == 0);
+            CHECK(changed.back() == changed.front() + glen - 1);  // one whole consecutive group
+        }
+        for (std::size_t i = 0; i < La; ++i) {
+            CHECK(codes[i] >= 0);
+            CHECK(codes[i] < std::int32_t(K));
+            CHECK(step_of[i] == step_of[i - i % glen]);
+        }
+    }
+}
+
+TEST_CASE("diva: STU commits the most confident masked token; PD finishes in one step", "[recipes]") {
+    auto m = make_model<conv_model>(test_seed(5), policies::diva_mode::latent);
+    const auto b = random_batch<conv_model>(1, test_seed(6));
+    workspace ws;
+    heads::decode_options stu{heads::unmask_strategy::token, 0, 4};
+    std::vector<std::vector<std::int32_t>> seen;
+    std::vector<std::vector<double>> conf;
+    std::vector<std::int32_t> codes(La);
+    const auto calls = m.decode_codes(b, 0, codes, stu, ws, [&](std::span<const std::int32_t> cur, dmatrix_view<const float> z) {
+        seen.emplace_back(cur.begin(), cur.end());
+        std::vector<double> c(La);
+        for (std::size_t i = 0; i < La; ++i) c[i] = softmax_max(z.row(i), K);
+        conf.push_back(c);
+    });
+    seen.push_back(codes);
+    REQUIRE(calls == La);
+    for (std::size_t s = 0; s < La; ++s) {
+        std::size_t j = La;
+        for (std::size_t i = 0; i < La; ++i)
+            if (seen[s][i] != seen[s + 1][i]) {
+                REQUIRE(j == La);  // exactly one token per step
+                j = i;
+            }
+        REQUIRE(j < La);
+        for (std::size_t i = 0; i < La; ++i)
+            if (seen[s][i] == std::int32_t(K)) CHECK(conf[s][j] >= conf[s][i]);
+    }
+    heads::decode_options pd{heads::unmask_strategy::parallel, 0, 4};
+    std::vector<std::int32_t> one(La);
+    CHECK(m.decode_codes(b, 0, one, pd, ws) == 1);
+    for (auto c : one) CHECK(c != std::int32_t(K));
+    // PD's tokens are the argmax of the all-MASK logits, which is also STU's first call.
+    for (std::size_t i = 0; i < La; ++i)
+        if (seen[0][i] == std::int32_t(K) && seen[1][i] != std::int32_t(K)) CHECK(one[i] == seen[1][i]);
+}
+
+TEST_CASE("diva: the three decoders are deterministic under a seed", "[recipes]") {
+    auto m = make_model<flow_model>(test_seed(7), policies::diva_mode::latent);
+    const auto b = random_batch<flow_model>(2, test_seed(8));
+    for (auto st : {heads::unmask_strategy::parallel, heads::unmask_strategy::token, heads::unmask_strategy::group}) {
+        heads::decode_options opt{st, 0, 2};
+        opt.temperature = 1.f;  // sampled candidates: the seed matters
+        std::vector<float> y1(2 * C * A), y2(2 * C * A), y3(2 * C * A);
+        workspace ws;
+        rng r1(11), r2(11), r3(12);
+        m.predict(b, {y1.data(), 2 * C}, ws, r1, 1.f, &opt);
+        m.predict(b, {y2.data(), 2 * C}, ws, r2, 1.f, &opt);
+        m.predict(b, {y3.data(), 2 * C}, ws, r3, 1.f, &opt);
+        CHECK(y1 == y2);
+        CHECK(y1 != y3);
+    }
+    // The tokens mode decodes through the tokenizer: deterministic with temperature 0.
+    auto t = make_model<conv_model>(test_seed(9), policies::diva_mode::tokens);
+    const auto bt = random_batch<conv_model>(1, test_seed(10));
+    std::vector<float> z1(C * A), z2(C * A);
+    workspace ws;
+    rng q1(1), q2(2);
+    t.predict(bt, {z1.data(), C}, ws, q1);
+    t.predict(bt, {z2.data(), C}, ws, q2);
+    CHECK(z1 == z2);
+}
+
+TEST_CASE("diva: gradients of L_ce + L_recon + L_reg check end to end", "[recipes]") {
+    SECTION("convolutional head") {
+        auto m = make_model<conv_model>(test_seed(11), policies::diva_mode::latent);
+        const auto b = random_batch<conv_model>(2, test_seed(12));
+        const auto rep = check_model(m, b, 1e-2);
+        INFO(rep.str());
+        CHECK(rep.passed());
+        REQUIRE(rep.find("backbone.lm_head.weight"));
+        REQUIRE(rep.find("backbone.text_embed.weight"));
+        REQUIRE(rep.find("latent_proj.weight"));
+        REQUIRE(rep.find("action_tokenizer.decoder.expand.weight"));
+        REQUIRE(rep.find("head.conv.weight"));
+        CHECK(!rep.find("action_tokenizer.encoder.conv1.weight"));  // frozen: the codes stay fixed
+    }
+    SECTION("diffusion-policy (flow) head") {
+        auto m = make_model<flow_model>(test_seed(13), policies::diva_mode::latent);
+        const auto b = random_batch<flow_model>(2, test_seed(14));
+        const auto rep = check_model(m, b, 1e-2);
+        INFO(rep.str());
+        CHECK(rep.passed());
+        REQUIRE(rep.find("head.flow.action_in_proj.weight"));
+    }
+    SECTION("plain and tokens modes") {
+        for (auto mode : {policies::diva_mode::plain, policies::diva_mode::tokens}) {
+            auto m = make_model<conv_model>(test_seed(15), mode);
+            const auto b = random_batch<conv_model>(2, test_seed(16));
+            const auto rep = check_model(m, b, 1e-2);
+            INFO(policies::diva_mode_name(mode) << "\n" << rep.str());
+            CHECK(rep.passed());
+        }
+    }
+}
+
+TEST_CASE("diva: a tiny model trains with all three losses falling", "[recipes]") {
+    auto m = make_model<conv_model>(test_seed(17), policies::diva_mode::latent);
+    const auto b = random_batch<conv_model>(8, test_seed(18));
+    train::adamw opt(m, train::adamw_config{.lr = 3e-3});
+    workspace ws;
+    conv_model::losses first, last;
+    for (int s = 0; s < 150; ++s) {
+        zero_grad(m);
+        ws.reset();
+        rng noise(21);
+        const auto l = m.loss_and_backward(b, ws, noise);
+        if (s == 0) first = l;
+        last = l;
+        opt.step(m);
+    }
+    INFO("ce " << first.ce << " -> " << last.ce << ", recon " << first.recon << " -> " << last.recon << ", reg " << first.reg
+               << " -> " << last.reg);
+    CHECK(last.ce < 0.7f * first.ce);
+    CHECK(last.recon < 0.7f * first.recon);
+    CHECK(last.reg < 0.7f * first.reg);
+}
