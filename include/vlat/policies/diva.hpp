@@ -41,6 +41,7 @@
 //   "head.out.*" or "head.flow.*").
 #pragma once
 
+#include <algorithm>
 #include <array>
 #include <cmath>
 #include <cstddef>
@@ -48,9 +49,12 @@
 #include <cstring>
 #include <span>
 #include <string>
+#include <string_view>
+#include <utility>
 #include <vector>
 
 #include "vlat/core/assert.hpp"
+#include "vlat/core/param.hpp"
 #include "vlat/core/rng.hpp"
 #include "vlat/core/tensor.hpp"
 #include "vlat/core/workspace.hpp"
