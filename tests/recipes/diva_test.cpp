@@ -165,7 +165,7 @@ TEST_CASE("diva: SGU commits exactly one whole group per step and never re-masks
     }
 }
 
-TEST_CASE("diva: STU commits the most confident masked token; PD finishes in one step", "[recipes]") {
+TEST_CASE("diva: STU commits the most confident masked token, PD finishes in one step", "[recipes]") {
     auto m = make_model<conv_model>(test_seed(5), policies::diva_mode::latent);
     const auto b = random_batch<conv_model>(1, test_seed(6));
     workspace ws;
