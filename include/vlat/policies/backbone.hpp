@@ -28,6 +28,10 @@
 // Names: "patch_embed.proj.{weight,bias}", "wrist_patch_embed.proj.*", "proprio_proj.*",
 // "text_embed.weight", "cls_token", "pos_embed", "blocks.<l>.{norm1,attn.q_proj,...,mlp.fc1,...}",
 // "final_norm.{weight,bias}", "lm_head.weight" (untied only).
+// LoRA (Cfg::lora.rank > 0, the trailing backbone_config parameter): every linear of every block
+// (attn.{q,k,v,out}_proj, mlp.fc1, mlp.fc2) is a lora_linear, named as peft
+// ("blocks.0.attn.q_proj.base_layer.weight", ".lora_A.weight", ".lora_B.weight"); the base weights
+// start frozen; set_adapters_enabled(false) runs the base model (peft disable_adapter).
 #pragma once
 
 #include <array>
@@ -51,6 +55,7 @@
 #include "vlat/layers/conv.hpp"
 #include "vlat/layers/embedding.hpp"
 #include "vlat/layers/linear.hpp"
+#include "vlat/layers/lora.hpp"
 #include "vlat/layers/norm.hpp"
 #include "vlat/layers/transformer_block.hpp"
 
@@ -59,7 +64,8 @@ namespace vlat::policies {
 // The backbone's compile-time shape. Any type with these members works as Cfg.
 template <std::size_t Dim, std::size_t Heads, std::size_t MlpDim, std::size_t Blocks, std::size_t TextTokens,
           std::size_t Cls = 1, std::size_t ClsRepeat = 1, bool Wrist = false, bool TiedLmHead = false,
-          activation Act = gelu_erf, std::size_t Image = 64, std::size_t Patch = 8, std::size_t ProprioDim = 8>
+          activation Act = gelu_erf, std::size_t Image = 64, std::size_t Patch = 8, std::size_t ProprioDim = 8,
+          lora_config Lora = lora_config{.rank = 0}>
 struct backbone_config {
     static constexpr std::size_t dim = Dim, n_heads = Heads, mlp_dim = MlpDim, n_blocks = Blocks;
     static constexpr std::size_t text_tokens = TextTokens;          // L, fixed text slot (padded)
@@ -68,7 +74,19 @@ struct backbone_config {
     static constexpr bool tied_lm_head = TiedLmHead;
     using act = Act;
     static constexpr std::size_t image_size = Image, patch = Patch, proprio_dim = ProprioDim;
+    static constexpr lora_config lora = Lora;  // on every linear of every block; rank 0 = plain linears
 };
+
+namespace detail {
+// Cfg::lora when the config has one, else rank 0 (configs written before the LoRA option).
+template <class Cfg>
+constexpr lora_config backbone_lora() {
+    if constexpr (requires { Cfg::lora; })
+        return Cfg::lora;
+    else
+        return lora_config{.rank = 0};
+}
+}  // namespace detail
 
 struct token_range {
     std::size_t begin = 0, end = 0;
@@ -97,7 +115,10 @@ struct backbone {
     static_assert(Cfg::cls_repeat > 0, "backbone: cls_repeat must be >= 1 (use n_cls = 0 for no CLS tokens)");
 
     using patch_t = patch_embedding<3, image_size, image_size, Cfg::patch, D, image_layout::hwc>;
-    using block_t = transformer_block<block_config<D, Cfg::n_heads, Cfg::mlp_dim, typename Cfg::act>>;
+    static constexpr lora_config lora = detail::backbone_lora<Cfg>();
+    static constexpr bool has_lora = lora.rank > 0;
+    using block_t = transformer_block<block_config<D, Cfg::n_heads, Cfg::mlp_dim, typename Cfg::act, norm_kind::layer_norm, false, D,
+                                                   conditioning::none, 1, lora>>;
     static constexpr std::size_t image_dim = patch_t::in_dim;  // H*W*3 floats per frame
     static constexpr std::size_t n_patches = patch_t::n_patches;
 
@@ -138,6 +159,30 @@ struct backbone {
         if constexpr (!tied_lm_head) lm_head_weight.reshape({vocab, D});
     }
     std::size_t vocab_size() const noexcept { return text_embed.vocab_size(); }
+
+    // Every LoRA adapter of the blocks (q/k/v/out projections, fc1, fc2) on or off: off computes
+    // the base model from the same weights (peft disable_adapter). No effect without LoRA.
+    void set_adapters_enabled(bool on) {
+        if constexpr (has_lora)
+            for (auto& b : blocks) {
+                for (auto* l : {&b.attn.q_proj, &b.attn.k_proj, &b.attn.v_proj, &b.attn.out_proj}) l->adapter_enabled = on;
+                b.ffn.fc1.adapter_enabled = on;
+                b.ffn.fc2.adapter_enabled = on;
+            }
+        else
+            (void)on;
+    }
+    // Re-draws every adapter (A as peft, B = 0): the LoRA model then computes the base model.
+    void init_adapters(rng& r) {
+        if constexpr (has_lora)
+            for (auto& b : blocks) {
+                for (auto* l : {&b.attn.q_proj, &b.attn.k_proj, &b.attn.v_proj, &b.attn.out_proj}) l->init_adapters(r);
+                b.ffn.fc1.init_adapters(r);
+                b.ffn.fc2.init_adapters(r);
+            }
+        else
+            (void)r;
+    }
 
     // Weights as timm's ViT and GPT-2: patches and linears at torch defaults, token tables,
     // positions and CLS ~ N(0, 0.02^2), LM head ~ N(0, 0.02^2).
