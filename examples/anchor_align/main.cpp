@@ -1,0 +1,820 @@
+// anchor_align -- Anchor-and-Align against its baselines in miniature: LoRA finetuning of a
+// VQA-pretrained backbone into an L1-regression chunk policy; success in distribution, under the
+// LIBERO-PRO axes and the LIBERO-Plus axes; CKA per layer to the pretrained backbone; ridge-probe
+// R^2 per layer; VQA accuracy over finetuning steps (the erosion curve); the ACL diagnostic.
+//
+//   anchor_align [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N] [--demos N]
+//                [--steps N] [--batch N] [--lr X] [--eval-inits N] [--axis-inits N] [--level L]
+//                [--pretrained PATH] [--pretrain-steps N] [--vqa-inits N] [--lambda-anchor X]
+//                [--lambda-align X] [--threads N] [--only KEY[,KEY...]] [--out DIR] [--json FILE]
+//
+// Backbone: D = 128, 4 heads, MLP 512, 3 blocks, 64x64 agentview + wrist in 16x16 patches, proprio,
+// a 16-word text slot, one CLS query: 16 + 16 + 1 + 16 + 1 = 50 tokens. Pretrained here on VQA
+// (policies/vqa.hpp; --pretrain-steps of batch 32, lr 2e-3: 1000 by default, 150 with --quick)
+// unless --pretrained PATH gives a checkpoint of this config (save_pretrained_backbone); the
+// checkpoint is written to DIR/backbone_vqa.safetensors. The policy: the same backbone with LoRA rank 16, alpha 32 on every
+// block linear (the paper's rank 64 is for width 896; 16 keeps the same rank-to-width ratio order
+// at D = 128), and an L1 regression head over a chunk of C = 8 actions.
+// Variants (keys): action_only, anchor, align, anchor_align, frozen, ki (knowledge insulation:
+// stop-gradient from the action loss, VQA co-training on the adapters with batches of 8 questions).
+// Finetuning: --steps x --batch (800 x 16; 100 x 8 with --quick), AdamW lr 1e-3, no weight decay,
+// warmup 5%, cosine to 5%, clip 1. VQA accuracy is measured at 5 points (3 with --quick).
+// Training set: the first --tasks tasks of each --suite (task 0 of libero_spatial and
+// libero_object by default; libero_spatial only with --quick), --demos demonstrations per task
+// (init ids 50..). Held-out: the next 3 (1 with --quick) demonstration init ids, for the probes,
+// CKA and the ACL diagnostic. Evaluation: init ids 0..eval-inits-1 clean; each PRO axis
+// (rephrase, object_swap, position_swap) and each of the eight LIBERO-Plus axes at --level on
+// init ids 0..axis-inits-1. Rates are pooled over seeds with Wilson 95% intervals.
+// Files in DIR (default anchor_align_out): backbone_vqa.safetensors, vqa_over_steps.svg,
+// cka.svg, probe.svg, success.svg; --json FILE: every number of the tables.
+#include <algorithm>
+#include <array>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <map>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "vlat/analysis/acl.hpp"
+#include "vlat/analysis/cka.hpp"
+#include "vlat/analysis/probe.hpp"
+#include "vlat/heads/regression.hpp"
+#include "vlat/io/file.hpp"
+#include "vlat/io/json.hpp"
+#include "vlat/kernels/thread_pool.hpp"
+#include "vlat/policies/anchor_align.hpp"
+#include "vlat/policies/backbone.hpp"
+#include "vlat/policies/policy.hpp"
+#include "vlat/policies/presets.hpp"
+#include "vlat/policies/recipe.hpp"
+#include "vlat/policies/vocabulary.hpp"
+#include "vlat/policies/vqa.hpp"
+#include "vlat/sim.hpp"
+#include "vlat/train/log_plot.hpp"
+#include "vlat/train/optim.hpp"
+#include "vlat/train/schedule.hpp"
+
+namespace {
+using namespace vlat;
+using io::json::value;
+
+constexpr std::size_t D = 128, C = 8, A = 7, L = 16, NB = 3, patch = 16;
+constexpr lora_config lora{.rank = 16, .alpha = 32};
+using pre_cfg = policies::backbone_config<D, 4, 4 * D, NB, L, 1, 1, true, false, gelu_erf, 64, patch, 8>;
+using bb_cfg = policies::backbone_config<D, 4, 4 * D, NB, L, 1, 1, true, false, gelu_erf, 64, patch, 8, lora>;
+using pre_t = policies::backbone<pre_cfg>;
+using bb_t = policies::backbone<bb_cfg>;
+using head_t = heads::regression_head<D, C, A, 128>;
+using policy_t = policies::policy<bb_t, head_t>;
+using model_t = policies::anchor_align<policy_t>;
+using mode = policies::anchor_align_mode;
+
+double now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
+
+struct options {
+    bool quick = false;
+    int seeds = 3;
+    std::vector<sim::suite> suites;
+    int tasks = 1, demos = 0, eval_inits = 0, axis_inits = 0, level = 2, threads = 2, vqa_inits = 0;
+    std::uint64_t steps = 0, pretrain_steps = 0;
+    std::size_t batch = 0;
+    double lr = 1e-3, lambda_anchor = 1.0, lambda_align = 0.1;
+    std::string out = "anchor_align_out", json, pretrained;
+    std::vector<std::string> only;
+};
+
+[[noreturn]] void usage(const std::string& why) {
+    std::fprintf(stderr,
+                 "anchor_align: %s\nusage: anchor_align [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N]\n"
+                 "  [--demos N] [--steps N] [--batch N] [--lr X] [--eval-inits N] [--axis-inits N] [--level 1..5]\n"
+                 "  [--pretrained PATH] [--pretrain-steps N] [--vqa-inits N] [--lambda-anchor X] [--lambda-align X]\n"
+                 "  [--threads N] [--only KEY[,KEY...]] [--out DIR] [--json FILE]\n"
+                 "  variant keys: action_only, anchor, align, anchor_align, frozen, ki\n",
+                 why.c_str());
+    std::exit(2);
+}
+
+options parse(int argc, char** argv) {
+    options o;
+    for (int i = 1; i < argc; ++i) {
+        const std::string a = argv[i];
+        auto next = [&]() -> std::string {
+            if (i + 1 >= argc) usage(a + " needs a value");
+            return argv[++i];
+        };
+        auto number = [&](const std::string& v) {
+            try {
+                std::size_t used = 0;
+                const double d = std::stod(v, &used);
+                if (used != v.size()) throw std::invalid_argument(v);
+                return d;
+            } catch (const std::exception&) {
+                usage(a + ": '" + v + "' is not a number");
+            }
+        };
+        if (a == "--quick") o.quick = true;
+        else if (a == "--seeds") o.seeds = int(number(next()));
+        else if (a == "--suite") {
+            const std::string s = next();
+            bool found = false;
+            for (auto x : sim::all_suites)
+                if (s == sim::suite_name(x) || "libero_" + s == sim::suite_name(x)) {
+                    o.suites.push_back(x);
+                    found = true;
+                }
+            if (!found) usage("unknown suite '" + s + "' (spatial, object, goal or 10)");
+        }
+        else if (a == "--tasks") o.tasks = int(number(next()));
+        else if (a == "--demos") o.demos = int(number(next()));
+        else if (a == "--steps") o.steps = std::uint64_t(number(next()));
+        else if (a == "--batch") o.batch = std::size_t(number(next()));
+        else if (a == "--lr") o.lr = number(next());
+        else if (a == "--eval-inits") o.eval_inits = int(number(next()));
+        else if (a == "--axis-inits") o.axis_inits = int(number(next()));
+        else if (a == "--level") o.level = int(number(next()));
+        else if (a == "--pretrained") o.pretrained = next();
+        else if (a == "--pretrain-steps") o.pretrain_steps = std::uint64_t(number(next()));
+        else if (a == "--vqa-inits") o.vqa_inits = int(number(next()));
+        else if (a == "--lambda-anchor") o.lambda_anchor = number(next());
+        else if (a == "--lambda-align") o.lambda_align = number(next());
+        else if (a == "--threads") o.threads = int(number(next()));
+        else if (a == "--out") o.out = next();
+        else if (a == "--json") o.json = next();
+        else if (a == "--only") {
+            std::string list = next();
+            std::size_t p = 0;
+            while (p <= list.size()) {
+                const std::size_t q = std::min(list.find(',', p), list.size());
+                if (q > p) o.only.push_back(list.substr(p, q - p));
+                p = q + 1;
+            }
+        }
+        else if (a == "--help" || a == "-h") usage("help");
+        else usage("unknown option '" + a + "'");
+    }
+    if (o.suites.empty()) o.suites = o.quick ? std::vector<sim::suite>{sim::suite::spatial}
+                                             : std::vector<sim::suite>{sim::suite::spatial, sim::suite::object};
+    if (o.demos == 0) o.demos = o.quick ? 8 : 20;
+    if (o.steps == 0) o.steps = o.quick ? 100 : 800;
+    if (o.batch == 0) o.batch = o.quick ? 8 : 16;
+    if (o.pretrain_steps == 0) o.pretrain_steps = o.quick ? 150 : 1000;
+    if (o.vqa_inits == 0) o.vqa_inits = o.quick ? 2 : 6;
+    if (o.eval_inits == 0) o.eval_inits = o.quick ? 2 : 5;
+    if (o.axis_inits == 0) o.axis_inits = o.quick ? 1 : 2;
+    if (o.quick && o.seeds == 3) o.seeds = 1;
+    if (o.seeds < 1 || o.tasks < 1 || o.tasks > sim::tasks_per_suite || o.demos < 1 || o.demos > 45 || o.eval_inits < 1 ||
+        o.eval_inits > sim::demo_pool_begin || o.axis_inits < 1 || o.axis_inits > sim::demo_pool_begin || o.level < 1 ||
+        o.level > 5 || o.threads < 1 || o.batch < 1 || o.steps < 20 || o.pretrain_steps < 20 || o.vqa_inits < 1 ||
+        o.vqa_inits > 50)
+        usage("an option is out of range (tasks 1..10, demos 1..45, inits 1..50, level 1..5, steps >= 20, seeds/threads/batch >= 1)");
+    return o;
+}
+
+struct variant {
+    std::string key, label;
+    mode m;
+};
+
+std::vector<variant> variants(const std::vector<std::string>& only) {
+    std::vector<variant> v = {{"action_only", "action-only (LoRA + head)", mode::action_only},
+                              {"anchor", "anchor only", mode::anchor},
+                              {"align", "align only", mode::align},
+                              {"anchor_align", "Anchor-and-Align", mode::anchor_align},
+                              {"frozen", "frozen backbone (head only)", mode::frozen},
+                              {"ki", "knowledge insulation", mode::knowledge_insulation}};
+    if (only.empty()) return v;
+    std::vector<variant> picked;
+    for (const auto& k : only) {
+        const auto it = std::find_if(v.begin(), v.end(), [&](const variant& x) { return x.key == k; });
+        if (it == v.end()) usage("--only: unknown variant '" + k + "'");
+        picked.push_back(*it);
+    }
+    return picked;
+}
+
+// Expert demonstrations of one task on init ids [begin, end), rendered, no-op steps dropped
+// (sim::record_demos' rules, for one task instead of a whole suite).
+sim::dataset task_demos(sim::suite s, int task, int begin, int end) {
+    sim::dataset d;
+    sim::observer ob;
+    const sim::visual_settings vs{};
+    const sim::task_def& t = sim::get_task(s, task);
+    for (int id = begin; id < end; ++id) {
+        sim::world w;
+        sim::make_init_state(w, t, id);
+        sim::scripted_expert ex(t, w, sim::expert_options::demo(sim::init_seed(s, task, id, 0xD3)));
+        sim::episode_record ep;
+        ep.suite = int(s);
+        ep.task = task;
+        ep.init_id = id;
+        ep.language = t.language;
+        sim::action prev{};
+        bool has_prev = false;
+        for (int step = 0; step < sim::suite_max_steps(s); ++step) {
+            const sim::action a = ex.act(w);
+            if (sim::is_noop(a, has_prev ? &prev : nullptr)) continue;
+            ep.proprio.push_back(w.proprio());
+            sim::rgb_image ag, wr;
+            ob.render(w, vs, ag, wr);
+            ep.agentview.push_back(std::move(ag));
+            ep.wrist.push_back(std::move(wr));
+            ep.actions.push_back(a);
+            prev = a;
+            has_prev = true;
+            if (w.step(a).success) {
+                ep.success = true;
+                break;
+            }
+        }
+        d.episodes.push_back(std::move(ep));
+    }
+    return d;
+}
+
+// (episode, step) of every demo_set sample, in the set's order.
+std::vector<std::pair<std::size_t, std::size_t>> sample_refs(const sim::dataset& d) {
+    std::vector<std::pair<std::size_t, std::size_t>> v;
+    for (std::size_t e = 0; e < d.episodes.size(); ++e)
+        for (std::size_t t = 0; t < d.episodes[e].actions.size(); ++t) v.push_back({e, t});
+    return v;
+}
+
+// Per-layer features of a fixed sample list: text-token rows (CKA) and mean-pooled vision + text
+// rows (probes), h_0 .. h_N; the discretized action at t (7 values, 256 bins on [-1, 1] of the
+// normalized action) as the probe target.
+struct features {
+    std::array<std::vector<float>, NB + 1> text;     // (n_text_rows, D)
+    std::array<std::vector<double>, NB + 1> pooled;  // (n, D)
+    std::vector<double> target;                      // (n, 7)
+    std::size_t n = 0;
+};
+
+features extract(model_t& m, const sim::dataset& d, const std::vector<std::size_t>& picks, bool adapters) {
+    const policies::demo_set<policy_t> set(d, m.policy, {.shift = 0});
+    features f;
+    f.n = picks.size();
+    constexpr auto lay = bb_t::layout();
+    policy_t::batch b;
+    workspace ws;
+    rng r(0);
+    m.policy.backbone.set_adapters_enabled(adapters);
+    const std::size_t Bm = 32;
+    for (std::size_t s = 0; s < picks.size(); s += Bm) {
+        const std::size_t nb = std::min(Bm, picks.size() - s);
+        b.resize(nb);
+        for (std::size_t j = 0; j < nb; ++j) set.fill(b, j, picks[s + j], r);
+        ws.reset();
+        bb_t::cache c;
+        m.policy.backbone.forward(m.policy.backbone_input(b), c, ws);
+        const auto mask = model_t::anchor_mask(b);
+        for (std::size_t l = 0; l <= NB; ++l) {
+            const auto h = bb_t::hidden(c, l);
+            for (std::size_t j = 0; j < nb; ++j) {
+                std::array<double, D> pool{};
+                std::size_t cnt = 0;
+                for (std::size_t t = 0; t < bb_t::T; ++t) {
+                    const std::size_t row = bb_t::row(j, t);
+                    if (!mask[row]) continue;
+                    ++cnt;
+                    for (std::size_t k = 0; k < D; ++k) pool[k] += h(row, k);
+                    if (lay.text.contains(t)) f.text[l].insert(f.text[l].end(), h.row(row), h.row(row) + D);
+                }
+                for (std::size_t k = 0; k < D; ++k) f.pooled[l].push_back(pool[k] / double(cnt));
+            }
+        }
+        for (std::size_t j = 0; j < nb; ++j)
+            for (std::size_t k = 0; k < A; ++k) {
+                const double a = std::clamp(double(b.actions[j * C * A + k]), -1.0, 1.0);
+                f.target.push_back(std::min(255.0, std::floor((a + 1.0) / 2.0 * 256.0)));
+            }
+    }
+    m.policy.backbone.set_adapters_enabled(true);
+    return f;
+}
+
+// ACL diagnostic over every second step of the held-out demonstrations.
+analysis::acl_counts acl_diagnostic(model_t& m, const sim::dataset& d) {
+    const policies::demo_set<policy_t> set(d, m.policy, {.shift = 0});
+    const auto refs = sample_refs(d);
+    std::vector<std::size_t> picks;
+    std::vector<int> phase;
+    for (std::size_t i = 0; i < refs.size(); i += 2) {
+        const auto [e, t] = refs[i];
+        const auto& ep = d.episodes[e];
+        std::array<float, C * A> chunk{};
+        std::vector<float> grip;
+        for (std::size_t c = 0; c < C; ++c) {
+            const bool in = t + c < ep.actions.size();
+            const auto& a = ep.actions[in ? t + c : ep.actions.size() - 1];
+            for (std::size_t k = 0; k < A; ++k) chunk[c * A + k] = in || k + 1 == A ? a[k] : 0.f;
+            if (in) grip.push_back(a[6]);
+        }
+        const int p = analysis::acl_phase_of(t, ep.actions.size(), chunk, grip, A, m.cfg.acl);
+        if (p < 0) continue;
+        picks.push_back(i);
+        phase.push_back(p);
+    }
+    const auto dir_ids = m.direction_ids();
+    const std::array<int, 2> yn_ids{int(m.policy.tokenizer.id("yes", true)), int(m.policy.tokenizer.id("no", true))};
+    analysis::acl_counts counts;
+    policy_t::batch b;
+    workspace ws;
+    rng r(0);
+    const std::size_t Bm = 32;
+    std::vector<float> pred;
+    for (std::size_t s = 0; s < picks.size(); s += Bm) {
+        const std::size_t nb = std::min(Bm, picks.size() - s);
+        b.resize(nb);
+        for (std::size_t j = 0; j < nb; ++j) set.fill(b, j, picks[s + j], r);
+        ws.reset();
+        pred.assign(nb * C * A, 0.f);
+        m.policy.predict(b, {pred.data(), nb * C}, ws, r);
+        const auto lang_dir = m.language_words(b, dir_ids, ws);
+        const auto lang_yn = m.language_words(b, yn_ids, ws);
+        for (std::size_t j = 0; j < nb; ++j) {
+            const auto ph = analysis::acl_phase(phase[s + j]);
+            const auto truth_chunk = m.raw_chunk(b, j);
+            std::array<float, C * A> pc{};
+            for (std::size_t c = 0; c < C; ++c)
+                for (std::size_t k = 0; k < A; ++k) pc[c * A + k] = m.policy.action_norm.unnormalize(pred[(j * C + c) * A + k], k);
+            const int truth = analysis::acl_label(ph, truth_chunk, A, m.cfg.acl);
+            const int act = analysis::acl_label(ph, pc, A, m.cfg.acl);
+            const bool directional = ph == analysis::acl_phase::direction || ph == analysis::acl_phase::orientation;
+            counts.add(ph, truth, directional ? lang_dir[j] : lang_yn[j], act);
+        }
+    }
+    return counts;
+}
+
+struct run_result {
+    policies::pooled_rate in_domain, pro, plus;
+    std::map<sim::axis, policies::pooled_rate> per_axis;
+    std::array<double, NB + 1> cka{}, probe{}, probe_anchor{};  // averaged over seeds
+    std::vector<std::pair<std::uint64_t, double>> vqa_curve;      // (step, accuracy averaged over seeds)
+    analysis::acl_counts acl;                                      // pooled over seeds
+    double action_loss = 0, anchor_loss = 0, align_loss = 0, align_acc = 0, vqa_loss = 0;  // last 10% of steps, seed mean
+    double train_seconds = 0, eval_seconds = 0, analysis_seconds = 0;
+};
+
+std::string pct(double x) { return policies::fixed(100 * x, 1) + "%"; }
+
+std::string acl_cell(std::size_t hit, std::size_t n) {
+    if (!n) return "-";
+    return sim::format_rate({int(hit), int(n), 0});
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+    const options o = parse(argc, argv);
+    try {
+        const double t_start = now();
+        std::filesystem::create_directories(o.out);
+        kernels::set_default_threads(std::size_t(o.threads));
+        policies::word_tokenizer tok = policies::world_tokenizer();
+
+        // ---- VQA sets and the pretrained backbone -----------------------------------------------
+        const std::vector<sim::suite> vqa_suites =
+            o.quick ? o.suites : std::vector<sim::suite>{sim::all_suites.begin(), sim::all_suites.end()};
+        pre_t pre;
+        std::string pre_source;
+        if (!o.pretrained.empty()) {
+            auto p = policies::load_pretrained_backbone<pre_cfg>(o.pretrained);
+            pre = std::move(p.model);
+            tok = std::move(p.tokenizer);
+            pre_source = o.pretrained;
+        }
+        policies::vqa_options vo;
+        vo.suites = vqa_suites;
+        vo.init_begin = sim::demo_pool_begin;
+        vo.init_count = o.vqa_inits;
+        vo.seed = 1;
+        const policies::vqa_set vqa_train = policies::make_vqa_set(tok, vo);
+        vo.init_begin = 0;
+        vo.init_count = o.quick ? 1 : 2;
+        vo.questions_per_scene = o.quick ? 1 : 4;
+        vo.seed = 2;
+        const policies::vqa_set vqa_test = policies::make_vqa_set(tok, vo);
+        double pretrain_seconds = 0, pretrain_loss = 0;
+        if (o.pretrained.empty()) {
+            const double t0 = now();
+            pre = pre_t(tok.size());
+            rng r(1);
+            pre.init(r);
+            policies::vqa_train_options to;
+            to.steps = o.pretrain_steps;
+            to.batch = 32;
+            to.warmup = o.pretrain_steps / 20;
+            to.seed = 1;
+            pretrain_loss = policies::train_vqa(pre, vqa_train, to);
+            pretrain_seconds = now() - t0;
+            pre_source = o.out + "/backbone_vqa.safetensors";
+            policies::save_pretrained_backbone(pre_source, pre, tok,
+                                               {{"pretrain_steps", std::to_string(o.pretrain_steps)}, {"batch", "32"}, {"lr", "0.002"}});
+        }
+        const policies::vqa_scores pre_scores = policies::vqa_accuracy(pre, vqa_test);
+        const auto majority = policies::vqa_majority_baseline(vqa_test);
+        std::fprintf(stderr, "anchor_align: VQA backbone (%s): held-out accuracy %.3f (majority %.3f), %zu train / %zu held-out questions, %.0f s\n",
+                     pre_source.c_str(), pre_scores.accuracy(), majority.overall, vqa_train.samples.size(), vqa_test.samples.size(),
+                     pretrain_seconds);
+
+        // ---- demonstrations ---------------------------------------------------------------------
+        const double t_demo = now();
+        sim::dataset demos, held;
+        std::vector<std::pair<sim::suite, int>> tasks;
+        const int held_n = o.quick ? 1 : 3;
+        for (auto s : o.suites)
+            for (int k = 0; k < o.tasks; ++k) {
+                tasks.push_back({s, k});
+                for (auto& e : task_demos(s, k, sim::demo_pool_begin, sim::demo_pool_begin + o.demos).episodes)
+                    demos.episodes.push_back(std::move(e));
+                for (auto& e : task_demos(s, k, sim::demo_pool_begin + o.demos, sim::demo_pool_begin + o.demos + held_n).episodes)
+                    held.episodes.push_back(std::move(e));
+            }
+        std::fprintf(stderr, "anchor_align: %zu demonstrations (%zu steps), %zu held out, in %.1f s\n", demos.episodes.size(),
+                     demos.steps(), held.episodes.size(), now() - t_demo);
+        std::vector<std::size_t> probe_train, probe_test;
+        for (std::size_t i = 0; i < demos.steps(); i += o.quick ? 8 : 4) probe_train.push_back(i);
+        for (std::size_t i = 0; i < held.steps(); i += 2) probe_test.push_back(i);
+
+        // ---- episodes ---------------------------------------------------------------------------
+        std::vector<sim::episode_spec> in_specs;
+        for (auto [s, k] : tasks)
+            for (int i = 0; i < o.eval_inits; ++i) in_specs.push_back({s, k, i, {}});
+        const std::array<sim::axis, 3> pro{sim::axis::language_rephrase, sim::axis::object_swap, sim::axis::position_swap};
+        std::vector<std::pair<sim::axis, std::vector<sim::episode_spec>>> axis_specs;
+        auto add_axis = [&](sim::axis ax, int level) {
+            std::vector<sim::episode_spec> v;
+            for (auto [s, k] : tasks)
+                for (int i = 0; i < o.axis_inits; ++i) v.push_back({s, k, i, {ax, level, i}});
+            axis_specs.push_back({ax, std::move(v)});
+        };
+        for (auto ax : pro) add_axis(ax, 1);
+        for (auto ax : sim::plus_axes) add_axis(ax, o.level);
+        auto is_pro = [&](sim::axis ax) { return std::find(pro.begin(), pro.end(), ax) != pro.end(); };
+        const policies::execution_config ex{.replan_every = C};
+
+        // ---- variants ---------------------------------------------------------------------------
+        const auto vars = variants(o.only);
+        std::map<std::string, run_result> res;
+        std::vector<std::uint64_t> curve_steps;
+        const int curve_points = o.quick ? 2 : 4;
+        for (int q = 0; q <= curve_points; ++q) curve_steps.push_back(o.steps * std::uint64_t(q) / std::uint64_t(curve_points));
+        for (const auto& v : vars) {
+            run_result& rr = res[v.key];
+            std::vector<double> curve(curve_steps.size(), 0.0);
+            for (int seed = 0; seed < o.seeds; ++seed) {
+                const std::uint64_t sd = std::uint64_t(seed + 1);
+                auto m = std::make_unique<model_t>(tok, policies::anchor_align_config{.mode = v.m,
+                                                                                       .lambda_anchor = float(o.lambda_anchor),
+                                                                                       .lambda_align = float(o.lambda_align),
+                                                                                       .acl = {}});
+                rng init_rng(sd);
+                m->from_pretrained(pre, tok, init_rng);
+                policies::fit_normalizers(m->policy, demos);
+                const policies::demo_set<policy_t> data(demos, m->policy);
+                train::adamw_config ac;
+                ac.lr = o.lr;
+                ac.weight_decay = 0.0;
+                train::adamw opt(*m, ac);
+                const train::warmup_cosine_schedule sched(o.lr, o.steps / 20, o.steps, o.lr * 0.05);
+                rng r(sd * 7919);
+                policy_t::batch b;
+                policies::vqa_batch<bb_cfg> vb;
+                std::vector<std::size_t> vidx(8);
+                workspace ws;
+                double al = 0, an = 0, lg = 0, vq = 0;
+                std::size_t tail = 0, lab = 0, cor = 0;
+                const std::uint64_t tail_from = o.steps - o.steps / 10;
+                const double t1 = now();
+                std::size_t ci = 0;
+                double curve_s = 0;
+                for (std::uint64_t step = 0; step <= o.steps; ++step) {
+                    if (ci < curve_steps.size() && curve_steps[ci] == step) {
+                        const double te = now();
+                        curve[ci] += policies::vqa_accuracy(m->policy.backbone, vqa_test).accuracy() / o.seeds;
+                        curve_s += now() - te;
+                        ++ci;
+                    }
+                    if (step == o.steps) break;
+                    data.sample(b, o.batch, r);
+                    const bool ki = v.m == mode::knowledge_insulation;
+                    if (ki) {
+                        for (auto& i : vidx) i = std::size_t(r.below(vqa_train.samples.size()));
+                        vb.fill(vqa_train, vidx);
+                    }
+                    ws.reset();
+                    train::zero_grad(*m);
+                    const auto Ls = m->loss_and_backward(b, ws, r, ki ? &vb : nullptr);
+                    train::clip_grad_norm(*m, 1.0);
+                    opt.set_lr(sched(step));
+                    opt.step(*m);
+                    if (step >= tail_from) {
+                        al += Ls.action;
+                        an += Ls.anchor;
+                        lg += Ls.align;
+                        vq += Ls.vqa;
+                        lab += Ls.labelled;
+                        cor += Ls.align_correct;
+                        ++tail;
+                    }
+                }
+                const double train_s = now() - t1 - curve_s;
+                rr.analysis_seconds += curve_s;
+                rr.train_seconds += train_s;
+                rr.action_loss += al / double(tail) / o.seeds;
+                rr.anchor_loss += an / double(tail) / o.seeds;
+                rr.align_loss += lg / double(tail) / o.seeds;
+                rr.vqa_loss += vq / double(tail) / o.seeds;
+                rr.align_acc += (lab ? double(cor) / double(lab) : 0.0) / o.seeds;
+
+                const double t2 = now();
+                rr.in_domain.add(policies::success_of(policies::evaluate(m->policy, in_specs, ex, sd, o.threads)));
+                policies::pooled_rate pro_seed, plus_seed;
+                for (const auto& [ax, specs] : axis_specs) {
+                    const auto rate = policies::success_of(policies::evaluate(m->policy, specs, ex, sd, o.threads));
+                    rr.per_axis[ax].add(rate);
+                    (is_pro(ax) ? pro_seed : plus_seed).add(rate);
+                }
+                rr.pro.add(pro_seed.as_rate());
+                rr.plus.add(plus_seed.as_rate());
+                rr.eval_seconds += now() - t2;
+
+                const double t3 = now();
+                kernels::set_default_threads(std::size_t(o.threads));
+                const double tf = now();
+                const features anc_tr = extract(*m, demos, probe_train, false), anc_te = extract(*m, held, probe_test, false);
+                const features pol_tr = extract(*m, demos, probe_train, true), pol_te = extract(*m, held, probe_test, true);
+                for (std::size_t l = 0; l <= NB; ++l) {
+                    rr.cka[l] += analysis::linear_cka<float>(anc_te.text[l], D, pol_te.text[l], D) / o.seeds;
+                    rr.probe[l] += analysis::ridge_probe_r2(pol_tr.pooled[l], pol_tr.target, pol_te.pooled[l], pol_te.target, D, A, 1.0) /
+                                   o.seeds;
+                    rr.probe_anchor[l] +=
+                        analysis::ridge_probe_r2(anc_tr.pooled[l], anc_tr.target, anc_te.pooled[l], anc_te.target, D, A, 1.0) / o.seeds;
+                }
+                const double tacl = now();
+                const auto counts = acl_diagnostic(*m, held);
+                std::fprintf(stderr, "anchor_align: %s seed %llu: VQA curve %.1f s, features/CKA/probes %.1f s, ACL %.1f s\n", v.key.c_str(),
+                             (unsigned long long)sd, curve_s, tacl - tf, now() - tacl);
+                for (std::size_t p = 0; p < analysis::n_acl_phases; ++p) {
+                    rr.acl.n[p] += counts.n[p];
+                    rr.acl.language[p] += counts.language[p];
+                    rr.acl.action[p] += counts.action[p];
+                    rr.acl.aligned[p] += counts.aligned[p];
+                }
+                rr.analysis_seconds += now() - t3;
+                std::fprintf(stderr, "anchor_align: %s seed %llu: in-domain %s, train %.0f s, eval %.0f s\n", v.key.c_str(),
+                             (unsigned long long)sd, sim::format_rate(rr.in_domain.as_rate()).c_str(), train_s, t3 - t2);
+            }
+            for (std::size_t i = 0; i < curve_steps.size(); ++i) rr.vqa_curve.push_back({curve_steps[i], curve[i]});
+        }
+
+        // ---- tables -----------------------------------------------------------------------------
+        std::string suites;
+        for (auto s : o.suites) suites += (suites.empty() ? "" : " + ") + std::string(sim::suite_name(s));
+        std::printf("## Anchor-and-Align in miniature (%s, %d task(s) each, %d demos/task, %llu steps x batch %zu, LoRA r %zu alpha %zu, "
+                    "lambda_anchor %.2f, lambda_align %.2f, seeds 1..%d)\n\n",
+                    suites.c_str(), o.tasks, o.demos, (unsigned long long)o.steps, o.batch, lora.rank, lora.alpha, o.lambda_anchor,
+                    o.lambda_align, o.seeds);
+        std::printf("Pretrained VQA backbone: %s (%s); held-out VQA accuracy %s (per-type majority %s, %zu questions)\n\n",
+                    pre_source.c_str(),
+                    o.pretrained.empty() ? (std::to_string(o.pretrain_steps) + " steps x batch 32, final loss " + policies::fixed(pretrain_loss, 3)).c_str()
+                                         : "loaded",
+                    pct(pre_scores.accuracy()).c_str(), pct(majority.overall).c_str(), vqa_test.samples.size());
+        std::printf("### Success (in distribution: %d inits/task; PRO: rephrase, object swap, position swap; Plus: 8 axes at level %d; %d inits/task per axis)\n\n",
+                    o.eval_inits, o.level, o.axis_inits);
+        {
+            std::vector<std::vector<std::string>> rows;
+            for (const auto& v : vars) {
+                const auto& r = res[v.key];
+                rows.push_back({v.label, r.in_domain.cell(), r.in_domain.seeds_cell(), r.pro.cell(), r.plus.cell(), r.plus.seeds_cell()});
+            }
+            std::printf("%s\n", policies::markdown_table({"variant", "in-distribution SR [95% CI]", "per seed %", "LIBERO-PRO SR [95% CI]",
+                                                          "LIBERO-Plus SR [95% CI]", "per seed %"},
+                                                         rows)
+                                    .c_str());
+        }
+        std::printf("### Success per perturbation axis\n\n");
+        {
+            std::vector<std::string> header = {"axis"};
+            for (const auto& v : vars) header.push_back(v.key);
+            std::vector<std::vector<std::string>> rows;
+            std::vector<std::string> clean = {"clean (in distribution)"};
+            for (const auto& v : vars) clean.push_back(res[v.key].in_domain.cell());
+            rows.push_back(std::move(clean));
+            for (const auto& [ax, specs] : axis_specs) {
+                std::vector<std::string> row = {std::string(is_pro(ax) ? "PRO " : "Plus ") + std::string(sim::axis_name(ax))};
+                for (const auto& v : vars) row.push_back(res[v.key].per_axis[ax].cell());
+                rows.push_back(std::move(row));
+            }
+            std::printf("%s\n", policies::markdown_table(header, rows).c_str());
+        }
+        std::printf("### Training losses (mean of the last 10%% of steps, seed mean)\n\n");
+        {
+            std::vector<std::vector<std::string>> rows;
+            for (const auto& v : vars) {
+                const auto& r = res[v.key];
+                const policies::anchor_align_config cf{.mode = v.m};
+                rows.push_back({v.key, policies::fixed(r.action_loss, 4), cf.anchoring() ? policies::fixed(r.anchor_loss, 5) : "-",
+                                cf.aligning() ? policies::fixed(r.align_loss, 4) : "-", cf.aligning() ? pct(r.align_acc) : "-",
+                                v.m == mode::knowledge_insulation ? policies::fixed(r.vqa_loss, 4) : "-"});
+            }
+            std::printf("%s\n", policies::markdown_table({"variant", "L_action (L1)", "L_anchor", "L_align", "align train acc", "L_vqa"}, rows).c_str());
+        }
+        std::printf("### Linear CKA to the pretrained backbone per layer (text tokens of %zu held-out samples)\n\n", probe_test.size());
+        {
+            std::vector<std::string> header = {"layer"};
+            for (const auto& v : vars) header.push_back(v.key);
+            std::vector<std::vector<std::string>> rows;
+            for (std::size_t l = 1; l <= NB; ++l) {
+                std::vector<std::string> row = {std::to_string(l)};
+                for (const auto& v : vars) row.push_back(policies::fixed(res[v.key].cka[l], 3));
+                rows.push_back(std::move(row));
+            }
+            std::printf("%s\n", policies::markdown_table(header, rows).c_str());
+        }
+        std::printf("### Ridge probe R^2 per layer (mean-pooled vision + text -> 256-bin action; %zu train / %zu held-out samples, lambda 1)\n\n",
+                    probe_train.size(), probe_test.size());
+        {
+            std::vector<std::string> header = {"layer", "pretrained"};
+            for (const auto& v : vars) header.push_back(v.key);
+            std::vector<std::vector<std::string>> rows;
+            for (std::size_t l = 0; l <= NB; ++l) {
+                std::vector<std::string> row = {l == 0 ? "0 (embeddings)" : std::to_string(l),
+                                                policies::fixed(res[vars.front().key].probe_anchor[l], 3)};
+                for (const auto& v : vars) row.push_back(policies::fixed(res[v.key].probe[l], 3));
+                rows.push_back(std::move(row));
+            }
+            std::printf("%s\n", policies::markdown_table(header, rows).c_str());
+        }
+        std::printf("### VQA accuracy over finetuning steps (held-out, %zu questions, seed mean)\n\n", vqa_test.samples.size());
+        {
+            std::vector<std::string> header = {"step"};
+            for (const auto& v : vars) header.push_back(v.key);
+            std::vector<std::vector<std::string>> rows;
+            for (std::size_t i = 0; i < curve_steps.size(); ++i) {
+                std::vector<std::string> row = {std::to_string(curve_steps[i])};
+                for (const auto& v : vars) row.push_back(pct(res[v.key].vqa_curve[i].second));
+                rows.push_back(std::move(row));
+            }
+            std::printf("%s\n", policies::markdown_table(header, rows).c_str());
+        }
+        std::printf("### ACL diagnostic (held-out demonstrations, every 2nd step, pooled over seeds): language / action / alignment accuracy\n\n");
+        {
+            std::vector<std::vector<std::string>> rows;
+            for (const auto& v : vars) {
+                const auto& a = res[v.key].acl;
+                for (auto ph : analysis::all_acl_phases) {
+                    const auto p = std::size_t(ph);
+                    rows.push_back({v.key, std::string(analysis::acl_phase_name(ph)), std::to_string(a.n[p]), acl_cell(a.language[p], a.n[p]),
+                                    acl_cell(a.action[p], a.n[p]), acl_cell(a.aligned[p], a.n[p])});
+                }
+            }
+            std::printf("%s\n", policies::markdown_table({"variant", "phase", "n", "language acc", "action acc", "alignment acc"}, rows).c_str());
+        }
+        double train_s = 0, eval_s = 0, an_s = 0;
+        for (auto& [k, r] : res) {
+            train_s += r.train_seconds;
+            eval_s += r.eval_seconds;
+            an_s += r.analysis_seconds;
+        }
+        std::printf("pretraining %.0f s, finetuning %.0f s, evaluation %.0f s, analyses %.0f s, wall %.0f s\n", pretrain_seconds, train_s,
+                    eval_s, an_s, now() - t_start);
+
+        // ---- plots ------------------------------------------------------------------------------
+        // Values rounded to 4 decimals: the tables print 3, and a series that is constant up to
+        // rounding noise (CKA = 1 - 1e-16) then has an exactly flat range.
+        auto r4 = [](double v) { return std::round(v * 1e4) / 1e4; };
+        {
+            std::vector<train::plot_series> vq, ck, pr, sr;
+            for (const auto& v : vars) {
+                const auto& r = res[v.key];
+                train::plot_series a{v.key, {}, {}, "", false}, b{v.key, {}, {}, "", false}, c{v.key, {}, {}, "", false},
+                    s{v.key, {}, {}, "", false};
+                for (const auto& [st, acc] : r.vqa_curve) {
+                    a.x.push_back(double(st));
+                    a.y.push_back(r4(100 * acc));
+                }
+                for (std::size_t l = 1; l <= NB; ++l) {
+                    b.x.push_back(double(l));
+                    b.y.push_back(r4(r.cka[l]));
+                }
+                for (std::size_t l = 0; l <= NB; ++l) {
+                    c.x.push_back(double(l));
+                    c.y.push_back(r4(r.probe[l]));
+                }
+                s.x.push_back(0);
+                s.y.push_back(r4(100 * r.in_domain.p()));
+                for (std::size_t i = 0; i < axis_specs.size(); ++i) {
+                    s.x.push_back(double(i + 1));
+                    s.y.push_back(r4(100 * r.per_axis.at(axis_specs[i].first).p()));
+                }
+                vq.push_back(std::move(a));
+                ck.push_back(std::move(b));
+                pr.push_back(std::move(c));
+                sr.push_back(std::move(s));
+            }
+            train::plot_options po;
+            po.title = "VQA accuracy during finetuning (held-out)";
+            po.x_label = "finetuning step";
+            po.y_label = "accuracy %";
+            train::write_svg_plot(o.out + "/vqa_over_steps.svg", vq, po);
+            po.title = "Linear CKA to the pretrained backbone (text tokens)";
+            po.x_label = "layer";
+            po.y_label = "CKA";
+            train::write_svg_plot(o.out + "/cka.svg", ck, po);
+            po.title = "Ridge probe R^2 (pooled vision + text -> action bins)";
+            po.y_label = "R^2";
+            train::write_svg_plot(o.out + "/probe.svg", pr, po);
+            po.title = "Success: 0 = clean, then rephrase, object_swap, position_swap, 8 Plus axes";
+            po.x_label = "condition";
+            po.y_label = "success %";
+            train::write_svg_plot(o.out + "/success.svg", sr, po);
+        }
+
+        if (!o.json.empty()) {
+            value root = value::make_object();
+            value cfg = value::make_object();
+            cfg.set("steps", value::make_number(o.steps));
+            cfg.set("batch", value::make_number(std::uint64_t(o.batch)));
+            cfg.set("lr", value::make_number(o.lr));
+            cfg.set("tasks_per_suite", value::make_number(std::uint64_t(o.tasks)));
+            cfg.set("demos_per_task", value::make_number(std::uint64_t(o.demos)));
+            cfg.set("eval_inits", value::make_number(std::uint64_t(o.eval_inits)));
+            cfg.set("axis_inits", value::make_number(std::uint64_t(o.axis_inits)));
+            cfg.set("level", value::make_number(std::uint64_t(o.level)));
+            cfg.set("seeds", value::make_number(std::uint64_t(o.seeds)));
+            cfg.set("lora_rank", value::make_number(std::uint64_t(lora.rank)));
+            cfg.set("lora_alpha", value::make_number(std::uint64_t(lora.alpha)));
+            cfg.set("lambda_anchor", value::make_number(o.lambda_anchor));
+            cfg.set("lambda_align", value::make_number(o.lambda_align));
+            cfg.set("pretrained", value::make_string(pre_source));
+            cfg.set("pretrain_steps", value::make_number(o.pretrained.empty() ? o.pretrain_steps : 0));
+            cfg.set("pretrained_vqa_accuracy", value::make_number(pre_scores.accuracy()));
+            value sl = value::make_array();
+            for (auto s : o.suites) sl.push_back(value::make_string(std::string(sim::suite_name(s))));
+            cfg.set("suites", std::move(sl));
+            root.set("config", std::move(cfg));
+            value vs = value::make_object();
+            for (const auto& v : vars) {
+                const auto& r = res[v.key];
+                value x = value::make_object();
+                x.set("label", value::make_string(v.label));
+                x.set("in_domain", r.in_domain.to_json());
+                x.set("libero_pro", r.pro.to_json());
+                x.set("libero_plus", r.plus.to_json());
+                value pa = value::make_object();
+                for (const auto& [ax, p] : r.per_axis) pa.set(std::string(sim::axis_name(ax)), p.to_json());
+                x.set("per_axis", std::move(pa));
+                value ck = value::make_array(), pr = value::make_array(), pa0 = value::make_array();
+                for (std::size_t l = 0; l <= NB; ++l) {
+                    ck.push_back(value::make_number(r.cka[l]));
+                    pr.push_back(value::make_number(r.probe[l]));
+                    pa0.push_back(value::make_number(r.probe_anchor[l]));
+                }
+                x.set("cka_per_layer", std::move(ck));
+                x.set("probe_r2_per_layer", std::move(pr));
+                x.set("probe_r2_pretrained_per_layer", std::move(pa0));
+                value vc = value::make_array();
+                for (const auto& [st, acc] : r.vqa_curve) {
+                    value e = value::make_object();
+                    e.set("step", value::make_number(st));
+                    e.set("accuracy", value::make_number(acc));
+                    vc.push_back(std::move(e));
+                }
+                x.set("vqa_over_steps", std::move(vc));
+                value acl = value::make_object();
+                for (auto ph : analysis::all_acl_phases) {
+                    const auto p = std::size_t(ph);
+                    value e = value::make_object();
+                    e.set("n", value::make_number(std::uint64_t(r.acl.n[p])));
+                    e.set("language", value::make_number(analysis::acl_counts::rate(r.acl.language[p], r.acl.n[p])));
+                    e.set("action", value::make_number(analysis::acl_counts::rate(r.acl.action[p], r.acl.n[p])));
+                    e.set("alignment", value::make_number(analysis::acl_counts::rate(r.acl.aligned[p], r.acl.n[p])));
+                    acl.set(std::string(analysis::acl_phase_name(ph)), std::move(e));
+                }
+                x.set("acl", std::move(acl));
+                x.set("action_loss", value::make_number(r.action_loss));
+                x.set("anchor_loss", value::make_number(r.anchor_loss));
+                x.set("align_loss", value::make_number(r.align_loss));
+                x.set("align_train_accuracy", value::make_number(r.align_acc));
+                x.set("vqa_loss", value::make_number(r.vqa_loss));
+                x.set("train_seconds", value::make_number(r.train_seconds));
+                x.set("eval_seconds", value::make_number(r.eval_seconds));
+                x.set("analysis_seconds", value::make_number(r.analysis_seconds));
+                vs.set(v.key, std::move(x));
+            }
+            root.set("variants", std::move(vs));
+            const std::string text = root.dump() + "\n";
+            io::atomic_write_file(o.json, std::as_bytes(std::span(text)));
+        }
+        return 0;
+    } catch (const std::exception& e) {
+        std::fprintf(stderr, "anchor_align: %s\n", e.what());
+        return 1;
+    }
+}
