@@ -1,9 +1,11 @@
 // vlat/policies.hpp -- module umbrella: the tiny VLM backbone, its tokenizer and vocabulary, the
-// pretrained-backbone presets, VQA pretraining, the policy template, the recipe helpers, ActAlign
-// and the action-head study.
+// pretrained-backbone presets, VQA pretraining, the policy template, the recipe helpers and the
+// recipes (ActAlign, Anchor-and-Align, DIVA, the action-head study).
 #pragma once
 #include "vlat/policies/actalign.hpp"
+#include "vlat/policies/anchor_align.hpp"
 #include "vlat/policies/backbone.hpp"
+#include "vlat/policies/diva.hpp"
 #include "vlat/policies/policy.hpp"
 #include "vlat/policies/presets.hpp"
 #include "vlat/policies/recipe.hpp"

@@ -185,6 +185,15 @@ TEST_CASE("csv_log: resume keeps rows up to the step, appends without a second h
     CHECK(slurp(d.path + "/new.csv") == "step,loss\n");
 }
 
+TEST_CASE("nice_ticks and svg_plot: a series constant up to rounding ends (no endless tick loop)", "[train][plot]") {
+    const double lo = 1.0 - 1e-16, hi = 1.0;
+    REQUIRE(lo < hi);
+    CHECK(vlat::train::nice_ticks(lo, hi) == std::vector<double>{lo, hi});
+    vlat::train::plot_series s{"cka", {1, 2, 3}, {hi, lo, hi}, ""};
+    const std::string svg = vlat::train::svg_plot({s});
+    CHECK(svg.find("</svg>") != std::string::npos);
+}
+
 TEST_CASE("nice_ticks: 1-2-5 steps covering the range", "[train][plot]") {
     CHECK(vlat::train::nice_ticks(0, 1) == std::vector<double>{0, 0.2, 0.4, 0.6, 0.8, 1});
     CHECK(vlat::train::nice_ticks(0, 5000, 6) == std::vector<double>{0, 1000, 2000, 3000, 4000, 5000});

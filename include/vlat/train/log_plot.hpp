@@ -273,6 +273,10 @@ struct plot_options {
 inline std::vector<double> nice_ticks(double lo, double hi, std::size_t target = 6) {
     VLAT_CHECK(std::isfinite(lo) && std::isfinite(hi) && lo <= hi && target >= 2, "nice_ticks: bad range [" << lo << ", " << hi << "]");
     if (lo == hi) return {lo};
+    // A span at the resolution of the values themselves (a constant series up to rounding, 1 - 1e-16
+    // .. 1) has no round ticks in between: the tick counter below would pass 2^53 and stop
+    // counting. Its two ends are the ticks.
+    if (hi - lo <= 1e-12 * std::max(std::abs(lo), std::abs(hi))) return {lo, hi};
     const double raw = (hi - lo) / double(target - 1);
     const double mag = std::pow(10.0, std::floor(std::log10(raw)));
     const double r = raw / mag;
@@ -344,8 +348,10 @@ inline std::string svg_plot(const std::vector<plot_series>& series, const plot_o
         pts.push_back(std::move(k));
     }
     if (!(x0 <= x1)) x0 = 0, x1 = 1, y0 = 0, y1 = 1;  // nothing to draw: an empty frame
-    if (x0 == x1) x0 -= 0.5, x1 += 0.5;
-    if (y0 == y1) y0 -= 0.5, y1 += 0.5;
+    // A (near-)constant axis gets a unit-wide frame around its value.
+    auto flat = [](double a, double b) { return b - a <= 1e-12 * std::max(std::abs(a), std::abs(b)); };
+    if (flat(x0, x1)) x0 -= 0.5, x1 += 0.5;
+    if (flat(y0, y1)) y0 -= 0.5, y1 += 0.5;
     const double pad = 0.04 * (y1 - y0);
     y0 -= pad;
     y1 += pad;
