@@ -31,6 +31,7 @@
 #include <tuple>
 #include <vector>
 
+#include "../common/args.hpp"
 #include "vlat/io/file.hpp"
 #include "vlat/io/json.hpp"
 #include "vlat/kernels/thread_pool.hpp"
@@ -111,10 +112,7 @@ options parse(int argc, char** argv) {
     options o;
     for (int i = 1; i < argc; ++i) {
         const std::string a = argv[i];
-        auto next = [&]() -> std::string {
-            if (i + 1 >= argc) usage(a + " needs a value");
-            return argv[++i];
-        };
+        auto next = [&] { return examples::flag_value(argc, argv, i, [](const std::string& why) { usage(why); }); };
         auto integer = [&](const std::string& v) -> long long {
             try {
                 std::size_t used = 0;

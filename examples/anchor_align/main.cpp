@@ -39,6 +39,7 @@
 #include <string>
 #include <vector>
 
+#include "../common/args.hpp"
 #include "vlat/analysis/acl.hpp"
 #include "vlat/analysis/cka.hpp"
 #include "vlat/analysis/probe.hpp"
@@ -102,32 +103,11 @@ options parse(int argc, char** argv) {
     options o;
     for (int i = 1; i < argc; ++i) {
         const std::string a = argv[i];
-        auto next = [&]() -> std::string {
-            if (i + 1 >= argc) usage(a + " needs a value");
-            return argv[++i];
-        };
-        auto number = [&](const std::string& v) {
-            try {
-                std::size_t used = 0;
-                const double d = std::stod(v, &used);
-                if (used != v.size()) throw std::invalid_argument(v);
-                return d;
-            } catch (const std::exception&) {
-                usage(a + ": '" + v + "' is not a number");
-            }
-        };
+        auto next = [&] { return examples::flag_value(argc, argv, i, usage); };
+        auto number = [&](const std::string& v) { return examples::flag_number(a, v, usage); };
         if (a == "--quick") o.quick = true;
         else if (a == "--seeds") o.seeds = int(number(next()));
-        else if (a == "--suite") {
-            const std::string s = next();
-            bool found = false;
-            for (auto x : sim::all_suites)
-                if (s == sim::suite_name(x) || "libero_" + s == sim::suite_name(x)) {
-                    o.suites.push_back(x);
-                    found = true;
-                }
-            if (!found) usage("unknown suite '" + s + "' (spatial, object, goal or 10)");
-        }
+        else if (a == "--suite") o.suites.push_back(examples::suite_of(next(), usage));
         else if (a == "--tasks") o.tasks = int(number(next()));
         else if (a == "--demos") o.demos = int(number(next()));
         else if (a == "--steps") o.steps = std::uint64_t(number(next()));
@@ -144,15 +124,7 @@ options parse(int argc, char** argv) {
         else if (a == "--threads") o.threads = int(number(next()));
         else if (a == "--out") o.out = next();
         else if (a == "--json") o.json = next();
-        else if (a == "--only") {
-            std::string list = next();
-            std::size_t p = 0;
-            while (p <= list.size()) {
-                const std::size_t q = std::min(list.find(',', p), list.size());
-                if (q > p) o.only.push_back(list.substr(p, q - p));
-                p = q + 1;
-            }
-        }
+        else if (a == "--only") o.only = examples::split_list(next());
         else if (a == "--help" || a == "-h") usage("help");
         else usage("unknown option '" + a + "'");
     }

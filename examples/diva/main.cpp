@@ -31,6 +31,7 @@
 #include <string>
 #include <vector>
 
+#include "../common/args.hpp"
 #include "vlat/heads/action_tokenizer.hpp"
 #include "vlat/heads/flow_matching.hpp"
 #include "vlat/io/file.hpp"
@@ -87,32 +88,11 @@ options parse(int argc, char** argv) {
     options o;
     for (int i = 1; i < argc; ++i) {
         const std::string a = argv[i];
-        auto next = [&]() -> std::string {
-            if (i + 1 >= argc) usage(a + " needs a value");
-            return argv[++i];
-        };
-        auto number = [&](const std::string& v) {
-            try {
-                std::size_t used = 0;
-                const double d = std::stod(v, &used);
-                if (used != v.size()) throw std::invalid_argument(v);
-                return d;
-            } catch (const std::exception&) {
-                usage(a + ": '" + v + "' is not a number");
-            }
-        };
+        auto next = [&] { return examples::flag_value(argc, argv, i, usage); };
+        auto number = [&](const std::string& v) { return examples::flag_number(a, v, usage); };
         if (a == "--quick") o.quick = true;
         else if (a == "--seeds") o.seeds = int(number(next()));
-        else if (a == "--suite") {
-            const std::string s = next();
-            bool found = false;
-            for (auto x : sim::all_suites)
-                if (s == sim::suite_name(x) || "libero_" + s == sim::suite_name(x)) {
-                    o.suites.push_back(x);
-                    found = true;
-                }
-            if (!found) usage("unknown suite '" + s + "' (spatial, object, goal or 10)");
-        }
+        else if (a == "--suite") o.suites.push_back(examples::suite_of(next(), usage));
         else if (a == "--tasks") o.tasks = int(number(next()));
         else if (a == "--demos") o.demos = int(number(next()));
         else if (a == "--steps") o.steps = std::uint64_t(number(next()));

@@ -31,6 +31,7 @@
 #include <string>
 #include <vector>
 
+#include "../common/args.hpp"
 #include "vlat/heads/flow_matching.hpp"
 #include "vlat/io/file.hpp"
 #include "vlat/io/json.hpp"
@@ -80,34 +81,16 @@ struct options {
     std::exit(2);
 }
 
-sim::suite parse_suite(const std::string& s) {
-    for (auto x : sim::all_suites)
-        if (s == sim::suite_name(x) || "libero_" + s == sim::suite_name(x)) return x;
-    usage("unknown suite '" + s + "' (spatial, object, goal or 10)");
-}
-
 options parse(int argc, char** argv) {
     options o;
     for (int i = 1; i < argc; ++i) {
         const std::string a = argv[i];
-        auto next = [&]() -> std::string {
-            if (i + 1 >= argc) usage(a + " needs a value");
-            return argv[++i];
-        };
-        auto number = [&](const std::string& v) {
-            try {
-                std::size_t used = 0;
-                const double d = std::stod(v, &used);
-                if (used != v.size()) throw std::invalid_argument(v);
-                return d;
-            } catch (const std::exception&) {
-                usage(a + ": '" + v + "' is not a number");
-            }
-        };
+        auto next = [&] { return examples::flag_value(argc, argv, i, usage); };
+        auto number = [&](const std::string& v) { return examples::flag_number(a, v, usage); };
         if (a == "--quick") o.quick = true;
         else if (a == "--full") o.full = true;
         else if (a == "--resume") o.resume = true;
-        else if (a == "--suite") o.suites.push_back(parse_suite(next()));
+        else if (a == "--suite") o.suites.push_back(examples::suite_of(next(), usage));
         else if (a == "--seed") o.seed = std::uint64_t(number(next()));
         else if (a == "--out") o.out = next();
         else if (a == "--json") o.json = next();
