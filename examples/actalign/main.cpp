@@ -4,7 +4,7 @@
 //
 //   actalign [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N] [--demos N]
 //            [--steps N] [--batch N] [--lr X] [--eval-inits N] [--axis-inits N] [--level L]
-//            [--threads N] [--only KEY[,KEY...]] [--out DIR] [--json FILE] [--min-success P]
+//            [--threads N] [--jobs N] [--only KEY[,KEY...]] [--out DIR] [--json FILE] [--min-success P]
 //
 // Training set: the first --tasks tasks of each --suite (task 0 of libero_spatial and of
 // libero_object by default), --demos expert demonstrations per task. Every variant trains the same
@@ -18,6 +18,9 @@
 // Evaluation (EMA weights, temporal ensembling, noise-free Euler): in-domain episodes on init ids
 // 0 .. eval-inits-1 of every training task, and each of the eight LIBERO-Plus axes at level
 // --level on init ids 0 .. axis-inits-1. Rates are pooled over seeds with Wilson 95% intervals.
+// --jobs N (default 2) trains N (variant, seed) runs at once, each on one kernel thread and one
+// evaluation thread; --jobs 1 runs them one after another on --threads threads (default 2).
+// Kernels give the same bits at any thread count, so only the times depend on --jobs/--threads.
 // The CLS states (mean of the C CLS tokens) of demonstration samples are projected on their two
 // principal components and plotted coloured by target object and by action pattern (the dominant
 // direction of the chunk's mean translation); the table reports, for each coloring, how often
@@ -70,7 +73,7 @@ struct options {
     bool quick = false;
     int seeds = 3;
     std::vector<sim::suite> suites;
-    int tasks = 0, demos = 0, eval_inits = 0, axis_inits = 0, level = 2, threads = 2;
+    int tasks = 0, demos = 0, eval_inits = 0, axis_inits = 0, level = 2, threads = 2, jobs = 2;
     std::uint64_t steps = 0;
     std::size_t batch = 16;
     double lr = 1e-3, min_success = -1;
@@ -81,7 +84,7 @@ struct options {
 [[noreturn]] void usage(const std::string& why) {
     std::fprintf(stderr,
                  "actalign: %s\nusage: actalign [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N] [--demos N]\n"
-                 "  [--steps N] [--batch N] [--lr X] [--eval-inits N] [--axis-inits N] [--level 1..5] [--threads N]\n"
+                 "  [--steps N] [--batch N] [--lr X] [--eval-inits N] [--axis-inits N] [--level 1..5] [--threads N] [--jobs N]\n"
                  "  [--only KEY[,KEY...]] [--out DIR] [--json FILE] [--min-success P]\n"
                  "  variant keys: flow, separate, actalign, lambda0.3, lambda0.5\n",
                  why.c_str());
@@ -106,6 +109,7 @@ options parse(int argc, char** argv) {
         else if (a == "--axis-inits") o.axis_inits = int(number(next()));
         else if (a == "--level") o.level = int(number(next()));
         else if (a == "--threads") o.threads = int(number(next()));
+        else if (a == "--jobs") o.jobs = int(number(next()));
         else if (a == "--out") o.out = next();
         else if (a == "--json") o.json = next();
         else if (a == "--min-success") o.min_success = number(next());
@@ -123,9 +127,9 @@ options parse(int argc, char** argv) {
     if (o.quick && o.seeds == 3) o.seeds = 1;
     if (o.seeds < 1 || o.tasks < 1 || o.tasks > sim::tasks_per_suite || o.demos < 1 ||
         o.demos > sim::demo_pool_end - sim::demo_pool_begin || o.eval_inits < 1 || o.eval_inits > sim::demo_pool_begin ||
-        o.axis_inits < 1 || o.axis_inits > sim::demo_pool_begin || o.level < 1 || o.level > 5 || o.threads < 1 ||
+        o.axis_inits < 1 || o.axis_inits > sim::demo_pool_begin || o.level < 1 || o.level > 5 || o.threads < 1 || o.jobs < 1 ||
         o.batch < 1 || o.steps < 1)
-        usage("an option is out of range (tasks 1..10, demos 1..50, inits 1..50, level 1..5, seeds/threads/batch/steps >= 1)");
+        usage("an option is out of range (tasks 1..10, demos 1..50, inits 1..50, level 1..5, seeds/threads/jobs/batch/steps >= 1)");
     return o;
 }
 
@@ -154,6 +158,16 @@ std::vector<variant> variants(bool quick, const std::vector<std::string>& only) 
     }
     return picked;
 }
+
+// One (variant, seed) run's numbers, pooled into run_result in (variant, seed) order.
+struct seed_result {
+    sim::rate in_domain, ood;
+    bool has_ood = false;
+    std::map<sim::axis, sim::rate> per_axis;
+    double flow_loss = 0, align_loss = 0;  // mean of the last 10% of steps
+    double train_seconds = 0, eval_seconds = 0;
+    double knn_object = 0, knn_action = 0;  // seed 0 only
+};
 
 struct run_result {
     policies::pooled_rate in_domain, ood;
@@ -344,63 +358,87 @@ int main(int argc, char** argv) {
 
         const auto vars = variants(o.quick, o.only);
         std::map<std::string, run_result> res;
-        for (const auto& v : vars) {
-            run_result& rr = res[v.key];
-            for (int seed = 0; seed < o.seeds; ++seed) {
-                const std::uint64_t sd = std::uint64_t(seed + 1);
-                auto m = std::make_unique<model_t>(policies::world_tokenizer(), v.cfg);
-                rng init_rng(sd);
-                m->init(init_rng);
-                policies::sincos_patch_positions(m->policy);
-                policies::fit_normalizers(m->policy, demos);
-                const policies::demo_set<policy_t> data(demos, m->policy, {.shift = 0});
-                const std::string dir = o.out + "/" + v.key + "/seed" + std::to_string(sd);
-                auto tc = policies::recipe_trainer_config(o.steps, o.lr, sd, dir);
-                kernels::set_default_threads(std::size_t(o.threads));
-                train::trainer<model_t> tr(*m, tc);
-                workspace ws;
-                policy_t::batch b;
-                double fl = 0, al = 0;
-                std::uint64_t tail = 0;
-                const std::uint64_t tail_from = o.steps - std::max<std::uint64_t>(1, o.steps / 10);
-                const double t1 = now();
-                tr.run(
-                    [&](model_t& mm, std::uint64_t step, rng& r) {
-                        data.sample(b, o.batch, r);
-                        ws.reset();
-                        const auto l = mm.loss_and_backward(b, ws, r);
-                        if (step >= tail_from) {
-                            fl += l.flow;
-                            al += l.align;
-                            ++tail;
-                        }
-                        return double(l.total);
-                    },
-                    nullptr, nullptr);
-                rr.train_seconds += now() - t1;
-                rr.flow_loss += fl / double(std::max<std::uint64_t>(tail, 1)) / o.seeds;
-                rr.align_loss += al / double(std::max<std::uint64_t>(tail, 1)) / o.seeds;
-                const double t2 = now();
-                rr.in_domain.add(policies::success_of(policies::evaluate(m->policy, in_specs, ex, sd, o.threads)));
-                if (v.in_ablation || !o.quick) {
-                    policies::pooled_rate ood_seed;
-                    for (const auto& [ax, specs] : axis_specs) {
-                        const auto r = policies::success_of(policies::evaluate(m->policy, specs, ex, sd, o.threads));
-                        rr.per_axis[ax].add(r);
-                        ood_seed.add(r);
+        // One (variant, seed) run per job; run_jobs spreads them over --jobs threads, and the
+        // results are pooled below in (variant, seed) order, so the tables do not depend on --jobs.
+        const std::size_t kernel_threads = o.jobs > 1 ? 1 : std::size_t(o.threads);
+        const int eval_threads = o.jobs > 1 ? 1 : o.threads;
+        std::vector<seed_result> runs(vars.size() * std::size_t(o.seeds));
+        auto run_one = [&](std::size_t job) {
+            const auto& v = vars[job / std::size_t(o.seeds)];
+            const int seed = int(job % std::size_t(o.seeds));
+            seed_result& sr = runs[job];
+            const std::uint64_t sd = std::uint64_t(seed + 1);
+            auto m = std::make_unique<model_t>(policies::world_tokenizer(), v.cfg);
+            rng init_rng(sd);
+            m->init(init_rng);
+            policies::sincos_patch_positions(m->policy);
+            policies::fit_normalizers(m->policy, demos);
+            const policies::demo_set<policy_t> data(demos, m->policy, {.shift = 0});
+            const std::string dir = o.out + "/" + v.key + "/seed" + std::to_string(sd);
+            auto tc = policies::recipe_trainer_config(o.steps, o.lr, sd, dir);
+            train::trainer<model_t> tr(*m, tc);
+            workspace ws;
+            policy_t::batch b;
+            double fl = 0, al = 0;
+            std::uint64_t tail = 0;
+            const std::uint64_t tail_from = o.steps - std::max<std::uint64_t>(1, o.steps / 10);
+            const double t1 = now();
+            tr.run(
+                [&](model_t& mm, std::uint64_t step, rng& r) {
+                    data.sample(b, o.batch, r);
+                    ws.reset();
+                    const auto l = mm.loss_and_backward(b, ws, r);
+                    if (step >= tail_from) {
+                        fl += l.flow;
+                        al += l.align;
+                        ++tail;
                     }
-                    rr.ood.add(ood_seed.as_rate());
+                    return double(l.total);
+                },
+                nullptr, nullptr);
+            sr.train_seconds = now() - t1;
+            sr.flow_loss = fl / double(std::max<std::uint64_t>(tail, 1));
+            sr.align_loss = al / double(std::max<std::uint64_t>(tail, 1));
+            const double t2 = now();
+            sr.in_domain = policies::success_of(policies::evaluate(m->policy, in_specs, ex, sd, eval_threads, kernel_threads));
+            if (v.in_ablation || !o.quick) {
+                policies::pooled_rate ood_seed;
+                for (const auto& [ax, specs] : axis_specs) {
+                    const auto r = policies::success_of(policies::evaluate(m->policy, specs, ex, sd, eval_threads, kernel_threads));
+                    sr.per_axis[ax] = r;
+                    ood_seed.add(r);
                 }
-                rr.eval_seconds += now() - t2;
+                sr.ood = ood_seed.as_rate();
+                sr.has_ood = true;
+            }
+            sr.eval_seconds = now() - t2;
+            if (seed == 0) {
+                const auto pr = project_cls(*m, demos, nouns);
+                sr.knn_object = pr.knn_object;
+                sr.knn_action = pr.knn_action;
+                write_projection(pr, o.out + "/pca_" + v.key + "_object.svg", pr.object, v.label + ": CLS states by object");
+                write_projection(pr, o.out + "/pca_" + v.key + "_action.svg", pr.action, v.label + ": CLS states by action");
+            }
+            std::fprintf(stderr, "actalign: %s seed %llu: in-domain %s, train %.0f s\n", v.key.c_str(), (unsigned long long)sd,
+                         sim::format_rate(sr.in_domain).c_str(), now() - t1);
+        };
+        kernels::set_default_threads(kernel_threads);
+        policies::run_jobs(runs.size(), std::size_t(o.jobs), run_one);
+        for (std::size_t vi = 0; vi < vars.size(); ++vi) {
+            run_result& rr = res[vars[vi].key];
+            for (int seed = 0; seed < o.seeds; ++seed) {
+                const seed_result& sr = runs[vi * std::size_t(o.seeds) + std::size_t(seed)];
+                rr.in_domain.add(sr.in_domain);
+                if (sr.has_ood) rr.ood.add(sr.ood);
+                for (const auto& [ax, r] : sr.per_axis) rr.per_axis[ax].add(r);
+                rr.flow_loss += sr.flow_loss / o.seeds;
+                rr.align_loss += sr.align_loss / o.seeds;
+                rr.train_seconds += sr.train_seconds;
+                rr.eval_seconds += sr.eval_seconds;
                 if (seed == 0) {
-                    const auto pr = project_cls(*m, demos, nouns);
-                    rr.knn_object = pr.knn_object;
-                    rr.knn_action = pr.knn_action;
-                    write_projection(pr, o.out + "/pca_" + v.key + "_object.svg", pr.object, v.label + ": CLS states by object");
-                    write_projection(pr, o.out + "/pca_" + v.key + "_action.svg", pr.action, v.label + ": CLS states by action");
+                    rr.knn_object = sr.knn_object;
+                    rr.knn_action = sr.knn_action;
                 }
-                std::fprintf(stderr, "actalign: %s seed %llu: in-domain %s, train %.0f s\n", v.key.c_str(), (unsigned long long)sd,
-                             sim::format_rate(rr.in_domain.as_rate()).c_str(), now() - t1);
             }
         }
 

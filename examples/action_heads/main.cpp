@@ -4,7 +4,7 @@
 //
 //   action_heads [--quick] [--seeds N] [--steps N] [--batch N] [--lr X] [--tasks N] [--demos N]
 //                [--eval-inits N] [--heldout N] [--heads LIST] [--ablation-heads LIST]
-//                [--no-ablations] [--history K] [--latency-repeats N] [--threads N]
+//                [--no-ablations] [--history K] [--latency-repeats N] [--threads N] [--jobs N]
 //                [--out DIR] [--json FILE] [--help]
 //
 // Setup (the flagship's, policies/recipe.hpp): libero_spatial, the first `tasks` tasks,
@@ -15,6 +15,8 @@
 // steps x batch with the same slot width (64). Evaluation: init ids 0 .. eval-inits-1 of each task
 // (held out from training); reconstruction errors on `heldout` further demonstrations per task
 // (init ids after the training ones); latency of act() at batch 1 on one kernel thread.
+// --jobs N (default 2) trains N (configuration, seed) runs at once, each on one kernel thread and
+// one evaluation thread (latency is then timed while the other runs train on the other cores).
 // Ablations (on --ablation-heads, default l1 and bins): mean/std instead of q01/q99
 // normalization, and the last K executed actions (K = 4) as extra conditioning tokens.
 // Output: Markdown tables on stdout; DIR/trajectory_<head>.svg (end-effector x/y/z of the first
@@ -59,7 +61,7 @@ double now() { return std::chrono::duration<double>(std::chrono::steady_clock::n
 
 struct options {
     bool quick = false, ablations = true;
-    int seeds = 0, tasks = 0, demos = 0, eval_inits = 0, heldout = 0, threads = 2, latency_repeats = 0;
+    int seeds = 0, tasks = 0, demos = 0, eval_inits = 0, heldout = 0, threads = 2, jobs = 2, latency_repeats = 0;
     std::uint64_t steps = 0;
     std::size_t batch = 0;
     double lr = 1e-3;
@@ -70,7 +72,8 @@ struct options {
 const char* usage_text =
     "usage: action_heads [--quick] [--seeds N] [--steps N] [--batch N] [--lr X] [--tasks N] [--demos N]\n"
     "                    [--eval-inits N] [--heldout N] [--heads LIST] [--ablation-heads LIST] [--no-ablations]\n"
-    "                    [--latency-repeats N] [--threads N] [--out DIR] [--json FILE] [--help]\n"
+    "                    [--latency-repeats N] [--threads N] [--jobs N] [--out DIR] [--json FILE]\n"
+    "                    [--help]\n"
     "  --quick              CI-sized run: 1 task, 8 demos, 200 steps x batch 8, 1 seed, 3 eval inits,\n"
     "                       ablations on l1 only\n"
     "  --seeds N            seeds 1..N (default 3; quick 1)\n"
@@ -84,7 +87,10 @@ const char* usage_text =
     "  --ablation-heads L   heads of the two ablations, among bins,mse,rmse,l1,huber (default l1,bins)\n"
     "  --no-ablations       skip the normalization and history ablations\n"
     "  --latency-repeats N  act() calls timed per head (median; default 50; quick 20)\n"
-    "  --threads N          kernel threads in training, harness threads in evaluation (default 2)\n"
+    "  --threads N          kernel threads in training, harness threads in evaluation, with --jobs 1\n"
+    "                       (default 2)\n"
+    "  --jobs N             (configuration, seed) runs trained at once, each on one thread (default 2);\n"
+    "                       the numbers do not depend on it, only the times\n"
     "  --out DIR            SVG trajectory plots (default action_heads_out)\n"
     "  --json FILE          every run's numbers and the configuration\n";
 
@@ -149,6 +155,7 @@ options parse(int argc, char** argv) {
         else if (a == "--heldout") o.heldout = int(positive(next()));
         else if (a == "--latency-repeats") o.latency_repeats = int(positive(next()));
         else if (a == "--threads") o.threads = int(positive(next()));
+        else if (a == "--jobs") o.jobs = int(positive(next()));
         else if (a == "--heads") o.heads = parse_heads(a, next());
         else if (a == "--ablation-heads") o.ablation_heads = parse_heads(a, next());
         else if (a == "--out") o.out = next();
@@ -316,14 +323,32 @@ struct config_result {
     }
 };
 
-config_result run_config(const setup& su, const options& o, head_variant v, norm_mode m, bool history) {
+// One configuration (head, normalization, history) before its runs are known.
+config_result make_config(head_variant v, norm_mode m, bool history) {
     config_result c;
     c.head = v;
     c.norm = m;
     c.history = history ? history_k : 0;
-    for (int s = 1; s <= o.seeds; ++s) c.runs.push_back(run_variant(su, o, v, m, history, std::uint64_t(s)));
-    c.finish();
     return c;
+}
+
+// Every (configuration, seed) run, spread over o.jobs threads by run_jobs (each on one kernel
+// thread and one evaluation thread when o.jobs > 1), then pooled per configuration in seed order,
+// so the numbers do not depend on o.jobs.
+void run_configs(const setup& su, const options& o, std::vector<config_result*> configs) {
+    options oj = o;
+    if (o.jobs > 1) oj.threads = 1;
+    const std::size_t S = std::size_t(o.seeds);
+    std::vector<run_result> runs(configs.size() * S);
+    kernels::set_default_threads(std::size_t(oj.threads));
+    policies::run_jobs(runs.size(), std::size_t(o.jobs), [&](std::size_t j) {
+        const config_result& c = *configs[j / S];
+        runs[j] = run_variant(su, oj, c.head, c.norm, c.history > 0, std::uint64_t(j % S + 1));
+    });
+    for (std::size_t i = 0; i < configs.size(); ++i) {
+        for (std::size_t k = 0; k < S; ++k) configs[i]->runs.push_back(std::move(runs[i * S + k]));
+        configs[i]->finish();
+    }
 }
 
 using policies::fixed;
@@ -424,13 +449,17 @@ int main(int argc, char** argv) {
         const setup su = make_setup(o);
 
         std::vector<config_result> main_runs, norm_runs, hist_runs;
-        for (auto v : o.heads) main_runs.push_back(run_config(su, o, v, norm_mode::q01_q99, false));
-        for (const auto& c : main_runs) write_trajectory_plot(o, su, c);
+        for (auto v : o.heads) main_runs.push_back(make_config(v, norm_mode::q01_q99, false));
         if (o.ablations)
             for (auto v : o.ablation_heads) {
-                norm_runs.push_back(run_config(su, o, v, norm_mode::mean_std, false));
-                hist_runs.push_back(run_config(su, o, v, norm_mode::q01_q99, true));
+                norm_runs.push_back(make_config(v, norm_mode::mean_std, false));
+                hist_runs.push_back(make_config(v, norm_mode::q01_q99, true));
             }
+        std::vector<config_result*> all;
+        for (auto* list : {&main_runs, &norm_runs, &hist_runs})
+            for (auto& c : *list) all.push_back(&c);
+        run_configs(su, o, all);
+        for (const auto& c : main_runs) write_trajectory_plot(o, su, c);
         auto base_of = [&](head_variant v) -> const config_result* {
             for (const auto& c : main_runs)
                 if (c.head == v) return &c;

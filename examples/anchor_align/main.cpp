@@ -6,7 +6,7 @@
 //   anchor_align [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N] [--demos N]
 //                [--steps N] [--batch N] [--lr X] [--eval-inits N] [--axis-inits N] [--level L]
 //                [--pretrained PATH] [--pretrain-steps N] [--vqa-inits N] [--lambda-anchor X]
-//                [--lambda-align X] [--threads N] [--only KEY[,KEY...]] [--out DIR] [--json FILE]
+//                [--lambda-align X] [--threads N] [--jobs N] [--only KEY[,KEY...]] [--out DIR] [--json FILE]
 //
 // Backbone: D = 128, 4 heads, MLP 512, 3 blocks, 64x64 agentview + wrist in 16x16 patches, proprio,
 // a 16-word text slot, one CLS query: 16 + 16 + 1 + 16 + 1 = 50 tokens. Pretrained here on VQA
@@ -22,9 +22,14 @@
 // Training set: the first --tasks tasks of each --suite (task 0 of libero_spatial and
 // libero_object by default; libero_spatial only with --quick), --demos demonstrations per task
 // (init ids 50..). Held-out: the next 3 (1 with --quick) demonstration init ids, for the probes,
-// CKA and the ACL diagnostic. Evaluation: init ids 0..eval-inits-1 clean; each PRO axis
+// CKA and the ACL diagnostic. Evaluation (temporal ensembling over
+// chunks, replanning every step as the other recipes do): init ids 0..eval-inits-1 clean; each PRO axis
 // (rephrase, object_swap, position_swap) and each of the eight LIBERO-Plus axes at --level on
 // init ids 0..axis-inits-1. Rates are pooled over seeds with Wilson 95% intervals.
+// --jobs N (default 2) runs N (variant, seed) finetunings at once, each on one kernel thread and
+// one evaluation thread; --jobs 1 runs them one after another on --threads threads (default 2;
+// pretraining always uses --threads). Kernels give the same bits at any thread count, so the
+// tables do not depend on --jobs or --threads; only the times do.
 // Files in DIR (default anchor_align_out): backbone_vqa.safetensors, vqa_over_steps.svg,
 // cka.svg, probe.svg, success.svg; --json FILE: every number of the tables.
 #include <algorithm>
@@ -80,7 +85,7 @@ struct options {
     bool quick = false;
     int seeds = 3;
     std::vector<sim::suite> suites;
-    int tasks = 1, demos = 0, eval_inits = 0, axis_inits = 0, level = 2, threads = 2, vqa_inits = 0;
+    int tasks = 1, demos = 0, eval_inits = 0, axis_inits = 0, level = 2, threads = 2, vqa_inits = 0, jobs = 2;
     std::uint64_t steps = 0, pretrain_steps = 0;
     std::size_t batch = 0;
     double lr = 1e-3, lambda_anchor = 1.0, lambda_align = 0.1;
@@ -93,7 +98,7 @@ struct options {
                  "anchor_align: %s\nusage: anchor_align [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N]\n"
                  "  [--demos N] [--steps N] [--batch N] [--lr X] [--eval-inits N] [--axis-inits N] [--level 1..5]\n"
                  "  [--pretrained PATH] [--pretrain-steps N] [--vqa-inits N] [--lambda-anchor X] [--lambda-align X]\n"
-                 "  [--threads N] [--only KEY[,KEY...]] [--out DIR] [--json FILE]\n"
+                 "  [--threads N] [--jobs N] [--only KEY[,KEY...]] [--out DIR] [--json FILE]\n"
                  "  variant keys: action_only, anchor, align, anchor_align, frozen, ki\n",
                  why.c_str());
     std::exit(2);
@@ -122,6 +127,7 @@ options parse(int argc, char** argv) {
         else if (a == "--lambda-anchor") o.lambda_anchor = number(next());
         else if (a == "--lambda-align") o.lambda_align = number(next());
         else if (a == "--threads") o.threads = int(number(next()));
+        else if (a == "--jobs") o.jobs = int(number(next()));
         else if (a == "--out") o.out = next();
         else if (a == "--json") o.json = next();
         else if (a == "--only") o.only = examples::split_list(next());
@@ -140,9 +146,9 @@ options parse(int argc, char** argv) {
     if (o.quick && o.seeds == 3) o.seeds = 1;
     if (o.seeds < 1 || o.tasks < 1 || o.tasks > sim::tasks_per_suite || o.demos < 1 || o.demos > 45 || o.eval_inits < 1 ||
         o.eval_inits > sim::demo_pool_begin || o.axis_inits < 1 || o.axis_inits > sim::demo_pool_begin || o.level < 1 ||
-        o.level > 5 || o.threads < 1 || o.batch < 1 || o.steps < 20 || o.pretrain_steps < 20 || o.vqa_inits < 1 ||
+        o.level > 5 || o.threads < 1 || o.jobs < 1 || o.batch < 1 || o.steps < 20 || o.pretrain_steps < 20 || o.vqa_inits < 1 ||
         o.vqa_inits > 50)
-        usage("an option is out of range (tasks 1..10, demos 1..45, inits 1..50, level 1..5, steps >= 20, seeds/threads/batch >= 1)");
+        usage("an option is out of range (tasks 1..10, demos 1..45, inits 1..50, level 1..5, steps >= 20, seeds/threads/jobs/batch >= 1)");
     return o;
 }
 
@@ -322,6 +328,17 @@ analysis::acl_counts acl_diagnostic(model_t& m, const sim::dataset& d) {
     return counts;
 }
 
+// One (variant, seed) run's numbers, pooled into run_result in (variant, seed) order.
+struct seed_result {
+    sim::rate in_domain, pro, plus;
+    std::map<sim::axis, sim::rate> per_axis;
+    std::array<double, NB + 1> cka{}, probe{}, probe_anchor{};
+    std::vector<double> curve;  // VQA accuracy at curve_steps
+    analysis::acl_counts acl;
+    double action_loss = 0, anchor_loss = 0, align_loss = 0, align_acc = 0, vqa_loss = 0;  // last 10% of steps
+    double train_seconds = 0, eval_seconds = 0, analysis_seconds = 0;
+};
+
 struct run_result {
     policies::pooled_rate in_domain, pro, plus;
     std::map<sim::axis, policies::pooled_rate> per_axis;
@@ -428,7 +445,7 @@ int main(int argc, char** argv) {
         for (auto ax : pro) add_axis(ax, 1);
         for (auto ax : sim::plus_axes) add_axis(ax, o.level);
         auto is_pro = [&](sim::axis ax) { return std::find(pro.begin(), pro.end(), ax) != pro.end(); };
-        const policies::execution_config ex{.replan_every = C};
+        const policies::execution_config ex{.replan_every = C, .temporal_ensemble = true, .noise_scale = 0.f};
 
         // ---- variants ---------------------------------------------------------------------------
         const auto vars = variants(o.only);
@@ -436,113 +453,141 @@ int main(int argc, char** argv) {
         std::vector<std::uint64_t> curve_steps;
         const int curve_points = o.quick ? 2 : 4;
         for (int q = 0; q <= curve_points; ++q) curve_steps.push_back(o.steps * std::uint64_t(q) / std::uint64_t(curve_points));
-        for (const auto& v : vars) {
-            run_result& rr = res[v.key];
-            std::vector<double> curve(curve_steps.size(), 0.0);
-            for (int seed = 0; seed < o.seeds; ++seed) {
-                const std::uint64_t sd = std::uint64_t(seed + 1);
-                auto m = std::make_unique<model_t>(tok, policies::anchor_align_config{.mode = v.m,
-                                                                                       .lambda_anchor = float(o.lambda_anchor),
-                                                                                       .lambda_align = float(o.lambda_align),
-                                                                                       .acl = {}});
-                rng init_rng(sd);
-                m->from_pretrained(pre, tok, init_rng);
-                policies::fit_normalizers(m->policy, demos);
-                const policies::demo_set<policy_t> data(demos, m->policy);
-                train::adamw_config ac;
-                ac.lr = o.lr;
-                ac.weight_decay = 0.0;
-                train::adamw opt(*m, ac);
-                const train::warmup_cosine_schedule sched(o.lr, o.steps / 20, o.steps, o.lr * 0.05);
-                rng r(sd * 7919);
-                policy_t::batch b;
-                policies::vqa_batch<bb_cfg> vb;
-                std::vector<std::size_t> vidx(8);
-                workspace ws;
-                double al = 0, an = 0, lg = 0, vq = 0;
-                std::size_t tail = 0, lab = 0, cor = 0;
-                const std::uint64_t tail_from = o.steps - o.steps / 10;
-                const double t1 = now();
-                std::size_t ci = 0;
-                double curve_s = 0;
-                for (std::uint64_t step = 0; step <= o.steps; ++step) {
-                    if (ci < curve_steps.size() && curve_steps[ci] == step) {
-                        const double te = now();
-                        curve[ci] += policies::vqa_accuracy(m->policy.backbone, vqa_test).accuracy() / o.seeds;
-                        curve_s += now() - te;
-                        ++ci;
-                    }
-                    if (step == o.steps) break;
-                    data.sample(b, o.batch, r);
-                    const bool ki = v.m == mode::knowledge_insulation;
-                    if (ki) {
-                        for (auto& i : vidx) i = std::size_t(r.below(vqa_train.samples.size()));
-                        vb.fill(vqa_train, vidx);
-                    }
-                    ws.reset();
-                    train::zero_grad(*m);
-                    const auto Ls = m->loss_and_backward(b, ws, r, ki ? &vb : nullptr);
-                    train::clip_grad_norm(*m, 1.0);
-                    opt.set_lr(sched(step));
-                    opt.step(*m);
-                    if (step >= tail_from) {
-                        al += Ls.action;
-                        an += Ls.anchor;
-                        lg += Ls.align;
-                        vq += Ls.vqa;
-                        lab += Ls.labelled;
-                        cor += Ls.align_correct;
-                        ++tail;
-                    }
+        // One (variant, seed) run per job; run_jobs spreads them over --jobs threads, and the
+        // results are pooled below in (variant, seed) order, so the tables do not depend on --jobs.
+        const std::size_t kernel_threads = o.jobs > 1 ? 1 : std::size_t(o.threads);
+        const int eval_threads = o.jobs > 1 ? 1 : o.threads;
+        std::vector<seed_result> runs(vars.size() * std::size_t(o.seeds));
+        auto run_one = [&](std::size_t job) {
+            const auto& v = vars[job / std::size_t(o.seeds)];
+            const int seed = int(job % std::size_t(o.seeds));
+            seed_result& sr = runs[job];
+            const std::uint64_t sd = std::uint64_t(seed + 1);
+            auto m = std::make_unique<model_t>(tok, policies::anchor_align_config{.mode = v.m,
+                                                                                   .lambda_anchor = float(o.lambda_anchor),
+                                                                                   .lambda_align = float(o.lambda_align),
+                                                                                   .acl = {}});
+            rng init_rng(sd);
+            m->from_pretrained(pre, tok, init_rng);
+            policies::fit_normalizers(m->policy, demos);
+            const policies::demo_set<policy_t> data(demos, m->policy);
+            train::adamw_config ac;
+            ac.lr = o.lr;
+            ac.weight_decay = 0.0;
+            train::adamw opt(*m, ac);
+            const train::warmup_cosine_schedule sched(o.lr, o.steps / 20, o.steps, o.lr * 0.05);
+            rng r(sd * 7919);
+            policy_t::batch b;
+            policies::vqa_batch<bb_cfg> vb;
+            std::vector<std::size_t> vidx(8);
+            workspace ws;
+            double al = 0, an = 0, lg = 0, vq = 0;
+            std::size_t tail = 0, lab = 0, cor = 0;
+            const std::uint64_t tail_from = o.steps - o.steps / 10;
+            const double t1 = now();
+            std::size_t ci = 0;
+            double curve_s = 0;
+            for (std::uint64_t step = 0; step <= o.steps; ++step) {
+                if (ci < curve_steps.size() && curve_steps[ci] == step) {
+                    const double te = now();
+                    sr.curve.push_back(policies::vqa_accuracy(m->policy.backbone, vqa_test).accuracy());
+                    curve_s += now() - te;
+                    ++ci;
                 }
-                const double train_s = now() - t1 - curve_s;
-                rr.analysis_seconds += curve_s;
-                rr.train_seconds += train_s;
-                rr.action_loss += al / double(tail) / o.seeds;
-                rr.anchor_loss += an / double(tail) / o.seeds;
-                rr.align_loss += lg / double(tail) / o.seeds;
-                rr.vqa_loss += vq / double(tail) / o.seeds;
-                rr.align_acc += (lab ? double(cor) / double(lab) : 0.0) / o.seeds;
-
-                const double t2 = now();
-                rr.in_domain.add(policies::success_of(policies::evaluate(m->policy, in_specs, ex, sd, o.threads)));
-                policies::pooled_rate pro_seed, plus_seed;
-                for (const auto& [ax, specs] : axis_specs) {
-                    const auto rate = policies::success_of(policies::evaluate(m->policy, specs, ex, sd, o.threads));
-                    rr.per_axis[ax].add(rate);
-                    (is_pro(ax) ? pro_seed : plus_seed).add(rate);
+                if (step == o.steps) break;
+                data.sample(b, o.batch, r);
+                const bool ki = v.m == mode::knowledge_insulation;
+                if (ki) {
+                    for (auto& i : vidx) i = std::size_t(r.below(vqa_train.samples.size()));
+                    vb.fill(vqa_train, vidx);
                 }
-                rr.pro.add(pro_seed.as_rate());
-                rr.plus.add(plus_seed.as_rate());
-                rr.eval_seconds += now() - t2;
-
-                const double t3 = now();
-                kernels::set_default_threads(std::size_t(o.threads));
-                const double tf = now();
-                const features anc_tr = extract(*m, demos, probe_train, false), anc_te = extract(*m, held, probe_test, false);
-                const features pol_tr = extract(*m, demos, probe_train, true), pol_te = extract(*m, held, probe_test, true);
-                for (std::size_t l = 0; l <= NB; ++l) {
-                    rr.cka[l] += analysis::linear_cka<float>(anc_te.text[l], D, pol_te.text[l], D) / o.seeds;
-                    rr.probe[l] += analysis::ridge_probe_r2(pol_tr.pooled[l], pol_tr.target, pol_te.pooled[l], pol_te.target, D, A, 1.0) /
-                                   o.seeds;
-                    rr.probe_anchor[l] +=
-                        analysis::ridge_probe_r2(anc_tr.pooled[l], anc_tr.target, anc_te.pooled[l], anc_te.target, D, A, 1.0) / o.seeds;
+                ws.reset();
+                train::zero_grad(*m);
+                const auto Ls = m->loss_and_backward(b, ws, r, ki ? &vb : nullptr);
+                train::clip_grad_norm(*m, 1.0);
+                opt.set_lr(sched(step));
+                opt.step(*m);
+                if (step >= tail_from) {
+                    al += Ls.action;
+                    an += Ls.anchor;
+                    lg += Ls.align;
+                    vq += Ls.vqa;
+                    lab += Ls.labelled;
+                    cor += Ls.align_correct;
+                    ++tail;
                 }
-                const double tacl = now();
-                const auto counts = acl_diagnostic(*m, held);
-                std::fprintf(stderr, "anchor_align: %s seed %llu: VQA curve %.1f s, features/CKA/probes %.1f s, ACL %.1f s\n", v.key.c_str(),
-                             (unsigned long long)sd, curve_s, tacl - tf, now() - tacl);
-                for (std::size_t p = 0; p < analysis::n_acl_phases; ++p) {
-                    rr.acl.n[p] += counts.n[p];
-                    rr.acl.language[p] += counts.language[p];
-                    rr.acl.action[p] += counts.action[p];
-                    rr.acl.aligned[p] += counts.aligned[p];
-                }
-                rr.analysis_seconds += now() - t3;
-                std::fprintf(stderr, "anchor_align: %s seed %llu: in-domain %s, train %.0f s, eval %.0f s\n", v.key.c_str(),
-                             (unsigned long long)sd, sim::format_rate(rr.in_domain.as_rate()).c_str(), train_s, t3 - t2);
             }
-            for (std::size_t i = 0; i < curve_steps.size(); ++i) rr.vqa_curve.push_back({curve_steps[i], curve[i]});
+            const double train_s = now() - t1 - curve_s;
+            sr.analysis_seconds += curve_s;
+            sr.train_seconds = train_s;
+            sr.action_loss = al / double(tail);
+            sr.anchor_loss = an / double(tail);
+            sr.align_loss = lg / double(tail);
+            sr.vqa_loss = vq / double(tail);
+            sr.align_acc = lab ? double(cor) / double(lab) : 0.0;
+
+            const double t2 = now();
+            sr.in_domain = policies::success_of(policies::evaluate(m->policy, in_specs, ex, sd, eval_threads, kernel_threads));
+            policies::pooled_rate pro_seed, plus_seed;
+            for (const auto& [ax, specs] : axis_specs) {
+                const auto rate = policies::success_of(policies::evaluate(m->policy, specs, ex, sd, eval_threads, kernel_threads));
+                sr.per_axis[ax] = rate;
+                (is_pro(ax) ? pro_seed : plus_seed).add(rate);
+            }
+            sr.pro = pro_seed.as_rate();
+            sr.plus = plus_seed.as_rate();
+            sr.eval_seconds = now() - t2;
+
+            const double t3 = now();
+            const double tf = now();
+            const features anc_tr = extract(*m, demos, probe_train, false), anc_te = extract(*m, held, probe_test, false);
+            const features pol_tr = extract(*m, demos, probe_train, true), pol_te = extract(*m, held, probe_test, true);
+            for (std::size_t l = 0; l <= NB; ++l) {
+                sr.cka[l] = analysis::linear_cka<float>(anc_te.text[l], D, pol_te.text[l], D);
+                sr.probe[l] = analysis::ridge_probe_r2(pol_tr.pooled[l], pol_tr.target, pol_te.pooled[l], pol_te.target, D, A, 1.0);
+                sr.probe_anchor[l] = analysis::ridge_probe_r2(anc_tr.pooled[l], anc_tr.target, anc_te.pooled[l], anc_te.target, D, A, 1.0);
+            }
+            const double tacl = now();
+            const auto counts = acl_diagnostic(*m, held);
+            std::fprintf(stderr, "anchor_align: %s seed %llu: VQA curve %.1f s, features/CKA/probes %.1f s, ACL %.1f s\n", v.key.c_str(),
+                         (unsigned long long)sd, curve_s, tacl - tf, now() - tacl);
+            sr.acl = counts;
+            sr.analysis_seconds += now() - t3;
+            std::fprintf(stderr, "anchor_align: %s seed %llu: in-domain %s, train %.0f s, eval %.0f s\n", v.key.c_str(),
+                         (unsigned long long)sd, sim::format_rate(sr.in_domain).c_str(), train_s, t3 - t2);
+        };
+        kernels::set_default_threads(kernel_threads);
+        policies::run_jobs(runs.size(), std::size_t(o.jobs), run_one);
+        for (std::size_t vi = 0; vi < vars.size(); ++vi) {
+            run_result& rr = res[vars[vi].key];
+            for (std::size_t i = 0; i < curve_steps.size(); ++i) rr.vqa_curve.push_back({curve_steps[i], 0.0});
+            for (int seed = 0; seed < o.seeds; ++seed) {
+                const seed_result& sr = runs[vi * std::size_t(o.seeds) + std::size_t(seed)];
+                rr.in_domain.add(sr.in_domain);
+                rr.pro.add(sr.pro);
+                rr.plus.add(sr.plus);
+                for (const auto& [ax, r] : sr.per_axis) rr.per_axis[ax].add(r);
+                for (std::size_t l = 0; l <= NB; ++l) {
+                    rr.cka[l] += sr.cka[l] / o.seeds;
+                    rr.probe[l] += sr.probe[l] / o.seeds;
+                    rr.probe_anchor[l] += sr.probe_anchor[l] / o.seeds;
+                }
+                for (std::size_t i = 0; i < curve_steps.size(); ++i) rr.vqa_curve[i].second += sr.curve[i] / o.seeds;
+                for (std::size_t p = 0; p < analysis::n_acl_phases; ++p) {
+                    rr.acl.n[p] += sr.acl.n[p];
+                    rr.acl.language[p] += sr.acl.language[p];
+                    rr.acl.action[p] += sr.acl.action[p];
+                    rr.acl.aligned[p] += sr.acl.aligned[p];
+                }
+                rr.action_loss += sr.action_loss / o.seeds;
+                rr.anchor_loss += sr.anchor_loss / o.seeds;
+                rr.align_loss += sr.align_loss / o.seeds;
+                rr.vqa_loss += sr.vqa_loss / o.seeds;
+                rr.align_acc += sr.align_acc / o.seeds;
+                rr.train_seconds += sr.train_seconds;
+                rr.eval_seconds += sr.eval_seconds;
+                rr.analysis_seconds += sr.analysis_seconds;
+            }
         }
 
         // ---- tables -----------------------------------------------------------------------------

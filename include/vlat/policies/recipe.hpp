@@ -13,17 +13,22 @@
 //   pooled_rate:         successes pooled over seeds (Wilson 95% on the pooled count) with the
 //                        per-seed rates kept for the spread
 //   markdown_table:      a plain Markdown table from a header and rows of cells
+//   run_jobs:            independent runs (one variant and seed each) spread over threads
 // Rates pool episodes over seeds: n = seeds x tasks x inits, so the interval reflects episode
 // noise at fixed seeds; the per-seed column shows the seed-to-seed spread separately.
 #pragma once
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
 #include <cstdio>
+#include <exception>
+#include <mutex>
 #include <sstream>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "vlat/core/assert.hpp"
@@ -191,6 +196,43 @@ inline std::string fixed(double v, int digits) {
     char buf[64];
     std::snprintf(buf, sizeof buf, "%.*f", digits, v);
     return buf;
+}
+
+// Calls fn(i) once for every i in [0, n) on min(jobs, n) threads, the calling thread among them,
+// and returns when all calls have finished. The calls must be independent: each builds its own
+// model, optimizer, rng and workspaces and writes only its own result slot, so no result depends
+// on which thread ran it or when. The first exception thrown by a call is rethrown here once the
+// running calls have finished (no new call starts after it). Kernels are bitwise identical at
+// any thread count, so jobs = 2 on one kernel thread gives the numbers jobs = 1 gives; with
+// jobs > 1 the kernels' default pool must be at one thread (set_default_threads is not safe while
+// another thread runs a kernel) and evaluate() must be given one harness thread.
+template <class F>
+void run_jobs(std::size_t n, std::size_t jobs, F&& fn) {
+    VLAT_CHECK(jobs >= 1, "run_jobs: jobs must be >= 1, got " << jobs);
+    VLAT_CHECK(jobs == 1 || kernels::default_thread_pool().size() == 1,
+               "run_jobs: " << jobs << " jobs need the kernels' default pool at 1 thread, it has "
+                            << kernels::default_thread_pool().size() << " (call kernels::set_default_threads(1) first)");
+    std::atomic<std::size_t> next{0};
+    std::exception_ptr err;
+    std::mutex m;
+    auto work = [&] {
+        for (;;) {
+            const std::size_t i = next.fetch_add(1);
+            if (i >= n) return;
+            try {
+                fn(i);
+            } catch (...) {
+                std::lock_guard<std::mutex> lk(m);
+                if (!err) err = std::current_exception();
+                next.store(n);
+            }
+        }
+    };
+    std::vector<std::thread> ts;
+    for (std::size_t j = 1; j < std::min(jobs, n); ++j) ts.emplace_back(work);
+    work();
+    for (auto& t : ts) t.join();
+    if (err) std::rethrow_exception(err);
 }
 
 }  // namespace vlat::policies
