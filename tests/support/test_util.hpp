@@ -43,7 +43,12 @@ inline double nmse(std::span<const float> a, std::span<const float> b) {
 
 inline double max_abs_diff(std::span<const float> a, std::span<const float> b) {
     double m = 0;
-    for (std::size_t i = 0; i < a.size() && i < b.size(); ++i) m = std::fmax(m, std::fabs(double(a[i]) - b[i]));
+    // A compare, not std::fmax (same result: NaN differences are skipped): aarch64 g++ 12 -O2 has
+    // an internal compiler error vectorising an fmax reduction whose trip count is a constant.
+    for (std::size_t i = 0; i < a.size() && i < b.size(); ++i) {
+        const double d = std::fabs(double(a[i]) - b[i]);
+        if (d > m) m = d;
+    }
     return m;
 }
 

@@ -63,7 +63,10 @@ double elementwise(dmatrix_view<const float> pred, dmatrix_view<const float> tar
 // log-softmax of one row into out (double), returns nothing; max-shifted for stability.
 inline void log_softmax_row(const float* z, std::size_t v, double* out) {
     double m = -HUGE_VAL;
-    for (std::size_t c = 0; c < v; ++c) m = std::fmax(m, double(z[c]));
+    // A compare, not std::fmax (same result: NaN entries are skipped): aarch64 g++ 12 -O2 has an
+    // internal compiler error vectorising an fmax reduction whose trip count is a constant.
+    for (std::size_t c = 0; c < v; ++c)
+        if (double(z[c]) > m) m = double(z[c]);
     double s = 0;
     for (std::size_t c = 0; c < v; ++c) s += std::exp(double(z[c]) - m);
     const double lse = m + std::log(s);
