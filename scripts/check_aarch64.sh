@@ -1,16 +1,28 @@
 #!/usr/bin/env bash
-# Cross-compiles the SIMD tests (tests/kernels/simd_test.cpp and simd_nan_test.cpp, where the
-# NEON vec specialisation is the native ABI) and the RNG tests (tests/core/rng_test.cpp: the
-# documented seed-42 outputs must be bit-identical on AArch64) with aarch64-linux-gnu-g++
-# -std=c++20 -O2, links them statically and runs them under qemu-aarch64. Also compiles all of
-# <vlat/vlat.hpp> for AArch64.
+# AArch64 / NEON check. Cross-compiles with aarch64-linux-gnu-g++ -std=c++20 -O2 (static) and
+# runs under qemu-aarch64, where simd::abi::neon is the native ABI and the GEMM micro-kernel is
+# the 8 x 12 NEON tile of kernels/arch/neon/gemm_traits.hpp:
+#   simd_test     tests/kernels/simd_test.cpp, simd_nan_test.cpp, tests/core/rng_test.cpp
+#                 (the documented seed-42 outputs must be bit-identical on AArch64)
+#   kernels_test  every tests/kernels/*_test.cpp: GEMM on every path against the ref/ oracle,
+#                 1 vs 2 threads bitwise, the thread pool, fused attention, softmax, norms,
+#                 activations, reductions, codebook distances, vector math accuracy
+#   layers_test   every tests/layers/*_test.cpp: finite-difference gradients, PyTorch golden
+#                 files, safetensors round trips, the layers.md example
+# Nothing is excluded; [slow] cases are not run (as in the x86 ctest run). Also compiles all of
+# <vlat/vlat.hpp> for AArch64 and asserts that NEON is the native ABI.
 #   bash scripts/check_aarch64.sh [--no-install] [out_dir]      (out_dir defaults to build/aarch64)
-# Without --no-install the cross compiler and qemu are installed with apt-get when missing. With
-# --no-install (the ctest entry) a missing cross compiler or qemu exits 77 (skipped).
-# Only the catch2 and eigen3 directories are put on the include path (-isystem), never
-# /usr/include itself, so no x86 system header can leak into the AArch64 build.
+# Without --no-install the cross compiler, qemu and ninja are installed with apt-get when
+# missing. With --no-install (the ctest entry) a missing cross compiler, qemu or ninja exits 77
+# (skipped).
+# The object files are built by a generated ninja file in out_dir with depfiles, one TU per
+# test source, VLAT_AARCH64_JOBS in parallel (default: nproc), so a re-run recompiles only the
+# TUs whose sources or headers changed. Only the catch2 and eigen3 directories are put on the
+# include path (-isystem), never /usr/include itself, so no x86 system header can leak into the
+# AArch64 build.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+ROOT=$PWD
 install=1
 if [ "${1:-}" = "--no-install" ]; then
   install=0
@@ -18,42 +30,102 @@ if [ "${1:-}" = "--no-install" ]; then
 fi
 OUT=${1:-build/aarch64}
 CXX=${VLAT_AARCH64_CXX:-aarch64-linux-gnu-g++}
+JOBS=${VLAT_AARCH64_JOBS:-$(nproc)}
 if ((install)); then
   bash scripts/deps.sh g++-aarch64-linux-gnu qemu-user catch2 libeigen3-dev
 fi
-if ! command -v "$CXX" >/dev/null; then
-  echo "check_aarch64: $CXX not found (apt-get install g++-aarch64-linux-gnu); skipped"
-  exit 77
-fi
+for tool in "$CXX" ninja; do
+  if ! command -v "$tool" >/dev/null; then
+    echo "check_aarch64: $tool not found (apt-get install g++-aarch64-linux-gnu ninja-build); skipped"
+    exit 77
+  fi
+done
+start=$SECONDS
 
-mkdir -p "$OUT/isystem"
+mkdir -p "$OUT/isystem" "$OUT/tmp"
+OUT=$(cd "$OUT" && pwd)
 ln -sfn /usr/include/catch2 "$OUT/isystem/catch2"
-flags=(-std=c++20 -O2 -Wall -Wextra -Wpedantic -Werror -Iinclude -Itests
+flags=(-std=c++20 -O2 -Wall -Wextra -Wpedantic -Werror -Wno-psabi -I"$ROOT/include" -I"$ROOT/tests"
        -isystem "$OUT/isystem" -isystem /usr/include/eigen3)
 
 echo "check_aarch64: $("$CXX" --version | head -n1)"
-echo '#include <vlat/vlat.hpp>' | "$CXX" "${flags[@]}" -fsyntax-only -x c++ -
-# The tests below cover every ABI in simd::available_abis; NEON must be among them.
-printf '%s
-' '#include <type_traits>' '#include <vlat/kernels/simd/vec.hpp>'   'static_assert(std::is_same_v<vlat::simd::abi::native, vlat::simd::abi::neon>, "NEON is not the native ABI");' |
-  "$CXX" "${flags[@]}" -fsyntax-only -x c++ -
-# The Catch2 main TU is the slow one (~15 s); rebuild it only when it or catch.hpp changes.
-main_o="$OUT/catch_main.o"
-if [ ! -f "$main_o" ] || [ tests/catch_main.cpp -nt "$main_o" ] || [ /usr/include/catch2/catch.hpp -nt "$main_o" ]; then
-  "$CXX" "${flags[@]}" -c tests/catch_main.cpp -o "$main_o"
-fi
-"$CXX" "${flags[@]}" -static tests/kernels/simd_test.cpp tests/kernels/simd_nan_test.cpp tests/core/rng_test.cpp "$main_o" -o "$OUT/simd_test"
-echo "check_aarch64: built $OUT/simd_test"
+# Two compile-only checks, run by ninja beside the test TUs: all of <vlat/vlat.hpp>, and that
+# NEON is the native ABI (the tests below cover every ABI in simd::available_abis).
+mkdir -p "$OUT/src"
+write_if_changed() { if ! printf '%s\n' "${@:2}" | cmp -s - "$1"; then printf '%s\n' "${@:2}" >"$1"; fi; }
+write_if_changed "$OUT/src/vlat_hpp.cpp" '#include <vlat/vlat.hpp>'
+write_if_changed "$OUT/src/native_abi.cpp" '#include <type_traits>' '#include <vlat/kernels/simd/vec.hpp>' \
+  'static_assert(std::is_same_v<vlat::simd::abi::native, vlat::simd::abi::neon>, "NEON is not the native ABI");'
+
+# ---- generated ninja file: one object per TU, one static executable per group ----------------
+declare -A groups
+groups[simd_test]="tests/kernels/simd_test.cpp tests/kernels/simd_nan_test.cpp tests/core/rng_test.cpp"
+groups[kernels_test]=$(ls tests/kernels/*_test.cpp | grep -v -e '/simd_test.cpp$' -e '/simd_nan_test.cpp$' | tr '\n' ' ')
+groups[layers_test]=$(ls tests/layers/*_test.cpp | tr '\n' ' ')
+order=(simd_test kernels_test layers_test)
+
+nf="$OUT/build.ninja.tmp"
+{
+  echo "# generated by scripts/check_aarch64.sh"
+  echo "cxx = $CXX"
+  printf 'flags ='; printf ' %q' "${flags[@]}"; echo " -DVLAT_TEST_DATA_DIR=\"\\\"$ROOT/tests/data\\\"\""
+  echo "rule cxx"
+  echo '  command = $cxx $flags -MMD -MF $out.d -c $in -o $out'
+  echo '  depfile = $out.d'
+  echo '  deps = gcc'
+  echo '  description = aarch64 cxx $in'
+  echo "rule syntax"
+  echo '  command = $cxx $flags -fsyntax-only -MMD -MT $out -MF $out.d $in && touch $out'
+  echo '  depfile = $out.d'
+  echo '  deps = gcc'
+  echo '  description = aarch64 syntax $in'
+  echo "build obj/vlat_hpp.ok: syntax $OUT/src/vlat_hpp.cpp"
+  echo "build obj/native_abi.ok: syntax $OUT/src/native_abi.cpp"
+  echo "rule link"
+  echo '  command = $cxx -static -pthread $in -o $out'
+  echo '  description = aarch64 link $out'
+  echo "build obj/catch_main.o: cxx $ROOT/tests/catch_main.cpp"
+  for g in "${order[@]}"; do
+    objs=""
+    for src in ${groups[$g]}; do
+      o="obj/${src%.cpp}.o"
+      echo "build $o: cxx $ROOT/$src"
+      objs+=" $o"
+    done
+    echo "build $g: link$objs obj/catch_main.o"
+  done
+} >"$nf"
+# Rewrite only on change, so ninja does not see a new manifest on every run.
+if ! cmp -s "$nf" "$OUT/build.ninja"; then mv "$nf" "$OUT/build.ninja"; else rm "$nf"; fi
+ninja -C "$OUT" -j "$JOBS" obj/vlat_hpp.ok obj/native_abi.ok "${order[@]}"
+echo "check_aarch64: built ${order[*]} in $((SECONDS - start)) s"
 
 if ! command -v qemu-aarch64 >/dev/null; then
   echo "check_aarch64: qemu-aarch64 not found (apt-get install qemu-user); built but not run"
   exit $((install ? 0 : 77))
 fi
-log="$OUT/simd_test.log"
-if ! qemu-aarch64 "$OUT/simd_test" >"$log" 2>&1; then
-  tail -n 60 "$log"
-  echo "check_aarch64: FAILED under qemu-aarch64 (full log: $log)"
-  exit 1
+# The executables run side by side when JOBS > 1. Tests that write temporary files get a
+# TMPDIR of their own, so they never race with the x86 run of the same test under ctest -j.
+run_start=$SECONDS
+run() { TMPDIR="$OUT/tmp" qemu-aarch64 "$OUT/$1" '~[slow]' >"$OUT/$1.log" 2>&1; }
+declare -A rc
+if ((JOBS > 1)); then
+  declare -A pid
+  for g in "${order[@]}"; do run "$g" & pid[$g]=$!; done
+  for g in "${order[@]}"; do rc[$g]=0; wait "${pid[$g]}" || rc[$g]=$?; done
+else
+  for g in "${order[@]}"; do rc[$g]=0; run "$g" || rc[$g]=$?; done
 fi
-tail -n 2 "$log"
-echo "check_aarch64: simd and rng tests passed under qemu-aarch64 with the NEON ABI"
+failed=0
+for g in "${order[@]}"; do
+  if ((rc[$g] == 0)); then
+    echo "check_aarch64: $g: $(tail -n 2 "$OUT/$g.log" | tr '\n' ' ')"
+  else
+    tail -n 60 "$OUT/$g.log"
+    echo "check_aarch64: $g FAILED under qemu-aarch64 (full log: $OUT/$g.log)"
+    failed=1
+  fi
+done
+echo "check_aarch64: ran under qemu-aarch64 in $((SECONDS - run_start)) s; total $((SECONDS - start)) s"
+if ((failed)); then exit 1; fi
+echo "check_aarch64: simd, rng, kernel and layer tests passed under qemu-aarch64 with the NEON ABI"

@@ -37,11 +37,13 @@ if(_hygiene_tus)
   target_compile_options(vlat_header_hygiene PRIVATE -O0)
 endif()
 
-# AArch64 / NEON: cross-compiled simd tests under qemu (scripts/check_aarch64.sh, ~25 s on the
-# first run, ~10 s after); skipped (exit 77) when the cross compiler or qemu is not installed.
+# AArch64 / NEON: the SIMD, RNG, kernel and layer tests cross-compiled and run under qemu
+# (scripts/check_aarch64.sh; docs/building.md has what runs and how long it takes). Objects are
+# kept in the build tree, so later runs recompile only what changed. Skipped (exit 77) when the
+# cross compiler, qemu or ninja is not installed.
 add_test(NAME aarch64_neon_simd
   COMMAND bash ${PROJECT_SOURCE_DIR}/scripts/check_aarch64.sh --no-install ${CMAKE_CURRENT_BINARY_DIR}/aarch64)
-set_tests_properties(aarch64_neon_simd PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300 LABELS portability)
+set_tests_properties(aarch64_neon_simd PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 900 LABELS portability)
 
 # x86 ISA flag combinations: the SIMD tests TU (every ABI the flags enable, instantiated) is
 # compiled once per -m combination a user may pick, independent of VLAT_NATIVE, so an ABI whose
