@@ -78,6 +78,11 @@ inline void check_operands(const char* what, const attention_shape& s, const att
     VLAT_CHECK(m.kind != mask_kind::prefix_lm || s.Tq == s.Tk,
                what << ": prefix_lm mask needs Tq == Tk, got Tq " << s.Tq << ", Tk " << s.Tk);
 }
+inline void check_data(const char* what, const attention_shape& s, const void* q, const void* k, const void* v,
+                       const void* o) {
+    VLAT_CHECK(s.B * s.H * s.Tq == 0 || (q && o && (s.Tk == 0 || (k && v))),
+               what << ": q, k, v or o is null with B " << s.B << ", H " << s.H << ", Tq " << s.Tq << ", Tk " << s.Tk);
+}
 
 // lim (Tq) for batch row b: keys [0, lim[i]) pass the kind rule for query i. cum_tmp: (Tk) scratch.
 inline void key_limits(const char* what, const attention_shape& s, const attention_mask& m, std::size_t b,
@@ -559,6 +564,7 @@ void attention_forward_fused(const attention_shape& s, strided4<const float> q, 
                              strided4<const float> v, strided4<float> o, float* lse, const attention_mask& m,
                              float scale) {
     detail::attn::check_operands("attention_forward", s, m);
+    detail::attn::check_data("attention_forward", s, q.data, k.data, v.data, o.data);
     if (s.B * s.H * s.Tq == 0) return;
     detail::attn::dispatch_dh<Abi>(s.Dh, [&](auto kern) { kern.forward(s, q, k, v, o, lse, m, scale); });
 }

@@ -23,6 +23,7 @@ namespace vlat::kernels {
 template <class Abi = simd::abi::native>
 void add_row_bias(dmatrix_view<float> y, const float* b) {
     using V = simd::vec<float, Abi>;
+    VLAT_CHECK(b != nullptr || y.rows() == 0 || y.cols() == 0, "add_row_bias: bias (" << y.cols() << ") is null");
     for (std::size_t r = 0; r < y.rows(); ++r) {
         float* yr = y.row(r);
         detail::for_vectors<V>(y.cols(), [&](std::size_t i, std::size_t m) {
@@ -35,6 +36,7 @@ void add_row_bias(dmatrix_view<float> y, const float* b) {
 template <class Abi = simd::abi::native>
 void sum_rows_acc(dmatrix_view<const float> dy, float* db) {
     using V = simd::vec<float, Abi>;
+    VLAT_CHECK(db != nullptr || dy.cols() == 0, "sum_rows_acc: db (" << dy.cols() << ") is null");
     constexpr std::size_t L = V::lanes, W = 4 * L;
     const std::size_t C = dy.cols();
     std::size_t c0 = 0;

@@ -214,6 +214,8 @@ private:
 
     void backward_impl(const cache& c, matrix_view<const float, D> dy, matrix_view<float, D> dx,
                        matrix_view<float, Dkv> dsrc, workspace& ws) {
+        check_same_rows(c.att, dy, "multi_head_attention::backward cached queries vs dy");
+        if (wanted(dsrc)) check_same_rows(c.kh, dsrc, "multi_head_attention::backward cached source vs dsrc");
         const auto& s = c.shape;
         auto datt = ws.alloc_matrix<float, D>(c.att.rows());
         auto dq = ws.alloc_matrix<float, D>(c.qh.rows());

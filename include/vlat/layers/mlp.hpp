@@ -47,6 +47,7 @@ struct mlp {
 
     // x: (N, In) -> y: (N, Out). Overwrites y.
     void forward(matrix_view<const float, In> x, matrix_view<float, Out> y, cache& c, workspace& ws) const {
+        check_same_rows(x, y, "mlp::forward x vs y");
         auto h = ws.alloc_matrix<float, Hidden>(x.rows());
         auto a = ws.alloc_matrix<float, Hidden>(x.rows());
         fc1.forward(x, h, c.fc1, ws);
@@ -57,6 +58,7 @@ struct mlp {
 
     // dy: (N, Out) -> dx: (N, In). Overwrites dx; ACCUMULATES into param grads.
     void backward(const cache& c, matrix_view<const float, Out> dy, matrix_view<float, In> dx, workspace& ws) {
+        check_same_rows(c.h, dy, "mlp::backward cached activations vs dy");
         workspace_scope scope(ws);
         auto da = ws.alloc_matrix<float, Hidden>(dy.rows());
         fc2.backward(c.fc2, dy, da, ws);
@@ -103,6 +105,7 @@ struct gated_mlp {
 
     // x: (N, In) -> y: (N, Out). Overwrites y.
     void forward(matrix_view<const float, In> x, matrix_view<float, Out> y, cache& c, workspace& ws) const {
+        check_same_rows(x, y, "gated_mlp::forward x vs y");
         const std::size_t n = x.rows();
         auto g = ws.alloc_matrix<float, Hidden>(n);
         auto u = ws.alloc_matrix<float, Hidden>(n);
@@ -121,6 +124,7 @@ struct gated_mlp {
     // dy: (N, Out) -> dx: (N, In). Overwrites dx; ACCUMULATES into param grads.
     //   dp = dy Wd;  du = dp * silu(g);  dg = dp * u * silu'(g);  dx = dg Wg + du Wu
     void backward(const cache& c, matrix_view<const float, Out> dy, matrix_view<float, In> dx, workspace& ws) {
+        check_same_rows(c.g, dy, "gated_mlp::backward cached activations vs dy");
         workspace_scope scope(ws);
         const std::size_t n = dy.rows();
         auto dp = ws.alloc_matrix<float, Hidden>(n);

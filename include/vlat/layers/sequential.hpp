@@ -51,7 +51,11 @@ struct activation_layer {
     }
     // dy: (N, D) -> dx: (N, D). Overwrites dx.
     void backward(const cache& c, matrix_view<const float, D> dy, matrix_view<float, D> dx, workspace&) {
-        if (wanted(dx)) activation_rows_backward<Act, float>(c.x, dy, dx);
+        check_same_rows(c.x, dy, "activation_layer::backward cached x vs dy");
+        if (wanted(dx)) {
+            check_same_rows(dx, dy, "activation_layer::backward dx vs dy");
+            activation_rows_backward<Act, float>(c.x, dy, dx);
+        }
     }
     template <class F>
     void visit_params(F&&) const {}
@@ -87,6 +91,7 @@ struct sequential {
 
     // x: (N, in_dim) -> y: (N, out_dim). Overwrites y; intermediates in ws.
     void forward(matrix_view<const scalar, in_dim> x, matrix_view<scalar, out_dim> y, cache& c, workspace& ws) const {
+        check_same_rows(x, y, "sequential::forward x vs y");
         forward_from<0>(x, y, c, ws);
     }
 

@@ -19,6 +19,7 @@
 #include <cmath>
 #include <cstdint>
 
+#include "vlat/core/assert.hpp"
 #include "vlat/sim/arm.hpp"
 
 namespace vlat::sim {
@@ -46,6 +47,7 @@ inline scaled_action scale_action(const action& a) {
     std::array<double, 7> c{};
     for (int i = 0; i < 7; ++i) {
         const double v = a[i];
+        VLAT_CHECK(!std::isnan(v), "scale_action: action[" << i << "] is NaN (dims: dx dy dz drx dry drz gripper)");
         c[i] = std::clamp(v, -1.0, 1.0);
         s.clipped = s.clipped || c[i] != v;
     }
