@@ -43,7 +43,7 @@ endif()
 # cross compiler, qemu or ninja is not installed.
 add_test(NAME aarch64_neon_simd
   COMMAND bash ${PROJECT_SOURCE_DIR}/scripts/check_aarch64.sh --no-install ${CMAKE_CURRENT_BINARY_DIR}/aarch64)
-set_tests_properties(aarch64_neon_simd PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 900 LABELS portability)
+set_tests_properties(aarch64_neon_simd PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 1800 LABELS portability)
 
 # x86 ISA flag combinations: the SIMD tests TU (every ABI the flags enable, instantiated) is
 # compiled once per -m combination a user may pick, independent of VLAT_NATIVE, so an ABI whose
