@@ -17,6 +17,8 @@
 // The reader checks everything a strict safetensors reader checks (header bounds, JSON syntax,
 // dtypes, shape products, contiguous offsets, total size) plus the dataset's own consistency, and
 // throws vlat::error naming the tensor and the byte offset.
+// save_dataset replaces the file atomically (io/file.hpp: temporary, fsync, rename): a writer
+// killed mid-write leaves the previous file as it was.
 //
 // Normalization (OpenVLA BOUNDS_Q99, tabletop-world.md §7): a_n = clip(2 (a - q01)/(q99 - q01 + 1e-8)
 // - 1, -1, 1) on the masked dims; the LIBERO mask leaves the gripper (action dim 6) unnormalized.
@@ -28,12 +30,16 @@
 #include <cstdint>
 #include <cstring>
 #include <fstream>
+#include <iterator>
 #include <map>
+#include <span>
 #include <string>
 #include <string_view>
+#include <type_traits>
 #include <vector>
 
 #include "vlat/core/assert.hpp"
+#include "vlat/io/file.hpp"
 #include "vlat/sim/control.hpp"
 #include "vlat/sim/image.hpp"
 
@@ -249,13 +255,17 @@ inline std::size_t dtype_size(const std::string& d) {
 }
 }  // namespace detail
 
-inline void save_dataset(const dataset& d, const std::string& path) {
+// The file's bytes (layout in the file comment).
+inline std::vector<std::uint8_t> serialize_dataset(const dataset& d) {
     VLAT_CHECK(detail::little_endian(), "save_dataset: big-endian hosts are not supported");
     using detail::tensor_blob;
     const std::size_t n = d.steps(), e = d.episodes.size();
     int h = 0, w = 0;
-    const bool images = e > 0 && !d.episodes[0].agentview.empty();
-    if (images) { h = d.episodes[0].agentview[0].height; w = d.episodes[0].agentview[0].width; }
+    // Images when any episode has frames (an episode of zero steps has none either way); the
+    // first frame sets the size every frame must have.
+    const auto with_frames = std::find_if(d.episodes.begin(), d.episodes.end(), [](const episode_record& ep) { return !ep.agentview.empty(); });
+    const bool images = with_frames != d.episodes.end();
+    if (images) { h = with_frames->agentview[0].height; w = with_frames->agentview[0].width; }
     std::vector<tensor_blob> t;
     t.reserve(16);  // blob() hands out references into t: no reallocation allowed
     auto blob = [&](std::string name, std::string dtype, std::vector<std::uint64_t> shape) -> std::vector<std::uint8_t>& {
@@ -311,13 +321,23 @@ inline void save_dataset(const dataset& d, const std::string& path) {
     }
     header += "}";
     while (header.size() % 8) header += ' ';
-    std::ofstream f(path, std::ios::binary);
-    VLAT_CHECK(f.good(), "save_dataset: cannot open '" << path << "' for writing");
-    const std::uint64_t hl = header.size();
-    f.write(reinterpret_cast<const char*>(&hl), 8);
-    f.write(header.data(), static_cast<std::streamsize>(header.size()));
-    for (const auto& b : t) f.write(reinterpret_cast<const char*>(b.bytes.data()), static_cast<std::streamsize>(b.bytes.size()));
-    VLAT_CHECK(f.good(), "save_dataset: write to '" << path << "' failed");
+    std::vector<std::uint8_t> out;
+    out.reserve(8 + header.size() + off);
+    detail::append_le(out, static_cast<std::uint64_t>(header.size()));
+    out.insert(out.end(), header.begin(), header.end());
+    for (const auto& b : t) out.insert(out.end(), b.bytes.begin(), b.bytes.end());
+    return out;
+}
+
+// Crash-safe: the bytes go to a temporary in the same directory, which is fsync'ed and renamed
+// over `path` (io/file.hpp), so a writer killed at any point leaves the previous file intact.
+inline void save_dataset(const dataset& d, const std::string& path, const io::atomic_write_options& opt = {}) {
+    const std::vector<std::uint8_t> bytes = serialize_dataset(d);
+    try {
+        io::atomic_write_file(path, std::as_bytes(std::span<const std::uint8_t>(bytes)), opt);
+    } catch (const vlat::error& e) {
+        throw vlat::error(std::string("save_dataset: ") + e.what());
+    }
 }
 
 // Parses dataset bytes (the whole file).
@@ -452,6 +472,7 @@ inline dataset load_dataset(const std::string& path) {
     std::ifstream f(path, std::ios::binary);
     VLAT_CHECK(f.good(), "load_dataset: cannot open '" << path << "'");
     std::vector<std::uint8_t> buf((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+    VLAT_CHECK(!f.bad(), "load_dataset: read error on '" << path << "'");
     return parse_dataset(buf);
 }
 
