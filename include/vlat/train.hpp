@@ -1,6 +1,9 @@
 // vlat/train.hpp -- the gradient checker, losses, optimizers, schedules, clipping, freezing, EMA,
-// the training loop with its progress bar, CSV log, loss plot and resumable checkpoints.
+// the training loop with its progress bar, CSV log, loss plot and resumable checkpoints, and the
+// communicator interface of data-parallel training (train/mpi_comm.hpp, which needs MPI, is not
+// included: include it yourself in programs that link MPI).
 #pragma once
+#include "vlat/train/comm.hpp"
 #include "vlat/train/ema.hpp"
 #include "vlat/train/losses.hpp"
 #include "vlat/train/optim.hpp"

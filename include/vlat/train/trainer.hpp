@@ -46,6 +46,17 @@
 // step, in every run, so its four state words describe it completely at each checkpoint.)
 // After run() the model holds the EMA weights when EMA is on and ema_into_model is set (the live
 // weights stay in the final checkpoint); otherwise the live weights.
+//
+// Data-parallel training (train/comm.hpp; trainer(model, cfg, comm)): with a communicator of
+// size P > 1, run() first copies rank 0's state to every rank (weights, AdamW moments and steps,
+// EMA shadow, generator, step; so only rank 0 needs to resume from a checkpoint). Every rank's
+// generator is then the same: step_fn draws the whole minibatch and computes only its rows
+// (batch_shard(global, comm)), with the loss a mean over them. After step_fn the gradients of the
+// trainable parameters and the loss are averaged over the ranks in one allreduce, before the
+// guard, clipping and AdamW, so every rank takes the same step. Only rank 0 evaluates and writes
+// (loss.csv, plots, checkpoints, progress bar); the guard runs on every rank, which therefore
+// all stop at the same step. run() ends with a barrier. With the default local_comm (P = 1)
+// none of this runs: results are bitwise those of a trainer without a communicator.
 #pragma once
 
 #include <algorithm>
@@ -74,6 +85,7 @@
 #include "vlat/io/json.hpp"
 #include "vlat/io/params.hpp"
 #include "vlat/io/safetensors.hpp"
+#include "vlat/train/comm.hpp"
 #include "vlat/train/ema.hpp"
 #include "vlat/train/log_plot.hpp"
 #include "vlat/train/optim.hpp"
@@ -142,8 +154,9 @@ class trainer {
 public:
     static_assert(parameterized<Model>, "trainer: Model needs visit_params(f)");
 
-    trainer(Model& m, trainer_config cfg)
+    trainer(Model& m, trainer_config cfg, communicator& comm = default_comm())
         : m_(m),
+          comm_(&comm),
           cfg_(std::move(cfg)),
           schedule_(make_schedule(cfg_)),
           opt_(m, adamw_config{.lr = cfg_.lr, .beta1 = cfg_.beta1, .beta2 = cfg_.beta2, .eps = cfg_.eps, .weight_decay = cfg_.weight_decay}),
@@ -172,7 +185,9 @@ public:
         const auto t0 = std::chrono::steady_clock::now();
         trainer_summary sum;
         const bool has_out = !cfg_.out_dir.empty();
-        if (has_out) {
+        const bool root = comm_->is_root();
+        const bool writes = has_out && root;  // only rank 0 writes files
+        if (writes) {
             std::error_code ec;
             std::filesystem::create_directories(cfg_.out_dir, ec);
             VLAT_CHECK(!ec, "trainer: cannot create out_dir " << cfg_.out_dir << ": " << ec.message());
@@ -181,8 +196,9 @@ public:
                 sum.resumed = true;
             }
         }
+        if (comm_->distributed()) sync_from_root(sum.resumed);
         sum.start_step = step_;
-        const bool has_eval = detail::callback_present(eval_fn);
+        const bool has_eval = detail::callback_present(eval_fn) && root;
         const bool has_meta = detail::callback_present(meta_fn);
 
         std::vector<std::string> columns{"loss", "lr", "grad_norm"};
@@ -192,17 +208,18 @@ public:
             columns.push_back(name);
         }
         csv_log log;
-        if (has_out)
+        if (writes)
             log = csv_log(csv_path(), columns, step_ > 0 || cfg_.resume ? std::optional<std::uint64_t>(step_) : std::nullopt);
         std::optional<progress_bar> bar;
-        if (cfg_.progress) bar.emplace(cfg_.steps, cfg_.progress_style, step_);
+        if (cfg_.progress && root) bar.emplace(cfg_.steps, cfg_.progress_style, step_);
 
         double window = 0, norm = NAN;
         std::uint64_t window_n = 0;
         for (std::uint64_t s = step_; s < cfg_.steps; ++s) {
             train::zero_grad(m_);
-            const double loss = static_cast<double>(step_fn(m_, s, rng_));
+            double loss = static_cast<double>(step_fn(m_, s, rng_));
             detail::drop_spare_normal(rng_);
+            if (comm_->distributed()) loss = allreduce_gradients_and_loss(loss);
             VLAT_CHECK(std::isfinite(loss), "trainer: step " << s << ": non-finite loss " << loss << "; stopped before the update"
                                                              << last_checkpoint_note());
             norm = train::grad_norm(m_);
@@ -242,18 +259,21 @@ public:
                 window_n = 0;
             }
             if (do_ckpt) {
-                io::checkpoint_meta meta;
-                if constexpr (!std::is_null_pointer_v<std::remove_cvref_t<MetaFn>>) {
-                    if (has_meta) meta = call_meta(meta_fn);
+                check_finite_weights(s);  // every rank: the replicas stop together
+                if (writes) {
+                    io::checkpoint_meta meta;
+                    if constexpr (!std::is_null_pointer_v<std::remove_cvref_t<MetaFn>>) {
+                        if (has_meta) meta = call_meta(meta_fn);
+                    }
+                    log.sync();  // the rows the checkpoint's step covers survive a power loss too
+                    save(checkpoint_path(), meta);
+                    sum.checkpoint = checkpoint_path();
+                    write_plots(log);
                 }
-                check_finite_weights(s);
-                log.sync();  // the rows the checkpoint's step covers survive a power loss too
-                save(checkpoint_path(), meta);
                 last_ckpt_step_ = step_;
-                sum.checkpoint = checkpoint_path();
-                write_plots(log);
             }
         }
+        if (comm_->distributed()) comm_->barrier();  // the final checkpoint exists when run() returns
         if (bar) bar->finish();
         if (ema_ && cfg_.ema_into_model) ema_->copy_to(m_);
         sum.steps = step_;
@@ -369,6 +389,7 @@ public:
     adamw& optimizer() noexcept { return opt_; }
     const ema* averager() const noexcept { return ema_ ? &*ema_ : nullptr; }
     rng& generator() noexcept { return rng_; }
+    communicator& comm() const noexcept { return *comm_; }
     const std::map<std::string, double>& best_metrics() const noexcept { return best_; }
     std::string checkpoint_path() const { return cfg_.out_dir + "/checkpoint.safetensors"; }
     std::string csv_path() const { return cfg_.out_dir + "/loss.csv"; }
@@ -469,6 +490,59 @@ private:
         }
     }
 
+    // Data parallel: the gradients of the trainable parameters and the loss, averaged over the
+    // ranks in one allreduce (one contiguous buffer, reused across steps). Returns the mean loss.
+    double allreduce_gradients_and_loss(double loss) {
+        std::size_t n = 0;
+        m_.visit_params([&](std::string_view, auto& p) {
+            if (!p.frozen) n += p.size();
+        });
+        flat_.resize(n + 1);
+        std::size_t at = 0;
+        m_.visit_params([&](std::string_view, auto& p) {
+            if (p.frozen) return;
+            for (std::size_t k = 0; k < p.size(); ++k) flat_[at++] = static_cast<float>(p.grad[k]);
+        });
+        flat_[n] = static_cast<float>(loss);
+        comm_->allreduce_mean(flat_);
+        at = 0;
+        m_.visit_params([&](std::string_view, auto& p) {
+            if (p.frozen) return;
+            for (std::size_t k = 0; k < p.size(); ++k) p.grad[k] = static_cast<std::remove_cvref_t<decltype(p.grad[k])>>(flat_[at++]);
+        });
+        return static_cast<double>(flat_[n]);
+    }
+
+    // Data parallel: rank 0's complete training state to every rank.
+    void sync_from_root(bool& resumed) {
+        auto bcast_values = [&] {
+            m_.visit_params([&](std::string_view, auto& p) { comm_->broadcast_values(std::span(p.value.data(), p.size()), 0); });
+        };
+        bcast_values();
+        if (ema_) {  // the shadow travels through the model
+            ema_->swap(m_);
+            bcast_values();
+            ema_->swap(m_);
+        }
+        opt_.visit_state([&](std::string_view, std::span<const std::size_t>, std::span<float> data) { comm_->broadcast_values(data, 0); });
+        std::vector<std::uint64_t> words;
+        for (const auto& slot : opt_.slots()) words.push_back(slot.step);
+        for (std::uint64_t w : rng_.state()) words.push_back(w);
+        words.push_back(step_);
+        words.push_back(last_ckpt_step_);
+        words.push_back(resumed ? 1 : 0);
+        comm_->broadcast_values(std::span(words), 0);
+        std::size_t i = 0;
+        for (auto& slot : opt_.slots()) slot.step = words[i++];
+        std::array<std::uint64_t, 4> rs{};
+        for (auto& w : rs) w = words[i++];
+        rng_.reseed(0);  // clears a cached normal
+        const_cast<std::array<std::uint64_t, 4>&>(rng_.state()) = rs;  // rng_ is not const: well-defined
+        step_ = words[i++];
+        last_ckpt_step_ = words[i++];
+        resumed = words[i++] != 0;
+    }
+
     io::json::value trainer_state_json() const {
         using io::json::value;
         value v = value::make_object();
@@ -519,6 +593,7 @@ private:
     }
 
     Model& m_;
+    communicator* comm_;
     trainer_config cfg_;
     warmup_cosine_schedule schedule_;
     adamw opt_;
@@ -528,6 +603,7 @@ private:
     std::vector<std::vector<std::size_t>> shapes_;
     std::uint64_t step_ = 0, last_ckpt_step_ = 0;
     std::map<std::string, double> best_;
+    std::vector<float> flat_;  // data parallel: gradients + loss of one step
 };
 
 // Loads a trainer checkpoint's weights into m: the EMA shadow ("ema.<param>") when the file has
