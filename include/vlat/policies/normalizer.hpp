@@ -12,6 +12,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstddef>
+#include <limits>
 #include <span>
 #include <string>
 #include <vector>
@@ -104,7 +105,11 @@ struct normalizer {
             std::vector<float> v;
             for (const auto& x : a->as_array()) {
                 VLAT_CHECK(x.is_number(), who << ": '" << key << "' holds a non-number");
-                v.push_back(float(x.as_double()));
+                // A double outside float's range has no float value (the conversion is undefined).
+                const double d = x.as_double();
+                VLAT_CHECK(std::fabs(d) <= double(std::numeric_limits<float>::max()),
+                           who << ": '" << key << "' holds " << x.lexeme() << ", outside the float range");
+                v.push_back(float(d));
             }
             return v;
         };
