@@ -2,7 +2,8 @@
 # (tests/<area>/*_test.cpp -> vlat_tests_<area>); every TEST_CASE is a ctest entry.
 # An area may add its own rules in tests/<area>/extra.cmake (fixtures, example runs, ...).
 find_package(Catch2 2.13 REQUIRED CONFIG)
-include(Catch)
+# vlat_catch_discover: catch_discover_tests that also registers test names holding ';'.
+include(${CMAKE_CURRENT_SOURCE_DIR}/support/catch_discover.cmake)
 
 add_library(vlat_catch_main OBJECT catch_main.cpp)
 target_link_libraries(vlat_catch_main PUBLIC Catch2::Catch2)
@@ -21,7 +22,8 @@ function(vlat_add_test_executable name)
   target_link_libraries(${name} PRIVATE vlat_catch_main)
   target_include_directories(${name} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/tests)
   target_compile_definitions(${name} PRIVATE VLAT_TEST_DATA_DIR="${VLAT_TEST_DATA_DIR}")
-  catch_discover_tests(${name} TEST_SPEC ${VLAT_TEST_SPEC} PROPERTIES TIMEOUT 600)
+  # Each TEST_CASE carries the executable's name as its label (ctest -L '^vlat_tests_io$').
+  vlat_catch_discover(${name} SPEC "${VLAT_TEST_SPEC}" TIMEOUT 600 LABELS ${name})
 endfunction()
 
 # Compile-fail test (Eigen's failtest): tests/failtest/<name>.cpp must build as-is (<name>_ok) and
