@@ -67,6 +67,7 @@
 #include <cstdint>
 #include <filesystem>
 #include <functional>
+#include <limits>
 #include <map>
 #include <optional>
 #include <span>
@@ -498,12 +499,20 @@ private:
             if (!p.frozen) n += p.size();
         });
         flat_.resize(n + 1);
+        // A double beyond float's range has no float value (the cast would be undefined): it
+        // travels as +-inf, NaN as NaN, so the guard after the allreduce still sees it.
+        const auto to_float = [](double v) {
+            constexpr float inf = std::numeric_limits<float>::infinity();
+            if (v != v) return std::numeric_limits<float>::quiet_NaN();
+            if (std::fabs(v) > double(std::numeric_limits<float>::max())) return v > 0 ? inf : -inf;
+            return static_cast<float>(v);
+        };
         std::size_t at = 0;
         m_.visit_params([&](std::string_view, auto& p) {
             if (p.frozen) return;
-            for (std::size_t k = 0; k < p.size(); ++k) flat_[at++] = static_cast<float>(p.grad[k]);
+            for (std::size_t k = 0; k < p.size(); ++k) flat_[at++] = to_float(double(p.grad[k]));
         });
-        flat_[n] = static_cast<float>(loss);
+        flat_[n] = to_float(loss);
         comm_->allreduce_mean(flat_);
         at = 0;
         m_.visit_params([&](std::string_view, auto& p) {
