@@ -10,10 +10,13 @@
 //   e_l = q + attn_l(q, LN_l(lat))
 //   a   = tanh(proj(e_l)) as (C, A)                    proj: mlp D -> Hidden -> C*A (GELU)
 //   loss = mean |a - target|
+// use_visual = false (UniVLA's "w/o visual" ablation): q = q_l, the visual query, norm and attention
+// are not used and the visual tokens get zero gradient.
 // Names: "visual_query", "latent_query", "visual_norm.*", "visual_attn.*", "latent_norm.*",
 // "latent_attn.*", "proj.*".
 #pragma once
 
+#include <algorithm>
 #include <cmath>
 #include <cstddef>
 
@@ -45,6 +48,7 @@ struct latent_action_decoder {
     attn_t visual_attn, latent_attn;
     proj_t proj;
     std::size_t n_latent = 4;  // latent-action tokens at the end of each sample's conditioning
+    bool use_visual = true;    // false: the latent query alone (no visual summary)
 
     struct cache {
         typename layer_norm<D>::cache vn, ln;
@@ -92,14 +96,19 @@ struct latent_action_decoder {
         visual_norm.forward(vis, visn, c.vn, ws);
         auto latn = ws.alloc_matrix<float, D>(B * n_latent);
         latent_norm.forward(lat, latn, c.ln, ws);
-        auto qv = ws.alloc_matrix<float, D>(B);
-        for (std::size_t b = 0; b < B; ++b)
-            for (std::size_t j = 0; j < D; ++j) qv(b, j) = visual_query.value[j];
-        auto av = ws.alloc_matrix<float, D>(B);
-        visual_attn.forward_cross(qv, visn, B, {}, av, c.va, ws);
         auto q = ws.alloc_matrix<float, D>(B);
-        for (std::size_t b = 0; b < B; ++b)
-            for (std::size_t j = 0; j < D; ++j) q(b, j) = latent_query.value[j] + visual_query.value[j] + av(b, j);
+        if (use_visual) {
+            auto qv = ws.alloc_matrix<float, D>(B);
+            for (std::size_t b = 0; b < B; ++b)
+                for (std::size_t j = 0; j < D; ++j) qv(b, j) = visual_query.value[j];
+            auto av = ws.alloc_matrix<float, D>(B);
+            visual_attn.forward_cross(qv, visn, B, {}, av, c.va, ws);
+            for (std::size_t b = 0; b < B; ++b)
+                for (std::size_t j = 0; j < D; ++j) q(b, j) = latent_query.value[j] + visual_query.value[j] + av(b, j);
+        } else {
+            for (std::size_t b = 0; b < B; ++b)
+                for (std::size_t j = 0; j < D; ++j) q(b, j) = latent_query.value[j];
+        }
         auto al = ws.alloc_matrix<float, D>(B);
         latent_attn.forward_cross(q, latn, B, {}, al, c.la, ws);
         auto el = ws.alloc_matrix<float, D>(B);
@@ -139,16 +148,23 @@ struct latent_action_decoder {
         latent_attn.backward_cross(c.la, del, dq, dlatn, ws);
         for (std::size_t i = 0; i < B * D; ++i) dq.data()[i] += del.data()[i];
         // q = latent_query + visual_query + av(qv, visn)
-        auto dqv = ws.alloc_matrix<float, D>(B);
-        auto dvisn = ws.alloc_matrix<float, D>(B * nv);
-        visual_attn.backward_cross(c.va, dq, dqv, dvisn, ws);
-        for (std::size_t b = 0; b < B; ++b)
-            for (std::size_t j = 0; j < D; ++j) {
-                if (!latent_query.frozen) latent_query.grad[j] += dq(b, j);
-                if (!visual_query.frozen) visual_query.grad[j] += dq(b, j) + dqv(b, j);
-            }
         auto dvis = ws.alloc_matrix<float, D>(B * nv);
-        visual_norm.backward(c.vn, dvisn, dvis, ws);
+        if (use_visual) {
+            auto dqv = ws.alloc_matrix<float, D>(B);
+            auto dvisn = ws.alloc_matrix<float, D>(B * nv);
+            visual_attn.backward_cross(c.va, dq, dqv, dvisn, ws);
+            for (std::size_t b = 0; b < B; ++b)
+                for (std::size_t j = 0; j < D; ++j) {
+                    if (!latent_query.frozen) latent_query.grad[j] += dq(b, j);
+                    if (!visual_query.frozen) visual_query.grad[j] += dq(b, j) + dqv(b, j);
+                }
+            visual_norm.backward(c.vn, dvisn, dvis, ws);
+        } else {
+            for (std::size_t b = 0; b < B; ++b)
+                for (std::size_t j = 0; j < D; ++j)
+                    if (!latent_query.frozen) latent_query.grad[j] += dq(b, j);
+            std::fill(dvis.data(), dvis.data() + dvis.size(), 0.f);
+        }
         auto dlat = ws.alloc_matrix<float, D>(B * n_latent);
         latent_norm.backward(c.ln, dlatn, dlat, ws);
         if (!wanted(dcond)) return;

@@ -1,0 +1,622 @@
+// univla -- UniVLA in miniature: a latent action model trained on action-free video with
+// task-irrelevant dynamics from two embodiments, a latent-token policy pretrained on its codes,
+// and a latent action decoder trained on a fraction of the labelled demonstrations.
+//
+//   univla [--quick] [--seeds N] [--tasks N] [--demos N] [--lam-steps N] [--pretrain-steps N]
+//          [--decoder-steps N] [--batch N] [--lr X] [--eval-inits N] [--threads N] [--no-baseline]
+//          [--out DIR] [--json FILE]
+//
+// Task subset: the first --tasks tasks of libero_spatial (2; --quick 1). Data per task:
+//   video A   the Panda (the demonstrations' world), init ids 50 .. 50 + demos - 1, rendered with
+//             distractors (moving box, light flicker, camera jitter; sim/distractor_video.hpp),
+//             frames only
+//   video B   the second embodiment panda_b (ideal-delta controller, 0.6x expert speed, orange
+//             links), the same init ids, with distractors, frames only
+//   demos     the Panda's expert demonstrations of those init ids (plain render, with actions):
+//             the labelled set; the decoder sees 10%, 25%, 50% or 100% of them per task
+// Per seed (1..N; --quick: 1):
+//   features  a frozen, freshly initialised vision backbone (seed 2024 for every run: D = 32,
+//             one block, 16 x 16 patches): 16 per-patch tokens of width 32 per agentview frame
+//   LAM       frame pairs (o_t, o_{t+8}) of both videos: stage 1 (language to the decoder),
+//             stage 2 (task-centric codebook, the stage-1 codebook frozen) and, for comparison,
+//             a single-stage (Genie) model trained for the steps of both stages
+//   policy    latent-token pretraining on both videos (CE on 4 codes of 16), then the decoder
+//             stage on the labelled demos: L1 on the chunk of 8 actions + CE, whole model
+//   variants  task-centric / task-irrelevant / Genie labels (Table III), decoder with and without
+//             visual queries (Table IV), with and without history (Table V), task-centric at the
+//             four label fractions and, unless --no-baseline, the same model without the latent
+//             pretraining (trained from scratch on the labelled fraction) for the curve
+// Evaluation: init ids 0 .. eval-inits-1 of every task (10; --quick 2), closed loop, temporal
+// ensembling (a chunk every step, weights exp(-0.1 i)). Rates pool episodes over seeds (Wilson 95%).
+// Files in DIR (default univla_out): data_efficiency.svg; --json FILE: every number of the tables.
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <ctime>
+#include <filesystem>
+#include <map>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "../common/args.hpp"
+#include "vlat/heads/latent_action_decoder.hpp"
+#include "vlat/io/file.hpp"
+#include "vlat/io/json.hpp"
+#include "vlat/kernels/thread_pool.hpp"
+#include "vlat/policies/backbone.hpp"
+#include "vlat/policies/latent_action_model.hpp"
+#include "vlat/policies/policy.hpp"
+#include "vlat/policies/recipe.hpp"
+#include "vlat/policies/univla.hpp"
+#include "vlat/policies/vocabulary.hpp"
+#include "vlat/sim.hpp"
+#include "vlat/sim/distractor_video.hpp"
+#include "vlat/train/log_plot.hpp"
+#include "vlat/train/trainer.hpp"
+
+namespace {
+using namespace vlat;
+using io::json::value;
+
+// Frozen feature encoder: 64x64 agentview in 16x16 patches, D = 32, 2 heads, 1 block, a 1-word
+// text slot (always padding), no proprio, no CLS.
+using fx_bb = policies::backbone<policies::backbone_config<32, 2, 64, 1, 1, 0, 1, false, false, gelu_erf, 64, 16, 0>>;
+using features_t = policies::backbone_patch_features<fx_bb>;
+constexpr std::size_t NF = features_t::tokens, FD = features_t::dim;
+// LAM: width 64, 4 heads, MLP 128, 2 + 2 blocks, 4 queries, 16 codes of width 16.
+using lam_t = policies::latent_action_model<policies::lam_config<NF, FD, 64, 4, 128, 2, 2, FD, 4, 16, 16>>;
+constexpr std::size_t Q = 4, K = 16, C = 8, GAP = 8, Lw = 20;
+// Policy: agentview + wrist in 16x16 patches, the 20-word slot + 4 history + 5 action positions
+// (61 tokens), D = 64, 4 heads, MLP 256, 2 blocks; decoder width 64, chunk 8 x 7.
+using bb_t = policies::backbone<policies::backbone_config<64, 4, 256, 2, Lw + 2 * Q + 1, 0, 1, true, false, gelu_erf, 64, 16, 0>>;
+using dec_t = heads::latent_action_decoder<64, C, 7, 4, 128>;
+using model_t = policies::univla<bb_t, dec_t, Lw, K, Q>;
+
+double now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
+double cpu_now() { return double(std::clock()) / CLOCKS_PER_SEC; }
+
+struct options {
+    bool quick = false, baseline = true;
+    int seeds = 3, tasks = 0, demos = 0, eval_inits = 0, threads = 2;
+    std::uint64_t lam_steps = 0, pretrain_steps = 0, decoder_steps = 0;
+    std::size_t batch = 0;
+    double lr = 1e-3;
+    std::string out = "univla_out", json;
+};
+
+[[noreturn]] void usage(const std::string& why) {
+    std::fprintf(stderr,
+                 "univla: %s\nusage: univla [--quick] [--seeds N] [--tasks N] [--demos N] [--lam-steps N] [--pretrain-steps N]\n"
+                 "  [--decoder-steps N] [--batch N] [--lr X] [--eval-inits N] [--threads N] [--no-baseline] [--out DIR] [--json FILE]\n",
+                 why.c_str());
+    std::exit(why == "help" ? 0 : 2);
+}
+
+options parse(int argc, char** argv) {
+    options o;
+    for (int i = 1; i < argc; ++i) {
+        const std::string a = argv[i];
+        auto next = [&] { return examples::flag_value(argc, argv, i, usage); };
+        auto number = [&](const std::string& v) { return examples::flag_number(a, v, usage); };
+        if (a == "--quick") o.quick = true;
+        else if (a == "--seeds") o.seeds = int(number(next()));
+        else if (a == "--tasks") o.tasks = int(number(next()));
+        else if (a == "--demos") o.demos = int(number(next()));
+        else if (a == "--lam-steps") o.lam_steps = std::uint64_t(number(next()));
+        else if (a == "--pretrain-steps") o.pretrain_steps = std::uint64_t(number(next()));
+        else if (a == "--decoder-steps") o.decoder_steps = std::uint64_t(number(next()));
+        else if (a == "--batch") o.batch = std::size_t(number(next()));
+        else if (a == "--lr") o.lr = number(next());
+        else if (a == "--eval-inits") o.eval_inits = int(number(next()));
+        else if (a == "--threads") o.threads = int(number(next()));
+        else if (a == "--no-baseline") o.baseline = false;
+        else if (a == "--out") o.out = next();
+        else if (a == "--json") o.json = next();
+        else if (a == "--help" || a == "-h") usage("help");
+        else usage("unknown option '" + a + "'");
+    }
+    if (o.tasks == 0) o.tasks = o.quick ? 1 : 2;
+    if (o.demos == 0) o.demos = o.quick ? 10 : 20;
+    if (o.lam_steps == 0) o.lam_steps = o.quick ? 150 : 1000;
+    if (o.pretrain_steps == 0) o.pretrain_steps = o.quick ? 100 : 800;
+    if (o.decoder_steps == 0) o.decoder_steps = o.quick ? 100 : 600;
+    if (o.batch == 0) o.batch = o.quick ? 8 : 16;
+    if (o.eval_inits == 0) o.eval_inits = o.quick ? 2 : 10;
+    if (o.quick && o.seeds == 3) o.seeds = 1;
+    if (o.seeds < 1 || o.tasks < 1 || o.tasks > sim::tasks_per_suite || o.demos < 1 ||
+        o.demos > sim::demo_pool_end - sim::demo_pool_begin || o.eval_inits < 1 || o.eval_inits > sim::demo_pool_begin ||
+        o.threads < 1 || o.batch < 1 || o.lam_steps < 1 || o.pretrain_steps < 1 || o.decoder_steps < 1 || !(o.lr > 0))
+        usage("an option is out of range (tasks 1..10, demos 1..50, inits 1..50, seeds/threads/batch/steps >= 1, lr > 0)");
+    return o;
+}
+
+// Features of every frame of an episode: (T*NF, FD).
+std::vector<float> episode_features(const features_t& fx, const std::vector<sim::rgb_image>& frames, workspace& ws) {
+    std::vector<float> f(frames.size() * NF * FD);
+    for (std::size_t t = 0; t < frames.size(); ++t) {
+        ws.reset();
+        fx.extract(frames[t], {f.data() + t * NF * FD, NF * FD}, ws);
+    }
+    return f;
+}
+
+// One episode as LAM input: its features, instruction embedding, frame count.
+struct lam_episode {
+    std::vector<float> feat;  // (T*NF, FD)
+    std::vector<float> lang;  // (FD)
+    std::size_t steps = 0;
+};
+
+// A LAM minibatch of random pairs (t, min(t+k, T-1)).
+struct lam_batch {
+    std::vector<float> ft, fk, lang;
+    lam_t::input input(std::size_t B) const {
+        lam_t::input in;
+        in.batch = B;
+        in.f_t = {ft.data(), B * NF};
+        in.f_k = {fk.data(), B * NF};
+        in.lang = {lang.data(), B};
+        return in;
+    }
+    void pair(const lam_episode& e, std::size_t b, std::size_t t) {
+        const std::size_t k = std::min(t + GAP, e.steps - 1);
+        std::copy_n(e.feat.data() + t * NF * FD, NF * FD, ft.data() + b * NF * FD);
+        std::copy_n(e.feat.data() + k * NF * FD, NF * FD, fk.data() + b * NF * FD);
+        std::copy_n(e.lang.data(), FD, lang.data() + b * FD);
+    }
+};
+
+struct lam_report {
+    double recon = 0, recon_copy = 0;  // mean MSE over the last 10% of steps; MSE of predicting f_t
+    double used = 0, perplexity = 0;   // of the policy codebook over every pair
+};
+
+lam_report train_lam(lam_t& m, const std::vector<lam_episode>& eps, std::uint64_t steps, std::size_t B, double lr,
+                     std::uint64_t seed) {
+    lam_report rep;
+    auto tc = policies::recipe_trainer_config(steps, lr, seed);
+    tc.ema_decay = 0;
+    tc.weight_decay = 1e-2;  // upstream LAM: AdamW, wd 1e-2
+    tc.progress = false;
+    tc.log_every = 0;
+    train::trainer<lam_t> tr(m, tc);
+    workspace ws;
+    lam_batch lb;
+    lb.ft.resize(B * NF * FD);
+    lb.fk.resize(B * NF * FD);
+    lb.lang.resize(B * FD);
+    m.vq_ti.cfg.dead_threshold = m.vq_tc.cfg.dead_threshold = 0.5f;
+    std::uint64_t tail = 0;
+    double copy = 0;
+    tr.run(
+        [&](lam_t& mm, std::uint64_t step, rng& r) {
+            for (std::size_t b = 0; b < B; ++b) {
+                const auto& e = eps[r.below(eps.size())];
+                lb.pair(e, b, std::size_t(r.below(e.steps)));
+            }
+            ws.reset();
+            lam_t::cache c;
+            const auto L = mm.forward(lb.input(B), c, ws);
+            mm.backward(c, ws);
+            mm.update_codebooks(c, r);
+            if (step + std::max<std::uint64_t>(1, steps / 10) >= steps) {
+                rep.recon += L.recon;
+                double s = 0;
+                for (std::size_t i = 0; i < lb.ft.size(); ++i) s += double(lb.ft[i] - lb.fk[i]) * double(lb.ft[i] - lb.fk[i]);
+                copy += s / double(lb.ft.size());
+                ++tail;
+            }
+            return double(L.total);
+        },
+        nullptr, nullptr);
+    rep.recon /= double(std::max<std::uint64_t>(tail, 1));
+    rep.recon_copy = copy / double(std::max<std::uint64_t>(tail, 1));
+    return rep;
+}
+
+// The policy codes of every step of an episode (T*Q): pairs (t, min(t+k, T-1)).
+std::vector<std::int32_t> episode_labels(const lam_t& m, const lam_episode& e, workspace& ws) {
+    std::vector<std::int32_t> ids(e.steps * Q);
+    lam_batch lb;
+    constexpr std::size_t chunk = 32;
+    lb.ft.resize(chunk * NF * FD);
+    lb.fk.resize(chunk * NF * FD);
+    lb.lang.resize(chunk * FD);
+    for (std::size_t t0 = 0; t0 < e.steps; t0 += chunk) {
+        const std::size_t n = std::min(chunk, e.steps - t0);
+        for (std::size_t b = 0; b < n; ++b) lb.pair(e, b, t0 + b);
+        ws.reset();
+        m.labels(lb.input(n), {ids.data() + t0 * Q, n * Q}, ws);
+    }
+    return ids;
+}
+
+struct labelled {
+    std::vector<std::vector<std::int32_t>> video, demos;  // per episode (T*Q)
+    lam_report rep;
+};
+
+double tail_mean(const std::vector<double>& v) {
+    if (v.empty()) return 0;
+    const std::size_t n = std::max<std::size_t>(1, v.size() / 10);
+    double s = 0;
+    for (std::size_t i = v.size() - n; i < v.size(); ++i) s += v[i];
+    return s / double(n);
+}
+
+struct run_result {
+    policies::pooled_rate sr;
+    double ce_pre = 0, ce = 0, l1 = 0;  // tail means, averaged over seeds
+    double seconds = 0;
+};
+
+struct experiment {
+    const options& o;
+    const sim::dataset& demos;
+    const std::vector<sim::video_episode>& video;
+    std::vector<sim::episode_spec> specs;
+    policies::execution_config ex{.replan_every = C, .temporal_ensemble = true, .noise_scale = 0.f};
+
+    std::vector<policies::univla_clip> video_clips(const labelled& lab) const {
+        std::vector<policies::univla_clip> v;
+        for (std::size_t e = 0; e < video.size(); ++e)
+            v.push_back({&video[e].agentview, &video[e].wrist, video[e].language, lab.video[e], nullptr});
+        return v;
+    }
+    // The first ceil(frac * demos) demonstrations of every task.
+    std::vector<policies::univla_clip> demo_clips(const labelled& lab, double frac) const {
+        const std::size_t per_task = std::max<std::size_t>(1, std::size_t(std::ceil(frac * double(o.demos) - 1e-9)));
+        std::map<int, std::size_t> taken;
+        std::vector<policies::univla_clip> v;
+        for (std::size_t e = 0; e < demos.episodes.size(); ++e) {
+            const auto& d = demos.episodes[e];
+            if (taken[d.task]++ >= per_task) continue;
+            v.push_back({&d.agentview, &d.wrist, d.language, lab.demos[e], &d.actions});
+        }
+        return v;
+    }
+
+    std::unique_ptr<model_t> fresh(std::uint64_t sd, bool history) const {
+        auto m = std::make_unique<model_t>(policies::world_tokenizer(), policies::univla_config{.history = history, .frame_gap = GAP});
+        rng r(sd);
+        m->init(r);
+        policies::sincos_patch_positions(*m);
+        policies::fit_normalizers(*m, demos);
+        return m;
+    }
+
+    template <class Fn>
+    double train(model_t& m, const policies::univla_samples<model_t>& data, std::uint64_t steps, std::uint64_t sd, Fn&& loss_fn,
+                 std::vector<double>& curve) const {
+        auto tc = policies::recipe_trainer_config(steps, o.lr, sd);
+        tc.ema_decay = 0;
+        tc.progress = false;
+        tc.log_every = 0;
+        kernels::set_default_threads(std::size_t(o.threads));
+        train::trainer<model_t> tr(m, tc);
+        workspace ws;
+        model_t::batch b;
+        const double t0 = now();
+        tr.run(
+            [&](model_t& mm, std::uint64_t, rng& r) {
+                data.sample(b, o.batch, r);
+                ws.reset();
+                const auto L = loss_fn(mm, b, ws);
+                curve.push_back(L);
+                return L;
+            },
+            nullptr, nullptr);
+        return now() - t0;
+    }
+
+    // Latent-token pretraining on both videos.
+    std::unique_ptr<model_t> pretrain(const labelled& lab, std::uint64_t sd, bool history, double& ce, double& secs) const {
+        auto m = fresh(sd, history);
+        const policies::univla_samples<model_t> data(video_clips(lab), *m, false);
+        std::vector<double> curve;
+        secs += train(*m, data, o.pretrain_steps, sd, [](model_t& mm, const model_t::batch& b, workspace& ws) {
+            return double(mm.latent_loss_and_backward(b, ws).ce);
+        }, curve);
+        ce = tail_mean(curve);
+        return m;
+    }
+
+    // Decoder stage on a labelled fraction, then closed-loop evaluation.
+    sim::rate finetune_eval(model_t& m, const labelled& lab, double frac, bool visual, std::uint64_t sd, double& ce, double& l1,
+                            double& secs) const {
+        m.decoder.use_visual = visual;
+        const policies::univla_samples<model_t> data(demo_clips(lab, frac), m, true);
+        std::vector<double> ces, l1s, totals;
+        secs += train(m, data, o.decoder_steps, sd + 100, [&](model_t& mm, const model_t::batch& b, workspace& ws) {
+            const auto L = mm.decoder_loss_and_backward(b, ws);
+            ces.push_back(L.ce);
+            l1s.push_back(L.l1);
+            return double(L.total);
+        }, totals);
+        ce = tail_mean(ces);
+        l1 = tail_mean(l1s);
+        const double t0 = now();
+        const auto r = policies::success_of(policies::evaluate(m, specs, ex, sd, o.threads));
+        secs += now() - t0;
+        return r;
+    }
+};
+
+value rate_json(const policies::pooled_rate& r) { return r.to_json(); }
+
+}  // namespace
+
+int main(int argc, char** argv) {
+    const options o = parse(argc, argv);
+    try {
+        const double t_start = now(), c_start = cpu_now();
+        std::filesystem::create_directories(o.out);
+        kernels::set_default_threads(std::size_t(o.threads));
+        // ---- data -----------------------------------------------------------------------------
+        std::vector<sim::episode_spec> vspecs;
+        for (int k = 0; k < o.tasks; ++k)
+            for (int i = 0; i < o.demos; ++i) vspecs.push_back({sim::suite::spatial, k, sim::demo_pool_begin + i, {}});
+        const sim::dataset demos = policies::task_demos(sim::suite::spatial, o.tasks, o.demos);
+        std::vector<sim::video_episode> video = sim::record_video(vspecs, sim::embodiment::panda(), sim::distractor_settings{});
+        {
+            auto vb = sim::record_video(vspecs, sim::embodiment::panda_b(), sim::distractor_settings{});
+            for (auto& v : vb) video.push_back(std::move(v));
+        }
+        std::size_t video_frames = 0;
+        for (const auto& v : video) video_frames += v.size();
+        std::fprintf(stderr, "univla: %zu demonstrations (%zu steps), %zu video episodes (%zu frames, 2 embodiments) in %.1f s\n",
+                     demos.episodes.size(), demos.steps(), video.size(), video_frames, now() - t_start);
+
+        // ---- frozen features ------------------------------------------------------------------
+        const auto tok = policies::world_tokenizer();
+        features_t fx;
+        {
+            rng r(2024);
+            fx.backbone.set_vocab(tok.size());
+            fx.backbone.init(r);
+        }
+        const double tf = now();
+        std::vector<lam_episode> lam_video, lam_demos;
+        {
+            workspace ws;
+            kernels::set_default_threads(1);
+            auto make = [&](const std::vector<sim::rgb_image>& frames, const std::string& lang) {
+                lam_episode e;
+                e.feat = episode_features(fx, frames, ws);
+                e.lang.resize(FD);
+                policies::instruction_embedding(fx.backbone, tok, lang, e.lang);
+                e.steps = frames.size();
+                return e;
+            };
+            for (const auto& v : video) lam_video.push_back(make(v.agentview, v.language));
+            for (const auto& d : demos.episodes) lam_demos.push_back(make(d.agentview, d.language));
+            kernels::set_default_threads(std::size_t(o.threads));
+        }
+        std::fprintf(stderr, "univla: features of %zu frames in %.1f s\n", video_frames + demos.steps(), now() - tf);
+
+        experiment X{o, demos, video, policies::task_specs(sim::suite::spatial, o.tasks, 0, o.eval_inits)};
+        const std::vector<double> fracs = {0.10, 0.25, 0.50, 1.00};
+        // Results keyed by variant.
+        std::map<std::string, run_result> res;
+        std::map<std::string, lam_report> lam_rep;  // summed over seeds, averaged at the end
+        std::map<std::string, policies::pooled_rate> curve_tc, curve_scratch;
+        for (int seed = 0; seed < o.seeds; ++seed) {
+            const std::uint64_t sd = std::uint64_t(seed + 1);
+            // ---- latent action models -----------------------------------------------------------
+            const double tl = now();
+            lam_t stage1, genie;
+            {
+                rng r(sd * 7919);
+                stage1.init(r, policies::lam_stage::task_irrelevant);
+                rng r2(sd * 7919 + 1);
+                genie.init(r2, policies::lam_stage::single);
+            }
+            std::map<std::string, labelled> labs;
+            auto label_all = [&](const lam_t& m, labelled& lab) {
+                workspace ws;
+                for (const auto& e : lam_video) lab.video.push_back(episode_labels(m, e, ws));
+                for (const auto& e : lam_demos) lab.demos.push_back(episode_labels(m, e, ws));
+                std::vector<std::int32_t> all;
+                for (const auto& v : lab.video) all.insert(all.end(), v.begin(), v.end());
+                const auto st = heads::code_stats(all, K, ws);
+                lab.rep.used = st.used_fraction;
+                lab.rep.perplexity = st.perplexity;
+            };
+            labs["TI"].rep = train_lam(stage1, lam_video, o.lam_steps, 32, 1e-3, sd);
+            label_all(stage1, labs["TI"]);
+            lam_t stage2 = stage1;
+            {
+                rng r(sd * 7919 + 2);
+                stage2.begin_task_centric(r);
+            }
+            labs["TC"].rep = train_lam(stage2, lam_video, o.lam_steps, 32, 1e-3, sd + 1000);
+            label_all(stage2, labs["TC"]);
+            labs["Genie"].rep = train_lam(genie, lam_video, 2 * o.lam_steps, 32, 1e-3, sd + 2000);
+            label_all(genie, labs["Genie"]);
+            for (auto& [k, l] : labs) {
+                auto& a = lam_rep[k];
+                a.recon += l.rep.recon / o.seeds;
+                a.recon_copy += l.rep.recon_copy / o.seeds;
+                a.used += l.rep.used / o.seeds;
+                a.perplexity += l.rep.perplexity / o.seeds;
+            }
+            std::fprintf(stderr, "univla: seed %llu LAMs in %.0f s (recon TI %.4f, TC %.4f, Genie %.4f; copy %.4f)\n",
+                         (unsigned long long)sd, now() - tl, labs["TI"].rep.recon, labs["TC"].rep.recon, labs["Genie"].rep.recon,
+                         labs["TC"].rep.recon_copy);
+
+            // ---- policies -----------------------------------------------------------------------
+            auto record = [&](const std::string& key, const sim::rate& r, double ce_pre, double ce, double l1, double secs) {
+                auto& rr = res[key];
+                rr.sr.add(r);
+                rr.ce_pre += ce_pre / o.seeds;
+                rr.ce += ce / o.seeds;
+                rr.l1 += l1 / o.seeds;
+                rr.seconds += secs;
+                std::fprintf(stderr, "univla: seed %llu %-22s %s (CE pre %.3f, CE %.3f, L1 %.4f, %.0f s)\n", (unsigned long long)sd,
+                             key.c_str(), sim::format_rate(r).c_str(), ce_pre, ce, l1, secs);
+            };
+            for (const std::string lk : {"TC", "TI", "Genie"}) {
+                double ce_pre = 0, secs = 0, ce = 0, l1 = 0;
+                auto pre = X.pretrain(labs[lk], sd, true, ce_pre, secs);
+                if (lk == "TC") {
+                    // The decoder stage at every fraction (100% is the reference model of every table)
+                    // and without visual queries, each from a copy of the pretrained policy.
+                    for (double f : fracs) {
+                        double s2 = secs, c2 = 0, l2 = 0;
+                        model_t m = *pre;
+                        const auto r = X.finetune_eval(m, labs[lk], f, true, sd, c2, l2, s2);
+                        const std::string key = f == 1.0 ? "TC" : "TC@" + std::to_string(int(std::lround(100 * f))) + "%";
+                        record(key, r, ce_pre, c2, l2, s2);
+                        curve_tc[std::to_string(int(std::lround(100 * f)))].add(r);
+                    }
+                    double s3 = secs, c3 = 0, l3 = 0;
+                    model_t m = *pre;
+                    record("TC w/o visual", X.finetune_eval(m, labs[lk], 1.0, false, sd, c3, l3, s3), ce_pre, c3, l3, s3);
+                } else {
+                    record(lk, X.finetune_eval(*pre, labs[lk], 1.0, true, sd, ce, l1, secs), ce_pre, ce, l1, secs);
+                }
+            }
+            {
+                double ce_pre = 0, secs = 0, ce = 0, l1 = 0;
+                auto pre = X.pretrain(labs["TC"], sd, false, ce_pre, secs);
+                record("TC w/o history", X.finetune_eval(*pre, labs["TC"], 1.0, true, sd, ce, l1, secs), ce_pre, ce, l1, secs);
+            }
+            if (o.baseline)
+                for (double f : fracs) {
+                    double secs = 0, ce = 0, l1 = 0;
+                    auto m = X.fresh(sd, true);
+                    const auto r = X.finetune_eval(*m, labs["TC"], f, true, sd, ce, l1, secs);
+                    record("scratch@" + std::to_string(int(std::lround(100 * f))) + "%", r, 0, ce, l1, secs);
+                    curve_scratch[std::to_string(int(std::lround(100 * f)))].add(r);
+                }
+        }
+
+        // ---- tables -------------------------------------------------------------------------------
+        const double wall = now() - t_start, cpu = cpu_now() - c_start;
+        std::printf("## UniVLA in miniature (libero_spatial tasks 0..%d, %d demos/task, LAM %llu steps/stage, pretraining %llu and "
+                    "decoder %llu steps x batch %zu, seeds 1..%d, %d inits/task%s)\n\n",
+                    o.tasks - 1, o.demos, (unsigned long long)o.lam_steps, (unsigned long long)o.pretrain_steps,
+                    (unsigned long long)o.decoder_steps, o.batch, o.seeds, o.eval_inits, o.quick ? ", --quick" : "");
+        std::printf("### Latent action models (feature MSE over the last 10%% of steps; codes over every video pair)\n\n");
+        {
+            std::vector<std::vector<std::string>> rows;
+            for (const std::string k : {"Genie", "TI", "TC"}) {
+                const auto& r = lam_rep[k];
+                const char* name = k == "Genie" ? "single-stage (Genie)" : k == "TI" ? "stage 1: task-irrelevant (language to the decoder)"
+                                                                                      : "stage 2: task-centric (stage-1 codebook frozen)";
+                rows.push_back({name, policies::fixed(r.recon, 4), policies::fixed(r.recon_copy, 4), policies::fixed(100 * r.used, 0) + "%",
+                                policies::fixed(r.perplexity, 2)});
+            }
+            std::printf("%s\n", policies::markdown_table({"latent action model", "recon MSE", "copy-f_t MSE", "codes used", "perplexity"}, rows).c_str());
+        }
+        auto row = [&](const std::string& label, const std::string& key) {
+            const auto& r = res[key];
+            return std::vector<std::string>{label, r.sr.cell(), r.sr.seeds_cell(), policies::fixed(r.ce_pre, 3), policies::fixed(r.ce, 3),
+                                            policies::fixed(r.l1, 4)};
+        };
+        const std::vector<std::string> hdr = {"variant", "SR [95% CI]", "per seed %", "CE (pretraining)", "CE (decoder stage)", "L1"};
+        std::printf("### Latent actions (Table III analogue): success rate [Wilson 95%%], 100%% labels\n\n");
+        std::printf("%s\n", policies::markdown_table(hdr, {row("single-stage (Genie) latents", "Genie"), row("task-irrelevant latents", "TI"),
+                                                           row("task-centric latents", "TC")})
+                                .c_str());
+        std::printf("### Latent action decoder (Table IV analogue)\n\n");
+        std::printf("%s\n", policies::markdown_table(hdr, {row("decoder w/o visual queries", "TC w/o visual"),
+                                                           row("decoder with visual queries", "TC")})
+                                .c_str());
+        std::printf("### History latent actions (Table V analogue)\n\n");
+        std::printf("%s\n", policies::markdown_table(hdr, {row("instruction only", "TC w/o history"), row("with history action", "TC")}).c_str());
+        std::printf("### Data efficiency: success rate against the labelled fraction\n\n");
+        {
+            std::vector<std::vector<std::string>> rows;
+            for (double f : fracs) {
+                const std::string p = std::to_string(int(std::lround(100 * f)));
+                const int per_task = std::max(1, int(std::ceil(f * o.demos - 1e-9)));
+                rows.push_back({p + "% (" + std::to_string(per_task) + " demos/task)", curve_tc[p].cell(), curve_tc[p].seeds_cell(),
+                                o.baseline ? curve_scratch[p].cell() : "-", o.baseline ? curve_scratch[p].seeds_cell() : "-"});
+            }
+            std::printf("%s\n", policies::markdown_table({"labelled demos", "UniVLA (task-centric pretraining)", "per seed %",
+                                                          "no latent pretraining", "per seed %"},
+                                                         rows)
+                                    .c_str());
+        }
+        {
+            train::plot_series a{"UniVLA (task-centric latent pretraining)", {}, {}, "", false};
+            train::plot_series b{"no latent pretraining", {}, {}, "", false};
+            for (double f : fracs) {
+                const std::string p = std::to_string(int(std::lround(100 * f)));
+                a.x.push_back(100 * f);
+                a.y.push_back(100 * curve_tc[p].p());
+                b.x.push_back(100 * f);
+                b.y.push_back(100 * curve_scratch[p].p());
+            }
+            std::vector<train::plot_series> s{a};
+            if (o.baseline) s.push_back(b);
+            train::plot_options po;
+            po.title = "UniVLA in miniature: data efficiency (libero_spatial subset)";
+            po.x_label = "labelled demonstrations (%)";
+            po.y_label = "success rate (%)";
+            train::write_svg_plot(o.out + "/data_efficiency.svg", s, po);
+        }
+        double train_s = 0;
+        for (auto& [k, r] : res) train_s += r.seconds;
+        std::printf("policy training + evaluation %.0f s; wall %.0f s, CPU %.0f s in all (%d threads)\n", train_s, wall, cpu, o.threads);
+
+        if (!o.json.empty()) {
+            value root = value::make_object();
+            value cfg = value::make_object();
+            cfg.set("suite", value::make_string("libero_spatial"));
+            cfg.set("tasks", value::make_number(std::uint64_t(o.tasks)));
+            cfg.set("demos_per_task", value::make_number(std::uint64_t(o.demos)));
+            cfg.set("lam_steps", value::make_number(o.lam_steps));
+            cfg.set("pretrain_steps", value::make_number(o.pretrain_steps));
+            cfg.set("decoder_steps", value::make_number(o.decoder_steps));
+            cfg.set("batch", value::make_number(std::uint64_t(o.batch)));
+            cfg.set("lr", value::make_number(o.lr));
+            cfg.set("eval_inits", value::make_number(std::uint64_t(o.eval_inits)));
+            cfg.set("seeds", value::make_number(std::uint64_t(o.seeds)));
+            cfg.set("codes", value::make_number(std::uint64_t(K)));
+            cfg.set("queries", value::make_number(std::uint64_t(Q)));
+            cfg.set("frame_gap", value::make_number(std::uint64_t(GAP)));
+            cfg.set("chunk", value::make_number(std::uint64_t(C)));
+            root.set("config", std::move(cfg));
+            value lj = value::make_object();
+            for (auto& [k, r] : lam_rep) {
+                value x = value::make_object();
+                x.set("recon_mse", value::make_number(r.recon));
+                x.set("copy_mse", value::make_number(r.recon_copy));
+                x.set("codes_used", value::make_number(r.used));
+                x.set("perplexity", value::make_number(r.perplexity));
+                lj.set(k, std::move(x));
+            }
+            root.set("lam", std::move(lj));
+            value vs = value::make_object();
+            for (auto& [k, r] : res) {
+                value x = value::make_object();
+                x.set("success", rate_json(r.sr));
+                x.set("ce_pretraining", value::make_number(r.ce_pre));
+                x.set("ce_decoder_stage", value::make_number(r.ce));
+                x.set("l1", value::make_number(r.l1));
+                x.set("seconds", value::make_number(r.seconds));
+                vs.set(k, std::move(x));
+            }
+            root.set("variants", std::move(vs));
+            value de = value::make_object();
+            for (auto& [k, r] : curve_tc) de.set(k, rate_json(r));
+            root.set("data_efficiency_univla", std::move(de));
+            value ds = value::make_object();
+            for (auto& [k, r] : curve_scratch) ds.set(k, rate_json(r));
+            root.set("data_efficiency_scratch", std::move(ds));
+            root.set("wall_seconds", value::make_number(wall));
+            root.set("cpu_seconds", value::make_number(cpu));
+            const std::string text = root.dump() + "\n";
+            io::atomic_write_file(o.json, std::as_bytes(std::span(text)));
+        }
+        return 0;
+    } catch (const std::exception& e) {
+        std::fprintf(stderr, "univla: %s\n", e.what());
+        return 1;
+    }
+}
