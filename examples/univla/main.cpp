@@ -7,9 +7,8 @@
 //          [--out DIR] [--json FILE]
 //
 // Task subset: the first --tasks tasks of libero_spatial (2; --quick 1). Data per task:
-//   video A   the Panda (the demonstrations' world), init ids 50 .. 50 + demos - 1, rendered with
-//             distractors (moving box, light flicker, camera jitter; sim/distractor_video.hpp),
-//             frames only
+//   video A   the Panda (the demonstrations' world), init ids 50 .. 50 + demos - 1 (16; --quick 10), with
+//             distractors (moving box, light flicker, camera jitter; sim/distractor_video.hpp), frames only
 //   video B   the second embodiment panda_b (ideal-delta controller, 0.6x expert speed, orange
 //             links), the same init ids, with distractors, frames only
 //   demos     the Panda's expert demonstrations of those init ids (plain render, with actions):
@@ -26,7 +25,7 @@
 //             visual queries (Table IV), with and without history (Table V), task-centric at the
 //             four label fractions and, unless --no-baseline, the same model without the latent
 //             pretraining (trained from scratch on the labelled fraction) for the curve
-// Evaluation: init ids 0 .. eval-inits-1 of every task (10; --quick 2), closed loop, temporal
+// Evaluation: init ids 0 .. eval-inits-1 of every task (8; --quick 2), closed loop, temporal
 // ensembling (a chunk every step, weights exp(-0.1 i)). Rates pool episodes over seeds (Wilson 95%).
 // Files in DIR (default univla_out): data_efficiency.svg; --json FILE: every number of the tables.
 #include <algorithm>
@@ -119,12 +118,12 @@ options parse(int argc, char** argv) {
         else usage("unknown option '" + a + "'");
     }
     if (o.tasks == 0) o.tasks = o.quick ? 1 : 2;
-    if (o.demos == 0) o.demos = o.quick ? 10 : 20;
-    if (o.lam_steps == 0) o.lam_steps = o.quick ? 150 : 1000;
+    if (o.demos == 0) o.demos = o.quick ? 10 : 16;
+    if (o.lam_steps == 0) o.lam_steps = o.quick ? 150 : 800;
     if (o.pretrain_steps == 0) o.pretrain_steps = o.quick ? 100 : 800;
     if (o.decoder_steps == 0) o.decoder_steps = o.quick ? 100 : 600;
     if (o.batch == 0) o.batch = o.quick ? 8 : 16;
-    if (o.eval_inits == 0) o.eval_inits = o.quick ? 2 : 10;
+    if (o.eval_inits == 0) o.eval_inits = o.quick ? 2 : 8;
     if (o.quick && o.seeds == 3) o.seeds = 1;
     if (o.seeds < 1 || o.tasks < 1 || o.tasks > sim::tasks_per_suite || o.demos < 1 ||
         o.demos > sim::demo_pool_end - sim::demo_pool_begin || o.eval_inits < 1 || o.eval_inits > sim::demo_pool_begin ||
@@ -474,15 +473,18 @@ int main(int argc, char** argv) {
                     }
                     double s3 = secs, c3 = 0, l3 = 0;
                     model_t m = *pre;
-                    record("TC w/o visual", X.finetune_eval(m, labs[lk], 1.0, false, sd, c3, l3, s3), ce_pre, c3, l3, s3);
+                    const auto r = X.finetune_eval(m, labs[lk], 1.0, false, sd, c3, l3, s3);
+                    record("TC w/o visual", r, ce_pre, c3, l3, s3);
                 } else {
-                    record(lk, X.finetune_eval(*pre, labs[lk], 1.0, true, sd, ce, l1, secs), ce_pre, ce, l1, secs);
+                    const auto r = X.finetune_eval(*pre, labs[lk], 1.0, true, sd, ce, l1, secs);
+                    record(lk, r, ce_pre, ce, l1, secs);
                 }
             }
             {
                 double ce_pre = 0, secs = 0, ce = 0, l1 = 0;
                 auto pre = X.pretrain(labs["TC"], sd, false, ce_pre, secs);
-                record("TC w/o history", X.finetune_eval(*pre, labs["TC"], 1.0, true, sd, ce, l1, secs), ce_pre, ce, l1, secs);
+                const auto r = X.finetune_eval(*pre, labs["TC"], 1.0, true, sd, ce, l1, secs);
+                record("TC w/o history", r, ce_pre, ce, l1, secs);
             }
             if (o.baseline)
                 for (double f : fracs) {
