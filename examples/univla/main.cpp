@@ -4,7 +4,7 @@
 //
 //   univla [--quick] [--seeds N] [--tasks N] [--demos N] [--lam-steps N] [--pretrain-steps N]
 //          [--decoder-steps N] [--batch N] [--lr X] [--eval-inits N] [--threads N] [--no-baseline]
-//          [--out DIR] [--json FILE]
+//          [--lam-only] [--out DIR] [--json FILE]
 //
 // Task subset: the first --tasks tasks of libero_spatial (2; --quick 1). Data per task:
 //   video A   the Panda (the demonstrations' world), init ids 50 .. 50 + demos - 1 (16; --quick 10), with
@@ -41,6 +41,7 @@
 #include <vector>
 
 #include "../common/args.hpp"
+#include "vlat/analysis/probe.hpp"
 #include "vlat/heads/latent_action_decoder.hpp"
 #include "vlat/io/file.hpp"
 #include "vlat/io/json.hpp"
@@ -78,7 +79,7 @@ double now() { return std::chrono::duration<double>(std::chrono::steady_clock::n
 double cpu_now() { return double(std::clock()) / CLOCKS_PER_SEC; }
 
 struct options {
-    bool quick = false, baseline = true;
+    bool quick = false, baseline = true, lam_only = false;
     int seeds = 3, tasks = 0, demos = 0, eval_inits = 0, threads = 2;
     std::uint64_t lam_steps = 0, pretrain_steps = 0, decoder_steps = 0;
     std::size_t batch = 0;
@@ -89,7 +90,7 @@ struct options {
 [[noreturn]] void usage(const std::string& why) {
     std::fprintf(stderr,
                  "univla: %s\nusage: univla [--quick] [--seeds N] [--tasks N] [--demos N] [--lam-steps N] [--pretrain-steps N]\n"
-                 "  [--decoder-steps N] [--batch N] [--lr X] [--eval-inits N] [--threads N] [--no-baseline] [--out DIR] [--json FILE]\n",
+                 "  [--decoder-steps N] [--batch N] [--lr X] [--eval-inits N] [--threads N] [--no-baseline] [--lam-only]\n  [--out DIR] [--json FILE]\n",
                  why.c_str());
     std::exit(why == "help" ? 0 : 2);
 }
@@ -112,6 +113,7 @@ options parse(int argc, char** argv) {
         else if (a == "--eval-inits") o.eval_inits = int(number(next()));
         else if (a == "--threads") o.threads = int(number(next()));
         else if (a == "--no-baseline") o.baseline = false;
+        else if (a == "--lam-only") o.lam_only = true;
         else if (a == "--out") o.out = next();
         else if (a == "--json") o.json = next();
         else if (a == "--help" || a == "-h") usage("help");
@@ -171,6 +173,7 @@ struct lam_batch {
 struct lam_report {
     double recon = 0, recon_copy = 0;  // mean MSE over the last 10% of steps; MSE of predicting f_t
     double used = 0, perplexity = 0;   // of the policy codebook over every pair
+    double action_r2 = 0, distractor_r2 = 0;  // code probes (code_probes)
 };
 
 lam_report train_lam(lam_t& m, const std::vector<lam_episode>& eps, std::uint64_t steps, std::size_t B, double lr,
@@ -237,6 +240,50 @@ struct labelled {
     std::vector<std::vector<std::int32_t>> video, demos;  // per episode (T*Q)
     lam_report rep;
 };
+
+// Held-out R^2 of ridge probes (lambda 1) from the one-hot codes of a pair (Q x K) to (a) the mean
+// normalized expert action over a[t .. t+k) on the labelled demos and (b) the moving object's
+// displacement y(t+k) - y(t) on the Panda's distractor video; fit on even episodes, tested on odd.
+void code_probes(labelled& lab, const sim::dataset& demos, const std::vector<sim::video_episode>& video) {
+    const policies::normalizer an(sim::action_stats(demos), policies::norm_mode::q01_q99);
+    constexpr std::size_t d = Q * K;
+    auto onehot = [](const std::vector<std::int32_t>& ids, std::size_t t, std::vector<double>& x) {
+        for (std::size_t q = 0; q < Q; ++q)
+            for (std::size_t k = 0; k < K; ++k) x.push_back(ids[t * Q + q] == std::int32_t(k) ? 1.0 : 0.0);
+    };
+    {
+        std::vector<double> xs[2], ys[2];
+        for (std::size_t e = 0; e < demos.episodes.size(); ++e) {
+            const auto& acts = demos.episodes[e].actions;
+            for (std::size_t t = 0; t < acts.size(); ++t) {
+                onehot(lab.demos[e], t, xs[e % 2]);
+                for (std::size_t j = 0; j < 7; ++j) {
+                    double m = 0;
+                    for (std::size_t i = t; i < std::min(acts.size(), t + GAP); ++i) m += an.normalize(acts[i][j], j);
+                    ys[e % 2].push_back(m / double(std::min(acts.size(), t + GAP) - t));
+                }
+            }
+        }
+        lab.rep.action_r2 = analysis::ridge_probe_r2(xs[0], ys[0], xs[1], ys[1], d, 7, 1.0);
+    }
+    {
+        std::vector<double> xs[2], ys[2];
+        const sim::distractor_settings ds;
+        std::size_t n = 0;
+        for (std::size_t e = 0; e < video.size(); ++e) {
+            if (video[e].embodiment != "panda") continue;
+            const auto& v = video[e];
+            const int T = int(v.size());
+            for (int t = 0; t < T; ++t) {
+                onehot(lab.video[e], std::size_t(t), xs[n % 2]);
+                ys[n % 2].push_back(sim::distractor_object_y(ds, v.seed, std::min(t + int(GAP), T - 1)) -
+                                    sim::distractor_object_y(ds, v.seed, t));
+            }
+            ++n;
+        }
+        lab.rep.distractor_r2 = analysis::ridge_probe_r2(xs[0], ys[0], xs[1], ys[1], d, 1, 1.0);
+    }
+}
 
 double tail_mean(const std::vector<double>& v) {
     if (v.empty()) return 0;
@@ -423,6 +470,7 @@ int main(int argc, char** argv) {
                 const auto st = heads::code_stats(all, K, ws);
                 lab.rep.used = st.used_fraction;
                 lab.rep.perplexity = st.perplexity;
+                code_probes(lab, demos, video);
             };
             labs["TI"].rep = train_lam(stage1, lam_video, o.lam_steps, 32, 1e-3, sd);
             label_all(stage1, labs["TI"]);
@@ -441,10 +489,13 @@ int main(int argc, char** argv) {
                 a.recon_copy += l.rep.recon_copy / o.seeds;
                 a.used += l.rep.used / o.seeds;
                 a.perplexity += l.rep.perplexity / o.seeds;
+                a.action_r2 += l.rep.action_r2 / o.seeds;
+                a.distractor_r2 += l.rep.distractor_r2 / o.seeds;
             }
             std::fprintf(stderr, "univla: seed %llu LAMs in %.0f s (recon TI %.4f, TC %.4f, Genie %.4f; copy %.4f)\n",
                          (unsigned long long)sd, now() - tl, labs["TI"].rep.recon, labs["TC"].rep.recon, labs["Genie"].rep.recon,
                          labs["TC"].rep.recon_copy);
+            if (o.lam_only) continue;
 
             // ---- policies -----------------------------------------------------------------------
             auto record = [&](const std::string& key, const sim::rate& r, double ce_pre, double ce, double l1, double secs) {
@@ -510,61 +561,70 @@ int main(int argc, char** argv) {
                 const char* name = k == "Genie" ? "single-stage (Genie)" : k == "TI" ? "stage 1: task-irrelevant (language to the decoder)"
                                                                                       : "stage 2: task-centric (stage-1 codebook frozen)";
                 rows.push_back({name, policies::fixed(r.recon, 4), policies::fixed(r.recon_copy, 4), policies::fixed(100 * r.used, 0) + "%",
-                                policies::fixed(r.perplexity, 2)});
+                                policies::fixed(r.perplexity, 2), policies::fixed(r.action_r2, 3), policies::fixed(r.distractor_r2, 3)});
             }
-            std::printf("%s\n", policies::markdown_table({"latent action model", "recon MSE", "copy-f_t MSE", "codes used", "perplexity"}, rows).c_str());
-        }
-        auto row = [&](const std::string& label, const std::string& key) {
-            const auto& r = res[key];
-            return std::vector<std::string>{label, r.sr.cell(), r.sr.seeds_cell(), policies::fixed(r.ce_pre, 3), policies::fixed(r.ce, 3),
-                                            policies::fixed(r.l1, 4)};
-        };
-        const std::vector<std::string> hdr = {"variant", "SR [95% CI]", "per seed %", "CE (pretraining)", "CE (decoder stage)", "L1"};
-        std::printf("### Latent actions (Table III analogue): success rate [Wilson 95%%], 100%% labels\n\n");
-        std::printf("%s\n", policies::markdown_table(hdr, {row("single-stage (Genie) latents", "Genie"), row("task-irrelevant latents", "TI"),
-                                                           row("task-centric latents", "TC")})
-                                .c_str());
-        std::printf("### Latent action decoder (Table IV analogue)\n\n");
-        std::printf("%s\n", policies::markdown_table(hdr, {row("decoder w/o visual queries", "TC w/o visual"),
-                                                           row("decoder with visual queries", "TC")})
-                                .c_str());
-        std::printf("### History latent actions (Table V analogue)\n\n");
-        std::printf("%s\n", policies::markdown_table(hdr, {row("instruction only", "TC w/o history"), row("with history action", "TC")}).c_str());
-        std::printf("### Data efficiency: success rate against the labelled fraction\n\n");
-        {
-            std::vector<std::vector<std::string>> rows;
-            for (double f : fracs) {
-                const std::string p = std::to_string(int(std::lround(100 * f)));
-                const int per_task = std::max(1, int(std::ceil(f * o.demos - 1e-9)));
-                rows.push_back({p + "% (" + std::to_string(per_task) + " demos/task)", curve_tc[p].cell(), curve_tc[p].seeds_cell(),
-                                o.baseline ? curve_scratch[p].cell() : "-", o.baseline ? curve_scratch[p].seeds_cell() : "-"});
-            }
-            std::printf("%s\n", policies::markdown_table({"labelled demos", "UniVLA (task-centric pretraining)", "per seed %",
-                                                          "no latent pretraining", "per seed %"},
+            std::printf("%s\n", policies::markdown_table({"latent action model", "recon MSE", "copy-f_t MSE", "codes used", "perplexity",
+                                                          "R2 codes -> expert action", "R2 codes -> distractor motion"},
                                                          rows)
                                     .c_str());
+            std::printf("(R2: held-out ridge probes from the one-hot codes; expert action = mean normalized action over the 8 steps "
+                        "of the pair, on the labelled demos; distractor motion = the moving box's y(t+8) - y(t), on the Panda video.)\n\n");
         }
-        {
-            train::plot_series a{"UniVLA (task-centric latent pretraining)", {}, {}, "", false};
-            train::plot_series b{"no latent pretraining", {}, {}, "", false};
-            for (double f : fracs) {
-                const std::string p = std::to_string(int(std::lround(100 * f)));
-                a.x.push_back(100 * f);
-                a.y.push_back(100 * curve_tc[p].p());
-                b.x.push_back(100 * f);
-                b.y.push_back(100 * curve_scratch[p].p());
+        if (!o.lam_only) {
+            auto row = [&](const std::string& label, const std::string& key) {
+                const auto& r = res[key];
+                return std::vector<std::string>{label, r.sr.cell(), r.sr.seeds_cell(), policies::fixed(r.ce_pre, 3), policies::fixed(r.ce, 3),
+                                                policies::fixed(r.l1, 4)};
+            };
+            const std::vector<std::string> hdr = {"variant", "SR [95% CI]", "per seed %", "CE (pretraining)", "CE (decoder stage)", "L1"};
+            std::printf("### Latent actions (Table III analogue): success rate [Wilson 95%%], 100%% labels\n\n");
+            std::printf("%s\n", policies::markdown_table(hdr, {row("single-stage (Genie) latents", "Genie"), row("task-irrelevant latents", "TI"),
+                                                               row("task-centric latents", "TC")})
+                                    .c_str());
+            std::printf("### Latent action decoder (Table IV analogue)\n\n");
+            std::printf("%s\n", policies::markdown_table(hdr, {row("decoder w/o visual queries", "TC w/o visual"),
+                                                               row("decoder with visual queries", "TC")})
+                                    .c_str());
+            std::printf("### History latent actions (Table V analogue)\n\n");
+            std::printf("%s\n", policies::markdown_table(hdr, {row("instruction only", "TC w/o history"), row("with history action", "TC")}).c_str());
+            std::printf("### Data efficiency: success rate against the labelled fraction\n\n");
+            {
+                std::vector<std::vector<std::string>> rows;
+                for (double f : fracs) {
+                    const std::string p = std::to_string(int(std::lround(100 * f)));
+                    const int per_task = std::max(1, int(std::ceil(f * o.demos - 1e-9)));
+                    rows.push_back({p + "% (" + std::to_string(per_task) + " demos/task)", curve_tc[p].cell(), curve_tc[p].seeds_cell(),
+                                    o.baseline ? curve_scratch[p].cell() : "-", o.baseline ? curve_scratch[p].seeds_cell() : "-"});
+                }
+                std::printf("%s\n", policies::markdown_table({"labelled demos", "UniVLA (task-centric pretraining)", "per seed %",
+                                                              "no latent pretraining", "per seed %"},
+                                                             rows)
+                                        .c_str());
             }
-            std::vector<train::plot_series> s{a};
-            if (o.baseline) s.push_back(b);
-            train::plot_options po;
-            po.title = "UniVLA in miniature: data efficiency (libero_spatial subset)";
-            po.x_label = "labelled demonstrations (%)";
-            po.y_label = "success rate (%)";
-            train::write_svg_plot(o.out + "/data_efficiency.svg", s, po);
+            {
+                train::plot_series a{"UniVLA (task-centric latent pretraining)", {}, {}, "", false};
+                train::plot_series b{"no latent pretraining", {}, {}, "", false};
+                for (double f : fracs) {
+                    const std::string p = std::to_string(int(std::lround(100 * f)));
+                    a.x.push_back(100 * f);
+                    a.y.push_back(100 * curve_tc[p].p());
+                    b.x.push_back(100 * f);
+                    b.y.push_back(100 * curve_scratch[p].p());
+                }
+                std::vector<train::plot_series> s{a};
+                if (o.baseline) s.push_back(b);
+                train::plot_options po;
+                po.title = "UniVLA in miniature: data efficiency (libero_spatial subset)";
+                po.x_label = "labelled demonstrations (%)";
+                po.y_label = "success rate (%)";
+                train::write_svg_plot(o.out + "/data_efficiency.svg", s, po);
+            }
         }
         double train_s = 0;
         for (auto& [k, r] : res) train_s += r.seconds;
-        std::printf("policy training + evaluation %.0f s; wall %.0f s, CPU %.0f s in all (%d threads)\n", train_s, wall, cpu, o.threads);
+        std::printf("policy training + evaluation %.0f s (each variant counted with its pretraining); wall %.0f s, CPU %.0f s in all "
+                    "(%d threads)\n",
+                    train_s, wall, cpu, o.threads);
 
         if (!o.json.empty()) {
             value root = value::make_object();
@@ -591,6 +651,8 @@ int main(int argc, char** argv) {
                 x.set("copy_mse", value::make_number(r.recon_copy));
                 x.set("codes_used", value::make_number(r.used));
                 x.set("perplexity", value::make_number(r.perplexity));
+                x.set("action_r2", value::make_number(r.action_r2));
+                x.set("distractor_r2", value::make_number(r.distractor_r2));
                 lj.set(k, std::move(x));
             }
             root.set("lam", std::move(lj));

@@ -75,6 +75,7 @@ struct embodiment {
 
 struct video_episode {
     int suite = 0, task = 0, init_id = 0;
+    std::uint64_t seed = 0;                        // of the distractors (video_seed)
     std::string language;
     std::string embodiment;
     std::vector<rgb_image> agentview, wrist;       // [T] frames
@@ -82,6 +83,14 @@ struct video_episode {
     bool success = false;
     std::size_t size() const noexcept { return agentview.size(); }
 };
+
+// The moving object's y (m) at frame `step` of the episode with this seed (0 when it is off).
+inline double distractor_object_y(const distractor_settings& ds, std::uint64_t episode_seed, int step) {
+    if (!ds.moving_object) return 0;
+    rng ep(episode_seed ^ 0xD157AC70ull);
+    const double phase = 2 * std::numbers::pi * ep.uniform_d();
+    return ds.object_amplitude * std::sin(2 * std::numbers::pi * double(step) / ds.object_period + phase);
+}
 
 // Renders one frame of the world with an episode's distractors and an embodiment's link colour.
 class distractor_observer {
@@ -95,7 +104,7 @@ public:
                 if (p.kind == shape_kind::cylinder && p.rgb == panda_link) p.rgb = emb.link_rgb;
         }
         rng ep(episode_seed ^ 0xD157AC70ull);
-        const double phase = 2 * std::numbers::pi * ep.uniform_d();
+        (void)ep.uniform_d();  // the moving object's phase (distractor_object_y draws it)
         const double phase_l = 2 * std::numbers::pi * ep.uniform_d();
         const Eigen::Vector3f obj_rgb(0.2f + 0.7f * ep.uniform(), 0.2f + 0.7f * ep.uniform(), 0.2f + 0.7f * ep.uniform());
         rng fr(episode_seed ^ (0x9E3779B97F4A7C15ull * std::uint64_t(step + 1)));
@@ -104,7 +113,7 @@ public:
             render_primitive p;
             p.kind = shape_kind::box;
             p.world_M_obj = Eigen::Isometry3d::Identity();
-            const double y = ds.object_amplitude * std::sin(2 * std::numbers::pi * t / ds.object_period + phase);
+            const double y = distractor_object_y(ds, episode_seed, step);
             p.world_M_obj.translation() = vec3(-0.42, y, w.config().table_z + 0.04);
             p.half_extents = vec3(0.04, 0.04, 0.04);
             p.rgb = obj_rgb;
@@ -160,6 +169,7 @@ inline std::vector<video_episode> record_video(const std::vector<episode_spec>& 
         v.language = t.language;
         v.embodiment = emb.name;
         const std::uint64_t seed = video_seed(s, emb);
+        v.seed = seed;
         action prev{};
         bool has_prev = false;
         int frame = 0;
