@@ -1,18 +1,24 @@
 // UniVLA: gradient checks of the latent action model (encoder, VQ straight-through, decoder, in
 // all three stages) and of the latent-token policy (L_ce through the code rows, L_1 through the
 // latent action decoder, with and without visual queries); stage-2 freezing; the distractor
-// video against the plain render; losses falling on a tiny configuration.
+// video against the plain render; losses falling on a tiny configuration; the LAM's reconstruction
+// falling on rendered distractor video; and the two-stage decoupling on a feature stream with
+// known factors (held-out code probes: the task-centric codes carry the action, the
+// task-irrelevant ones the distractor).
 #include <catch2/catch.hpp>
 
+#include <array>
 #include <cmath>
 #include <string>
 #include <vector>
 
 #include "support/test_util.hpp"
+#include "vlat/analysis/probe.hpp"
 #include "vlat/heads/latent_action_decoder.hpp"
 #include "vlat/policies/backbone.hpp"
 #include "vlat/policies/latent_action_model.hpp"
 #include "vlat/policies/univla.hpp"
+#include "vlat/policies/vocabulary.hpp"
 #include "vlat/sim/distractor_video.hpp"
 #include "vlat/train/grad_check.hpp"
 #include "vlat/train/optim.hpp"
@@ -277,4 +283,183 @@ TEST_CASE("univla: losses fall on a tiny configuration", "[recipes]") {
         m.predict(b, {chunk.data(), b.size * model_t::C}, ws, codes);
         CHECK(codes == b.latents);
     }
+}
+
+namespace {
+// Frozen features: 64x64 agentview in 16x16 patches through a random D = 16 backbone: 16 x 16.
+using vfx_bb = policies::backbone<policies::backbone_config<16, 2, 32, 1, 1, 0, 1, false, false, gelu_erf, 64, 16, 0>>;
+using vfx_t = policies::backbone_patch_features<vfx_bb>;
+using vlam_t = policies::latent_action_model<policies::lam_config<vfx_t::tokens, vfx_t::dim, 32, 2, 64, 1, 1, vfx_t::dim, 2, 8, 4>>;
+}  // namespace
+
+TEST_CASE("univla: the latent action model's reconstruction falls on rendered distractor video", "[recipes]") {
+    constexpr std::size_t NF = vfx_t::tokens * vfx_t::dim, gap = 8, B = 16;
+    const std::vector<sim::episode_spec> specs{{sim::suite::spatial, 0, 50, {}}, {sim::suite::spatial, 1, 51, {}}};
+    const auto video = sim::record_video(specs, sim::embodiment::panda(), sim::distractor_settings{});
+    const auto tok = policies::world_tokenizer();
+    vfx_t fx;
+    rng r(5);
+    fx.backbone.set_vocab(tok.size());
+    fx.backbone.init(r);
+    workspace ws;
+    std::vector<std::vector<float>> feat, lang;
+    for (const auto& v : video) {
+        feat.emplace_back(v.size() * NF);
+        for (std::size_t t = 0; t < v.size(); ++t) {
+            ws.reset();
+            fx.extract(v.agentview[t], {feat.back().data() + t * NF, NF}, ws);
+        }
+        lang.emplace_back(vfx_t::dim);
+        policies::instruction_embedding(fx.backbone, tok, v.language, lang.back());
+    }
+    vlam_t m;
+    m.init(r, policies::lam_stage::task_irrelevant);
+    train::adamw opt(m, train::adamw_config{.lr = 2e-3, .weight_decay = 0.0});
+    std::vector<float> ft(B * NF), fk(B * NF), lb(B * vfx_t::dim);
+    const vlam_t::input in{B, {ft.data(), B * vfx_t::tokens}, {fk.data(), B * vfx_t::tokens}, {lb.data(), B}};
+    double first = 0, last = 0, copy = 0;
+    constexpr int steps = 200, window = 20;
+    for (int step = 0; step < steps; ++step) {
+        for (std::size_t b = 0; b < B; ++b) {
+            const std::size_t e = r.below(video.size()), T = video[e].size(), t = r.below(T), k = std::min(t + gap, T - 1);
+            std::copy_n(feat[e].data() + t * NF, NF, ft.data() + b * NF);
+            std::copy_n(feat[e].data() + k * NF, NF, fk.data() + b * NF);
+            std::copy_n(lang[e].data(), vfx_t::dim, lb.data() + b * vfx_t::dim);
+        }
+        zero_grad(m);
+        ws.reset();
+        vlam_t::cache c;
+        const auto L = m.forward(in, c, ws);
+        m.backward(c, ws);
+        m.update_codebooks(c, r);
+        opt.step(m);
+        if (step < window) first += L.recon / window;
+        if (step >= steps - window) {
+            last += L.recon / window;
+            double s = 0;
+            for (std::size_t i = 0; i < ft.size(); ++i) s += double(fk[i] - ft[i]) * double(fk[i] - ft[i]);
+            copy += s / double(ft.size()) / window;
+        }
+    }
+    INFO("feature MSE: first " << window << " steps " << first << ", last " << window << " steps " << last
+                               << ", predicting f_t itself " << copy);
+    CHECK(last < 0.5 * first);
+    CHECK(last < 0.8 * copy);
+}
+
+namespace {
+// A feature stream with known factors. Each pair (f_t, f_k) comes from one of 4 tasks; its
+// instruction embedding is a fixed random vector per task, and the task fixes the "action" a (one
+// of 4 planar directions). Independently of the task a distractor moves by d ~ U(-1, 1)^2:
+//   f_k = f_t + P_a a + P_d d + 0.05 n,   f_t, n ~ N(0, 1)
+// with fixed random maps P_a, P_d of equal gain. Language explains a, nothing explains d.
+using dlam_t = policies::latent_action_model<policies::lam_config<4, 8, 32, 2, 64, 1, 1, 8, 2, 8, 4>>;
+constexpr std::size_t DN = dlam_t::N, DF = dlam_t::F, DNF = DN * DF;
+
+struct factor_stream {
+    std::vector<float> Pa, Pd, lang;  // (2, NF), (2, NF), (4, Dl)
+    explicit factor_stream(std::uint64_t seed)
+        : Pa(random_vector(2 * DNF, seed, -1.f, 1.f)), Pd(random_vector(2 * DNF, seed + 1, -1.f, 1.f)),
+          lang(random_vector(4 * dlam_t::Dl, seed + 2, -1.f, 1.f)) {}
+    static std::array<float, 2> action(int task) {
+        constexpr float dirs[4][2] = {{1, 0}, {0, 1}, {-1, 0}, {0, -1}};
+        return {dirs[task][0], dirs[task][1]};
+    }
+    struct batch {
+        std::vector<float> ft, fk, lang;
+        std::vector<std::array<float, 2>> a, d;
+        dlam_t::input input() const {
+            const std::size_t B = a.size();
+            return {B, {ft.data(), B * DN}, {fk.data(), B * DN}, {lang.data(), B}};
+        }
+    };
+    batch sample(std::size_t B, rng& r) const {
+        batch b;
+        b.ft.resize(B * DNF);
+        b.fk.resize(B * DNF);
+        b.lang.resize(B * dlam_t::Dl);
+        for (std::size_t i = 0; i < B; ++i) {
+            const int task = int(r.below(4));
+            const auto a = action(task);
+            const std::array<float, 2> d{r.uniform(-1.f, 1.f), r.uniform(-1.f, 1.f)};
+            for (std::size_t j = 0; j < DNF; ++j) {
+                const float f = r.normal(0.f, 1.f);
+                b.ft[i * DNF + j] = f;
+                b.fk[i * DNF + j] = f + Pa[j] * a[0] + Pa[DNF + j] * a[1] + Pd[j] * d[0] + Pd[DNF + j] * d[1] +
+                                    0.05f * r.normal(0.f, 1.f);
+            }
+            std::copy_n(lang.data() + std::size_t(task) * dlam_t::Dl, dlam_t::Dl, b.lang.data() + i * dlam_t::Dl);
+            b.a.push_back(a);
+            b.d.push_back(d);
+        }
+        return b;
+    }
+};
+
+double train_stage(dlam_t& m, const factor_stream& s, int steps, rng& r) {
+    train::adamw opt(m, train::adamw_config{.lr = 1e-3, .weight_decay = 0.0});
+    workspace ws;
+    double tail = 0;
+    for (int step = 0; step < steps; ++step) {
+        const auto b = s.sample(32, r);
+        zero_grad(m);
+        ws.reset();
+        dlam_t::cache c;
+        const auto L = m.forward(b.input(), c, ws);
+        m.backward(c, ws);
+        m.update_codebooks(c, r);
+        opt.step(m);
+        if (step >= steps - 20) tail += L.recon / 20.0;
+    }
+    return tail;
+}
+
+// Held-out R^2 of ridge probes from a model's one-hot policy codes to a and to d.
+std::array<double, 2> code_r2(const dlam_t& m, const factor_stream& s, std::uint64_t seed) {
+    rng r(seed);
+    std::vector<double> x[2], ya[2], yd[2];
+    workspace ws;
+    for (int part = 0; part < 2; ++part) {
+        const auto b = s.sample(512, r);
+        std::vector<std::int32_t> ids(512 * dlam_t::Q);
+        ws.reset();
+        m.labels(b.input(), ids, ws);
+        for (std::size_t i = 0; i < 512; ++i) {
+            for (std::size_t q = 0; q < dlam_t::Q; ++q)
+                for (std::size_t k = 0; k < dlam_t::K; ++k) x[part].push_back(ids[i * dlam_t::Q + q] == std::int32_t(k));
+            ya[part].insert(ya[part].end(), {b.a[i][0], b.a[i][1]});
+            yd[part].insert(yd[part].end(), {b.d[i][0], b.d[i][1]});
+        }
+    }
+    constexpr std::size_t d = dlam_t::Q * dlam_t::K;
+    return {analysis::ridge_probe_r2(x[0], ya[0], x[1], ya[1], d, 2, 1.0),
+            analysis::ridge_probe_r2(x[0], yd[0], x[1], yd[1], d, 2, 1.0)};
+}
+}  // namespace
+
+TEST_CASE("univla: with a distractor present, task-centric codes carry the action and task-irrelevant ones do not",
+          "[recipes]") {
+    const std::uint64_t seed = GENERATE(1, 2, 3);
+    INFO("seed " << seed);
+    const factor_stream s(100 + seed);
+    rng r(seed);
+    dlam_t ti;
+    ti.init(r, policies::lam_stage::task_irrelevant);
+    const double recon1 = train_stage(ti, s, 800, r);
+    dlam_t tc = ti;
+    tc.begin_task_centric(r);
+    const double recon2 = train_stage(tc, s, 800, r);
+    const auto r2_ti = code_r2(ti, s, 1000 + seed);
+    const auto r2_tc = code_r2(tc, s, 1000 + seed);
+    INFO("feature MSE over the last 20 steps: stage 1 " << recon1 << ", stage 2 " << recon2);
+    INFO("R2 codes -> action: task-irrelevant " << r2_ti[0] << ", task-centric " << r2_tc[0]);
+    INFO("R2 codes -> distractor: task-irrelevant " << r2_ti[1] << ", task-centric " << r2_tc[1]);
+    // Stage 1 spends the codes on what the instruction does not explain (the distractor); stage 2,
+    // without language, has to put the action into the new codebook. Seeds 1..10 of this
+    // configuration gave action R2 0.40..0.99 (task-centric) against -0.03..0.09 (task-irrelevant),
+    // distractor R2 0.37..0.80 against -0.03..0.37.
+    CHECK(r2_tc[0] > 0.3);
+    CHECK(r2_ti[0] < 0.2);
+    CHECK(r2_tc[0] > r2_ti[0] + 0.2);
+    CHECK(r2_ti[1] > r2_tc[1]);
 }
