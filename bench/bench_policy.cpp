@@ -95,6 +95,15 @@ double chunk_flops() { return backbone_flops(1) + kv_flops(1) + n_steps * head_s
 // Training: forward of backbone + one velocity evaluation (K/V inside), backward ~ 2x forward.
 double train_flops(double B) { return 3.0 * (backbone_flops(B) + kv_flops(B) + head_step_flops(B)); }
 
+// Untimed steps before a training benchmark's loop. The first step grows the workspace block by
+// block, the second coalesces the blocks into one fresh allocation and touches it, so only from the
+// third on is a step in its steady state (no allocation, no first-touch page faults). LibTorch gets
+// the same two steps (its caching allocator and autograd graph settle likewise).
+template <class F>
+void warm_up(F&& step) {
+    for (int i = 0; i < 2; ++i) step();
+}
+
 // ---- FMA peak ---------------------------------------------------------------------------------------
 double g_peak_gflops = 0;
 
@@ -259,11 +268,13 @@ void bm_actalign_train(benchmark::State& st) {
     const auto b = aa::batch(16);
     vlat::workspace ws;
     vlat::rng r(4);
-    for (auto _ : st) {
+    auto step = [&] {
         vlat::zero_grad(*m);
         ws.reset();
-        benchmark::DoNotOptimize(m->loss_and_backward(b, ws, r).total);
-    }
+        return m->loss_and_backward(b, ws, r).total;
+    };
+    warm_up(step);
+    for (auto _ : st) benchmark::DoNotOptimize(step());
     std::size_t n = 0;
     m->visit_params([&](std::string_view, auto& q) { n += q.value.size(); });
     st.counters["trained_params"] = double(n);
@@ -297,7 +308,7 @@ void bm_train_vlat(benchmark::State& st) {
     constexpr std::size_t B = 32;
     inputs x(B, 9);
     auto tr = std::make_unique<vlat_trainer>();
-    tr->step(x);
+    warm_up([&] { tr->step(x); });
     for (auto _ : st) benchmark::DoNotOptimize(tr->step(x));
     st.counters["samples/s"] = benchmark::Counter(double(B), benchmark::Counter::kIsIterationInvariantRate);
     st.counters["GFLOP/s"] = benchmark::Counter(train_flops(B), benchmark::Counter::kIsIterationInvariantRate);
@@ -534,7 +545,7 @@ void bm_train_torch(benchmark::State& st) {
         opt.step();
         return loss.item<float>();
     };
-    step();
+    warm_up(step);
     for (auto _ : st) benchmark::DoNotOptimize(step());
     st.counters["samples/s"] = benchmark::Counter(double(B), benchmark::Counter::kIsIterationInvariantRate);
     st.counters["GFLOP/s"] = benchmark::Counter(train_flops(B), benchmark::Counter::kIsIterationInvariantRate);
