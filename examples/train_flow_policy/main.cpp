@@ -3,8 +3,8 @@
 //
 //   train_flow_policy [--quick] [--suite spatial|object|goal|10]... [--full] [--seed N]
 //                     [--out DIR] [--json FILE] [--steps N] [--batch N] [--lr X] [--demos N]
-//                     [--eval-inits N] [--open-loop K] [--noise-scale S] [--threads N]
-//                     [--resume] [--load POLICY] [--min-success P]
+//                     [--eval-inits N] [--open-loop K] [--noise-scale S] [--ensemble-decay M]
+//                     [--flow-steps N] [--threads N] [--resume] [--load POLICY] [--min-success P]
 //
 // Per suite (spatial by default; --suite adds one, --full takes all four): expert demonstrations
 // on the train pool (init ids 50 .. 50+demos), normalization statistics (q01/q99), a policy trained
@@ -13,9 +13,10 @@
 // every task beside the random policy, a success table with Wilson 95% intervals, an episode strip
 // PNG and the trained policy. --quick is a CI-sized run (2 tasks, few demos and steps).
 // Execution: ACT temporal ensembling by default (a 16-action chunk every step, weights
-// exp(-0.1 i)); --open-loop K executes the first K actions of each chunk instead. The Euler
-// integration starts from noise_scale * N(0, I), noise_scale 0 by default (--noise-scale 1
-// samples). --load POLICY skips training and evaluates a saved policy.
+// exp(-m i), m = --ensemble-decay, 0.1); --open-loop K executes the first K actions of each chunk
+// instead. The Euler integration starts from noise_scale * N(0, I), noise_scale 0 by default
+// (--noise-scale 1 samples), in --flow-steps steps (40; training does not depend on it).
+// --load POLICY skips training and evaluates a saved policy.
 // --min-success P exits non-zero when a suite's success rate is below P (tests use it).
 // Files in DIR (default train_flow_policy_out): <suite>/loss.csv, <suite>/loss.svg,
 // <suite>/checkpoint.safetensors (trainer state), <suite>/policy.safetensors (EMA weights,
@@ -70,13 +71,16 @@ struct options {
     std::string load;          // evaluate this saved policy instead of training
     float noise_scale = 0.f;   // Euler from the noise mean (see docs/policies.md for 1)
     bool ensemble = true;      // ACT temporal ensembling; --open-loop K executes K actions per chunk
+    float ensemble_decay = 0.1f;  // m in the ensembling weights exp(-m i), i = 0 the oldest chunk
+    std::size_t flow_steps = 40;  // Euler steps per chunk at inference (see docs/policies.md)
 };
 
 [[noreturn]] void usage(const std::string& why) {
     std::fprintf(stderr,
                  "train_flow_policy: %s\nusage: train_flow_policy [--quick] [--suite spatial|object|goal|10]... [--full] [--seed N]\n"
                  "  [--out DIR] [--json FILE] [--steps N] [--batch N] [--lr X] [--demos N] [--eval-inits N] [--open-loop K]\n"
-                 "  [--noise-scale S] [--threads N] [--resume] [--load POLICY] [--min-success P]\n",
+                 "  [--noise-scale S] [--ensemble-decay M] [--flow-steps N] [--threads N] [--resume] [--load POLICY]\n"
+                 "  [--min-success P]\n",
                  why.c_str());
     std::exit(2);
 }
@@ -105,6 +109,8 @@ options parse(int argc, char** argv) {
         else if (a == "--load") o.load = next();
         else if (a == "--noise-scale") o.noise_scale = float(number(next()));
         else if (a == "--ensemble") o.ensemble = true;
+        else if (a == "--ensemble-decay") o.ensemble_decay = float(number(next()));
+        else if (a == "--flow-steps") o.flow_steps = std::size_t(number(next()));
         else if (a == "--open-loop") {
             o.ensemble = false;
             o.replan = std::size_t(number(next()));
@@ -122,8 +128,9 @@ options parse(int argc, char** argv) {
     if (o.tasks == 0) o.tasks = o.quick ? 2 : sim::tasks_per_suite;
     if (o.demos < 1 || o.demos > sim::demo_pool_end - sim::demo_pool_begin || o.eval_inits < 1 ||
         o.eval_inits > sim::demo_pool_begin || o.tasks < 1 || o.tasks > sim::tasks_per_suite || o.threads < 1 ||
-        o.replan < 1 || o.replan > C)
-        usage("an option is out of range (demos 1..50, eval-inits 1..50, tasks 1..10, open-loop 1..16)");
+        o.replan < 1 || o.replan > C || !(o.ensemble_decay >= 0) || o.flow_steps < 1 || o.flow_steps > 1000)
+        usage("an option is out of range (demos 1..50, eval-inits 1..50, tasks 1..10, open-loop 1..16, ensemble-decay >= 0, "
+              "flow-steps 1..1000)");
     return o;
 }
 
@@ -162,7 +169,8 @@ io::json::value config_json(const options& o) {
     c.set("backbone_blocks", value::make_number(std::uint64_t(bb_cfg::n_blocks)));
     c.set("head_blocks", value::make_number(std::uint64_t(head_t::num_blocks)));
     c.set("patch", value::make_number(std::uint64_t(patch)));
-    c.set("flow_steps", value::make_number(std::uint64_t(10)));
+    c.set("ensemble_decay", value::make_number(double(o.ensemble_decay)));
+    c.set("flow_steps", value::make_number(std::uint64_t(o.flow_steps)));
     c.set("quick", value::make_bool(o.quick));
     return c;
 }
@@ -179,7 +187,9 @@ suite_result run_suite(sim::suite s, const options& o) {
     eo.threads = o.threads;
     eo.render = true;
     eo.replan_every = int(C);
-    const policies::execution_config ex{.replan_every = o.replan, .temporal_ensemble = o.ensemble, .noise_scale = o.noise_scale};
+    const policies::execution_config ex{
+        .replan_every = o.replan, .temporal_ensemble = o.ensemble, .ensemble_decay = o.ensemble_decay, .noise_scale = o.noise_scale};
+    pol->head.cfg.num_steps = o.flow_steps;
     if (!o.load.empty()) {
         policies::load_policy(o.load, *pol);
     } else {
@@ -299,7 +309,9 @@ io::json::value results_json(const std::vector<suite_result>& all, const options
         s.set("per_task", std::move(per));
         s.set("train_seconds", value::make_number(r.train_seconds));
         s.set("eval_seconds", value::make_number(r.eval_seconds));
-        s.set("final_loss", value::make_number(r.summary.last_logged_loss));
+        // null when nothing was trained (--load): the summary holds no loss then.
+        const double loss = r.summary.last_logged_loss;
+        s.set("final_loss", std::isfinite(loss) ? value::make_number(loss) : value::make_null());
         s.set("demo_episodes", value::make_number(std::uint64_t(r.demo_episodes)));
         suites.set(short_name(r.s), std::move(s));
     }
@@ -320,8 +332,11 @@ int main(int argc, char** argv) {
                     (unsigned long long)o.seed, (unsigned long long)o.steps, o.batch, o.demos);
         for (const auto& r : all) {
             std::printf("%s\n", sim::markdown_table(r.specs, {"flow policy", "random"}, {r.policy, r.random}, true).c_str());
-            std::printf("[%s] train %.0f s (%.1f steps/s, final loss %.4f), evaluation %.0f s\n\n", std::string(sim::suite_name(r.s)).c_str(),
-                        r.train_seconds, r.summary.steps_per_s, r.summary.last_logged_loss, r.eval_seconds);
+            if (o.load.empty())
+                std::printf("[%s] train %.0f s (%.1f steps/s, final loss %.4f), evaluation %.0f s\n\n", std::string(sim::suite_name(r.s)).c_str(),
+                            r.train_seconds, r.summary.steps_per_s, r.summary.last_logged_loss, r.eval_seconds);
+            else
+                std::printf("[%s] %s evaluated in %.0f s\n\n", std::string(sim::suite_name(r.s)).c_str(), o.load.c_str(), r.eval_seconds);
         }
         if (!o.json.empty()) {
             const std::string text = results_json(all, o).dump() + "\n";
