@@ -93,41 +93,17 @@ struct options {
 
 options parse(int argc, char** argv) {
     options o;
-    for (int i = 1; i < argc; ++i) {
-        const std::string a = argv[i];
-        auto next = [&] { return examples::flag_value(argc, argv, i, usage); };
-        auto number = [&](const std::string& v) { return examples::flag_number(a, v, usage); };
-        if (a == "--quick") o.quick = true;
-        else if (a == "--seeds") o.seeds = int(number(next()));
-        else if (a == "--suite") o.suites.push_back(examples::suite_of(next(), usage));
-        else if (a == "--tasks") o.tasks = int(number(next()));
-        else if (a == "--demos") o.demos = int(number(next()));
-        else if (a == "--steps") o.steps = std::uint64_t(number(next()));
-        else if (a == "--batch") o.batch = std::size_t(number(next()));
-        else if (a == "--lr") o.lr = number(next());
-        else if (a == "--eval-inits") o.eval_inits = int(number(next()));
-        else if (a == "--axis-inits") o.axis_inits = int(number(next()));
-        else if (a == "--level") o.level = int(number(next()));
-        else if (a == "--threads") o.threads = int(number(next()));
-        else if (a == "--jobs") o.jobs = int(number(next()));
-        else if (a == "--out") o.out = next();
-        else if (a == "--json") o.json = next();
-        else if (a == "--min-success") o.min_success = number(next());
-        else if (a == "--only") o.only = examples::split_list(next());
-        else if (a == "--help" || a == "-h") usage("help");
-        else usage("unknown option '" + a + "'");
-    }
-    if (o.suites.empty()) o.suites = o.quick ? std::vector<sim::suite>{sim::suite::spatial}
-                                             : std::vector<sim::suite>{sim::suite::spatial, sim::suite::object};
+    examples::flag_table flags(usage);
+    examples::recipe_flags(flags, o);
+    flags.parse(argc, argv);
+    examples::default_suites(o.suites, o.quick);
     if (o.tasks == 0) o.tasks = 1;
     if (o.demos == 0) o.demos = o.quick ? 10 : 20;
     if (o.steps == 0) o.steps = o.quick ? 300 : 2000;
     if (o.eval_inits == 0) o.eval_inits = o.quick ? 2 : 8;
     if (o.axis_inits == 0) o.axis_inits = o.quick ? 1 : 3;
     if (o.quick && o.seeds == 3) o.seeds = 1;
-    if (o.seeds < 1 || o.tasks < 1 || o.tasks > sim::tasks_per_suite || o.demos < 1 ||
-        o.demos > sim::demo_pool_end - sim::demo_pool_begin || o.eval_inits < 1 || o.eval_inits > sim::demo_pool_begin ||
-        o.axis_inits < 1 || o.axis_inits > sim::demo_pool_begin || o.level < 1 || o.level > 5 || o.threads < 1 || o.jobs < 1 ||
+    if (!examples::counts_in_range(o.seeds, o.tasks, o.demos, o.eval_inits) || o.axis_inits < 1 || o.axis_inits > sim::demo_pool_begin || o.level < 1 || o.level > 5 || o.threads < 1 || o.jobs < 1 ||
         o.batch < 1 || o.steps < 1)
         usage("an option is out of range (tasks 1..10, demos 1..50, inits 1..50, level 1..5, seeds/threads/jobs/batch/steps >= 1)");
     return o;

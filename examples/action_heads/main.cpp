@@ -116,53 +116,53 @@ std::vector<head_variant> parse_heads(const std::string& flag, const std::string
 
 options parse(int argc, char** argv) {
     options o;
-    for (int i = 1; i < argc; ++i) {
-        const std::string a = argv[i];
-        auto next = [&] { return examples::flag_value(argc, argv, i, [](const std::string& why) { usage(why); }); };
-        auto integer = [&](const std::string& v) -> long long {
-            try {
-                std::size_t used = 0;
-                const long long d = std::stoll(v, &used);
-                if (used != v.size()) throw std::invalid_argument(v);
-                return d;
-            } catch (const std::exception&) {
-                usage(a + ": '" + v + "' is not an integer");
-            }
-        };
-        auto positive = [&](const std::string& v) -> long long {
-            const long long d = integer(v);
-            if (d < 1) usage(a + " must be >= 1, got " + v);
-            return d;
-        };
-        if (a == "--quick") o.quick = true;
-        else if (a == "--no-ablations") o.ablations = false;
-        else if (a == "--seeds") o.seeds = int(positive(next()));
-        else if (a == "--steps") o.steps = std::uint64_t(positive(next()));
-        else if (a == "--batch") o.batch = std::size_t(positive(next()));
-        else if (a == "--lr") {
-            const std::string v = next();
-            try {
-                std::size_t used = 0;
-                o.lr = std::stod(v, &used);
-                if (used != v.size() || !(o.lr > 0)) throw std::invalid_argument(v);
-            } catch (const std::exception&) {
-                usage("--lr: '" + v + "' is not a positive number");
-            }
+    // Counts are whole numbers >= 1 ("--steps: 'x' is not an integer", "--steps must be >= 1, got 0").
+    auto positive = [](const std::string& flag, const std::string& v) -> long long {
+        long long d = 0;
+        try {
+            std::size_t used = 0;
+            d = std::stoll(v, &used);
+            if (used != v.size()) throw std::invalid_argument(v);
+        } catch (const std::exception&) {
+            usage(flag + ": '" + v + "' is not an integer");
         }
-        else if (a == "--tasks") o.tasks = int(positive(next()));
-        else if (a == "--demos") o.demos = int(positive(next()));
-        else if (a == "--eval-inits") o.eval_inits = int(positive(next()));
-        else if (a == "--heldout") o.heldout = int(positive(next()));
-        else if (a == "--latency-repeats") o.latency_repeats = int(positive(next()));
-        else if (a == "--threads") o.threads = int(positive(next()));
-        else if (a == "--jobs") o.jobs = int(positive(next()));
-        else if (a == "--heads") o.heads = parse_heads(a, next());
-        else if (a == "--ablation-heads") o.ablation_heads = parse_heads(a, next());
-        else if (a == "--out") o.out = next();
-        else if (a == "--json") o.json = next();
-        else if (a == "--help" || a == "-h") usage("", 0);
-        else usage("unknown option '" + a + "'");
-    }
+        if (d < 1) usage(flag + " must be >= 1, got " + v);
+        return d;
+    };
+    examples::flag_table flags([](const std::string& why) { usage(why); });
+    auto count = [&](const char* flag, auto& dst) {
+        flags.with_value(flag, [&dst, positive](const std::string& f, const std::string& v) {
+            dst = std::remove_reference_t<decltype(dst)>(positive(f, v));
+        });
+    };
+    count("--seeds", o.seeds);
+    count("--steps", o.steps);
+    count("--batch", o.batch);
+    count("--tasks", o.tasks);
+    count("--demos", o.demos);
+    count("--eval-inits", o.eval_inits);
+    count("--heldout", o.heldout);
+    count("--latency-repeats", o.latency_repeats);
+    count("--threads", o.threads);
+    count("--jobs", o.jobs);
+    flags.toggle("--quick", o.quick)
+        .toggle("--no-ablations", o.ablations, false)
+        .with_value("--lr",
+                    [&o](const std::string&, const std::string& v) {
+                        try {
+                            std::size_t used = 0;
+                            o.lr = std::stod(v, &used);
+                            if (used != v.size() || !(o.lr > 0)) throw std::invalid_argument(v);
+                        } catch (const std::exception&) {
+                            usage("--lr: '" + v + "' is not a positive number");
+                        }
+                    })
+        .with_value("--heads", [&o](const std::string& f, const std::string& v) { o.heads = parse_heads(f, v); })
+        .with_value("--ablation-heads", [&o](const std::string& f, const std::string& v) { o.ablation_heads = parse_heads(f, v); })
+        .text("--out", o.out)
+        .text("--json", o.json)
+        .help([] { usage("", 0); })
+        .parse(argc, argv);
     if (o.seeds == 0) o.seeds = o.quick ? 1 : 3;
     if (o.steps == 0) o.steps = o.quick ? 200 : 800;
     if (o.batch == 0) o.batch = o.quick ? 8 : 16;

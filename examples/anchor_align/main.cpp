@@ -106,36 +106,14 @@ struct options {
 
 options parse(int argc, char** argv) {
     options o;
-    for (int i = 1; i < argc; ++i) {
-        const std::string a = argv[i];
-        auto next = [&] { return examples::flag_value(argc, argv, i, usage); };
-        auto number = [&](const std::string& v) { return examples::flag_number(a, v, usage); };
-        if (a == "--quick") o.quick = true;
-        else if (a == "--seeds") o.seeds = int(number(next()));
-        else if (a == "--suite") o.suites.push_back(examples::suite_of(next(), usage));
-        else if (a == "--tasks") o.tasks = int(number(next()));
-        else if (a == "--demos") o.demos = int(number(next()));
-        else if (a == "--steps") o.steps = std::uint64_t(number(next()));
-        else if (a == "--batch") o.batch = std::size_t(number(next()));
-        else if (a == "--lr") o.lr = number(next());
-        else if (a == "--eval-inits") o.eval_inits = int(number(next()));
-        else if (a == "--axis-inits") o.axis_inits = int(number(next()));
-        else if (a == "--level") o.level = int(number(next()));
-        else if (a == "--pretrained") o.pretrained = next();
-        else if (a == "--pretrain-steps") o.pretrain_steps = std::uint64_t(number(next()));
-        else if (a == "--vqa-inits") o.vqa_inits = int(number(next()));
-        else if (a == "--lambda-anchor") o.lambda_anchor = number(next());
-        else if (a == "--lambda-align") o.lambda_align = number(next());
-        else if (a == "--threads") o.threads = int(number(next()));
-        else if (a == "--jobs") o.jobs = int(number(next()));
-        else if (a == "--out") o.out = next();
-        else if (a == "--json") o.json = next();
-        else if (a == "--only") o.only = examples::split_list(next());
-        else if (a == "--help" || a == "-h") usage("help");
-        else usage("unknown option '" + a + "'");
-    }
-    if (o.suites.empty()) o.suites = o.quick ? std::vector<sim::suite>{sim::suite::spatial}
-                                             : std::vector<sim::suite>{sim::suite::spatial, sim::suite::object};
+    examples::flag_table flags(usage);
+    examples::recipe_flags(flags, o);
+    flags.text("--pretrained", o.pretrained)
+        .number("--vqa-inits", o.vqa_inits)
+        .number("--lambda-anchor", o.lambda_anchor)
+        .number("--lambda-align", o.lambda_align)
+        .parse(argc, argv);
+    examples::default_suites(o.suites, o.quick);
     if (o.demos == 0) o.demos = o.quick ? 8 : 20;
     if (o.steps == 0) o.steps = o.quick ? 100 : 800;
     if (o.batch == 0) o.batch = o.quick ? 8 : 16;
@@ -144,8 +122,7 @@ options parse(int argc, char** argv) {
     if (o.eval_inits == 0) o.eval_inits = o.quick ? 2 : 5;
     if (o.axis_inits == 0) o.axis_inits = o.quick ? 1 : 2;
     if (o.quick && o.seeds == 3) o.seeds = 1;
-    if (o.seeds < 1 || o.tasks < 1 || o.tasks > sim::tasks_per_suite || o.demos < 1 || o.demos > 45 || o.eval_inits < 1 ||
-        o.eval_inits > sim::demo_pool_begin || o.axis_inits < 1 || o.axis_inits > sim::demo_pool_begin || o.level < 1 ||
+    if (!examples::counts_in_range(o.seeds, o.tasks, o.demos, o.eval_inits, 45) || o.axis_inits < 1 || o.axis_inits > sim::demo_pool_begin || o.level < 1 ||
         o.level > 5 || o.threads < 1 || o.jobs < 1 || o.batch < 1 || o.steps < 20 || o.pretrain_steps < 20 || o.vqa_inits < 1 ||
         o.vqa_inits > 50)
         usage("an option is out of range (tasks 1..10, demos 1..45, inits 1..50, level 1..5, steps >= 20, seeds/threads/jobs/batch >= 1)");

@@ -83,35 +83,20 @@ struct options {
 
 options parse(int argc, char** argv) {
     options o;
-    for (int i = 1; i < argc; ++i) {
-        const std::string a = argv[i];
-        auto next = [&] { return examples::flag_value(argc, argv, i, usage); };
-        auto number = [&](const std::string& v) { return examples::flag_number(a, v, usage); };
-        if (a == "--quick") o.quick = true;
-        else if (a == "--full") o.full = true;
-        else if (a == "--resume") o.resume = true;
-        else if (a == "--suite") o.suites.push_back(examples::suite_of(next(), usage));
-        else if (a == "--seed") o.seed = std::uint64_t(number(next()));
-        else if (a == "--out") o.out = next();
-        else if (a == "--json") o.json = next();
-        else if (a == "--steps") o.steps = std::uint64_t(number(next()));
-        else if (a == "--batch") o.batch = std::size_t(number(next()));
-        else if (a == "--lr") o.lr = number(next());
-        else if (a == "--demos") o.demos = int(number(next()));
-        else if (a == "--eval-inits") o.eval_inits = int(number(next()));
-        else if (a == "--tasks") o.tasks = int(number(next()));
-        else if (a == "--threads") o.threads = int(number(next()));
-        else if (a == "--min-success") o.min_success = number(next());
-        else if (a == "--load") o.load = next();
-        else if (a == "--noise-scale") o.noise_scale = float(number(next()));
-        else if (a == "--ensemble") o.ensemble = true;
-        else if (a == "--open-loop") {
-            o.ensemble = false;
-            o.replan = std::size_t(number(next()));
-        }
-        else if (a == "--help" || a == "-h") usage("help");
-        else usage("unknown option '" + a + "'");
-    }
+    examples::flag_table flags(usage);
+    examples::recipe_flags(flags, o);
+    flags.toggle("--full", o.full)
+        .toggle("--resume", o.resume)
+        .number("--seed", o.seed)
+        .text("--load", o.load)
+        .number("--noise-scale", o.noise_scale)
+        .toggle("--ensemble", o.ensemble)
+        .with_value("--open-loop",
+                    [&o](const std::string& flag, const std::string& v) {
+                        o.ensemble = false;
+                        o.replan = std::size_t(examples::flag_number(flag, v, usage));
+                    })
+        .parse(argc, argv);
     if (o.full) o.suites.assign(sim::all_suites.begin(), sim::all_suites.end());
     if (o.suites.empty()) o.suites.push_back(sim::suite::spatial);
     // Mode defaults (explicit flags win).

@@ -97,28 +97,13 @@ struct options {
 
 options parse(int argc, char** argv) {
     options o;
-    for (int i = 1; i < argc; ++i) {
-        const std::string a = argv[i];
-        auto next = [&] { return examples::flag_value(argc, argv, i, usage); };
-        auto number = [&](const std::string& v) { return examples::flag_number(a, v, usage); };
-        if (a == "--quick") o.quick = true;
-        else if (a == "--seeds") o.seeds = int(number(next()));
-        else if (a == "--tasks") o.tasks = int(number(next()));
-        else if (a == "--demos") o.demos = int(number(next()));
-        else if (a == "--lam-steps") o.lam_steps = std::uint64_t(number(next()));
-        else if (a == "--pretrain-steps") o.pretrain_steps = std::uint64_t(number(next()));
-        else if (a == "--decoder-steps") o.decoder_steps = std::uint64_t(number(next()));
-        else if (a == "--batch") o.batch = std::size_t(number(next()));
-        else if (a == "--lr") o.lr = number(next());
-        else if (a == "--eval-inits") o.eval_inits = int(number(next()));
-        else if (a == "--threads") o.threads = int(number(next()));
-        else if (a == "--no-baseline") o.baseline = false;
-        else if (a == "--lam-only") o.lam_only = true;
-        else if (a == "--out") o.out = next();
-        else if (a == "--json") o.json = next();
-        else if (a == "--help" || a == "-h") usage("help");
-        else usage("unknown option '" + a + "'");
-    }
+    examples::flag_table flags(usage);
+    examples::recipe_flags(flags, o);
+    flags.number("--lam-steps", o.lam_steps)
+        .number("--decoder-steps", o.decoder_steps)
+        .toggle("--no-baseline", o.baseline, false)
+        .toggle("--lam-only", o.lam_only)
+        .parse(argc, argv);
     if (o.tasks == 0) o.tasks = o.quick ? 1 : 2;
     if (o.demos == 0) o.demos = o.quick ? 10 : 16;
     if (o.lam_steps == 0) o.lam_steps = o.quick ? 150 : 800;
@@ -127,9 +112,8 @@ options parse(int argc, char** argv) {
     if (o.batch == 0) o.batch = o.quick ? 8 : 16;
     if (o.eval_inits == 0) o.eval_inits = o.quick ? 2 : 8;
     if (o.quick && o.seeds == 3) o.seeds = 1;
-    if (o.seeds < 1 || o.tasks < 1 || o.tasks > sim::tasks_per_suite || o.demos < 1 ||
-        o.demos > sim::demo_pool_end - sim::demo_pool_begin || o.eval_inits < 1 || o.eval_inits > sim::demo_pool_begin ||
-        o.threads < 1 || o.batch < 1 || o.lam_steps < 1 || o.pretrain_steps < 1 || o.decoder_steps < 1 || !(o.lr > 0))
+    if (!examples::counts_in_range(o.seeds, o.tasks, o.demos, o.eval_inits) || o.threads < 1 || o.batch < 1 || o.lam_steps < 1 ||
+        o.pretrain_steps < 1 || o.decoder_steps < 1 || !(o.lr > 0))
         usage("an option is out of range (tasks 1..10, demos 1..50, inits 1..50, seeds/threads/batch/steps >= 1, lr > 0)");
     return o;
 }
