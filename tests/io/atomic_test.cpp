@@ -1,18 +1,16 @@
 // Crash safety: a save killed with SIGKILL in the middle of writing never destroys the previous
 // file. The child signals through a pipe after a fixed number of bytes and then blocks, so the
-// kill always lands mid-write (deterministic, no sleeps).
+// kill always lands mid-write (deterministic, no sleeps; support/kill_child.hpp).
 #include <catch2/catch.hpp>
 
-#include <csignal>
-#include <filesystem>
 #include <cstdio>
 #include <string>
 #include <vector>
 
 #include <sys/stat.h>
-#include <sys/wait.h>
 #include <unistd.h>
 
+#include "support/kill_child.hpp"
 #include "vlat/core/param.hpp"
 #include "vlat/io/params.hpp"
 
@@ -37,48 +35,16 @@ TEST_CASE("atomic save: a writer killed mid-write leaves the old file loadable",
     // change what loads, so a surviving old file is visible.
     constexpr std::size_t rows = 2048, cols = 1024;
     constexpr std::size_t signal_after = std::size_t(1) << 20;
-    int fds[2];
-    REQUIRE(::pipe(fds) == 0);
-    const pid_t child = ::fork();
-    REQUIRE(child >= 0);
-    if (child == 0) {
-        ::close(fds[0]);
+    const pid_t child = vlat::test::kill_mid_write(signal_after, [&](const vlat::io::atomic_write_options& opt) {
         big_model m;
         m.w.reshape({rows, cols});
         vlat::io::safetensors_writer w;
         vlat::io::detail::add_params(w, m);
-        vlat::io::atomic_write_options opt;
-        opt.chunk_bytes = std::size_t(1) << 18;
-        bool told = false;
-        opt.progress = [&](std::size_t done, std::size_t) {
-            if (!told && done >= signal_after) {
-                told = true;
-                const char c = 'k';
-                (void)::write(fds[1], &c, 1);
-                for (;;) ::pause();  // wait for SIGKILL with the file half-written
-            }
-        };
-        try {
-            w.write(path, opt);
-        } catch (...) {
-        }
-        ::_exit(3);  // reaching here means the kill did not happen mid-write
-    }
-    ::close(fds[1]);
-    char c = 0;
-    REQUIRE(::read(fds[0], &c, 1) == 1);
-    ::close(fds[0]);
-    REQUIRE(::kill(child, SIGKILL) == 0);
-    int status = 0;
-    REQUIRE(::waitpid(child, &status, 0) == child);
-    CHECK(WIFSIGNALED(status));
-    CHECK(WTERMSIG(status) == SIGKILL);
+        w.write(path, opt);
+    });
 
     // The temporary holds the partial write; the target is untouched.
-    // The child's temporary is "<path>.tmp.<child pid>.<n>" (io/file.hpp).
-    std::string tmp;
-    for (const auto& e : std::filesystem::directory_iterator(std::filesystem::path(path).parent_path()))
-        if (e.path().string().rfind(path + ".tmp." + std::to_string(child) + ".", 0) == 0) tmp = e.path().string();
+    const std::string tmp = vlat::test::child_temporary(path, child);
     REQUIRE(!tmp.empty());
     struct stat st {};
     REQUIRE(::stat(tmp.c_str(), &st) == 0);
@@ -99,9 +65,6 @@ TEST_CASE("atomic save: a writer killed mid-write leaves the old file loadable",
     big.w.value[15] = 42.f;
     vlat::io::save_params(path, big);
     CHECK(vlat::io::safetensors_view::load(path).entry("w").shape == std::vector<std::size_t>{8, 2});
-    std::size_t leftovers = 0;  // a completed save leaves no temporary behind
-    for (const auto& e : std::filesystem::directory_iterator(std::filesystem::path(path).parent_path()))
-        leftovers += e.path().string().rfind(path + ".tmp.", 0) == 0;
-    CHECK(leftovers == 0);
+    CHECK(vlat::test::temporaries_left(path) == 0);  // a completed save leaves no temporary behind
     std::remove(path.c_str());
 }

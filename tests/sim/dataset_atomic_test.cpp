@@ -1,22 +1,20 @@
 // Crash safety of save_dataset: a writer killed with SIGKILL in the middle of writing leaves the
 // previous dataset file loadable and bitwise unchanged. As in tests/io/atomic_test.cpp, the child
 // signals through a pipe after a fixed number of bytes and then blocks, so the kill always lands
-// mid-write (deterministic, no sleeps).
+// mid-write (deterministic, no sleeps; support/kill_child.hpp).
 #include <catch2/catch.hpp>
 
-#include <csignal>
 #include <cstdint>
 #include <cstdio>
-#include <filesystem>
 #include <fstream>
 #include <iterator>
 #include <string>
 #include <vector>
 
 #include <sys/stat.h>
-#include <sys/wait.h>
 #include <unistd.h>
 
+#include "support/kill_child.hpp"
 #include "vlat/sim/dataset.hpp"
 
 using namespace vlat::sim;
@@ -75,44 +73,12 @@ TEST_CASE("dataset: a save killed mid-write leaves the previous file loadable an
     const std::size_t new_size = serialize_dataset(new_d).size();
     constexpr std::size_t signal_after = std::size_t(1) << 20;
     REQUIRE(new_size > 4 * signal_after);
-    int fds[2];
-    REQUIRE(::pipe(fds) == 0);
-    const pid_t child = ::fork();
-    REQUIRE(child >= 0);
-    if (child == 0) {
-        ::close(fds[0]);
-        vlat::io::atomic_write_options opt;
-        opt.chunk_bytes = std::size_t(1) << 18;
-        bool told = false;
-        opt.progress = [&](std::size_t done, std::size_t) {
-            if (!told && done >= signal_after) {
-                told = true;
-                const char c = 'k';
-                (void)::write(fds[1], &c, 1);
-                for (;;) ::pause();  // wait for SIGKILL with the file half-written
-            }
-        };
-        try {
-            save_dataset(new_d, path, opt);
-        } catch (...) {
-        }
-        ::_exit(3);  // reaching here means the kill did not happen mid-write
-    }
-    ::close(fds[1]);
-    char c = 0;
-    REQUIRE(::read(fds[0], &c, 1) == 1);
-    ::close(fds[0]);
-    REQUIRE(::kill(child, SIGKILL) == 0);
-    int status = 0;
-    REQUIRE(::waitpid(child, &status, 0) == child);
-    CHECK(WIFSIGNALED(status));
-    CHECK(WTERMSIG(status) == SIGKILL);
+    const pid_t child = vlat::test::kill_mid_write(
+        signal_after, [&](const vlat::io::atomic_write_options& opt) { save_dataset(new_d, path, opt); });
 
     // The child's partial temporary "<path>.tmp.<child pid>.<n>" (io/file.hpp) is rejected by the
     // reader; the target is byte for byte the old file and loads to the old episodes.
-    std::string tmp;
-    for (const auto& e : std::filesystem::directory_iterator(std::filesystem::path(path).parent_path()))
-        if (e.path().string().rfind(path + ".tmp." + std::to_string(child) + ".", 0) == 0) tmp = e.path().string();
+    const std::string tmp = vlat::test::child_temporary(path, child);
     REQUIRE(!tmp.empty());
     struct stat st {};
     REQUIRE(::stat(tmp.c_str(), &st) == 0);
@@ -135,10 +101,7 @@ TEST_CASE("dataset: a save killed mid-write leaves the previous file loadable an
     // An uninterrupted save replaces the file and leaves no temporary behind.
     save_dataset(new_d, path);
     CHECK(load_dataset(path).episodes.size() == 2);
-    std::size_t leftovers = 0;
-    for (const auto& e : std::filesystem::directory_iterator(std::filesystem::path(path).parent_path()))
-        leftovers += e.path().string().rfind(path + ".tmp.", 0) == 0;
-    CHECK(leftovers == 0);
+    CHECK(vlat::test::temporaries_left(path) == 0);
     std::remove(path.c_str());
 }
 
