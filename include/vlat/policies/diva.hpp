@@ -546,15 +546,7 @@ struct diva {
         if constexpr (Backbone::has_wrist) put_image(obs.wrist, bt.wrist.data() + b * image_dim, "wrist");
         if constexpr (Backbone::has_proprio)
             for (std::size_t k = 0; k < P; ++k) bt.proprio[b * P + k] = proprio_norm.normalize(obs.proprio[k], k);
-        if (!s.has_language || s.language != obs.language) {
-            encode_text_slot(tokenizer, obs.language, {s.in.text.data(), L}, {s.in.text_valid.data(), L});
-            s.language = obs.language;
-            s.has_language = true;
-        }
-        if (&bt != &s.in || b != 0) {
-            std::memcpy(bt.text.data() + b * L, s.in.text.data(), L * sizeof(std::int32_t));
-            std::memcpy(bt.text_valid.data() + b * L, s.in.text_valid.data(), L);
-        }
+        fill_language_slot<L>(tokenizer, obs.language, bt, b, s);
     }
 
 private:

@@ -56,6 +56,22 @@ namespace vlat::policies {
 inline constexpr std::size_t libero_action_dim = 7;
 inline constexpr std::size_t libero_proprio_dim = 8;
 
+// The instruction ids of slot b of a batch bt (text: L ids, text_valid: L flags) in the act() of a
+// policy's session s. s.in slot 0 keeps the ids of the session's last instruction, encoded again
+// only when the instruction changes; any other slot gets a copy of them.
+template <std::size_t L, class Batch, class Session>
+void fill_language_slot(const word_tokenizer& tok, const std::string& language, Batch& bt, std::size_t b, Session& s) {
+    if (!s.has_language || s.language != language) {
+        encode_text_slot(tok, language, {s.in.text.data(), L}, {s.in.text_valid.data(), L});
+        s.language = language;
+        s.has_language = true;
+    }
+    if (&bt != &s.in || b != 0) {
+        std::memcpy(bt.text.data() + b * L, s.in.text.data(), L * sizeof(std::int32_t));
+        std::memcpy(bt.text_valid.data() + b * L, s.in.text_valid.data(), L);
+    }
+}
+
 template <class Backbone, class Head>
     requires action_head<Head>
 struct policy {
@@ -203,15 +219,7 @@ struct policy {
         if constexpr (Backbone::has_wrist) put_image(obs.wrist, bt.wrist.data() + b * image_dim, "wrist");
         if constexpr (Backbone::has_proprio)
             for (std::size_t k = 0; k < P; ++k) bt.proprio[b * P + k] = proprio_norm.normalize(obs.proprio[k], k);
-        if (!s.has_language || s.language != obs.language) {
-            encode_text_slot(tokenizer, obs.language, {s.in.text.data(), L}, {s.in.text_valid.data(), L});
-            s.language = obs.language;
-            s.has_language = true;
-        }
-        if (&bt != &s.in || b != 0) {
-            std::memcpy(bt.text.data() + b * L, s.in.text.data(), L * sizeof(std::int32_t));
-            std::memcpy(bt.text_valid.data() + b * L, s.in.text_valid.data(), L);
-        }
+        fill_language_slot<L>(tokenizer, obs.language, bt, b, s);
     }
 
     static void put_image(const sim::rgb_image& img, float* dst, const char* which) {

@@ -378,15 +378,7 @@ struct univla {
     void fill_observation(const sim::observation& obs, batch& bt, std::size_t b, session& s) const {
         put_image(obs.agentview, bt.image.data() + b * image_dim, "agentview");
         if constexpr (Backbone::has_wrist) put_image(obs.wrist, bt.wrist.data() + b * image_dim, "wrist");
-        if (!s.has_language || s.language != obs.language) {
-            encode_text_slot(tokenizer, obs.language, {s.in.text.data(), L}, {s.in.text_valid.data(), L});
-            s.language = obs.language;
-            s.has_language = true;
-        }
-        if (&bt != &s.in || b != 0) {
-            std::memcpy(bt.text.data() + b * L, s.in.text.data(), L * sizeof(std::int32_t));
-            std::memcpy(bt.text_valid.data() + b * L, s.in.text_valid.data(), L);
-        }
+        fill_language_slot<L>(tokenizer, obs.language, bt, b, s);
     }
 
     static void put_image(const sim::rgb_image& img, float* dst, const char* which) {
