@@ -366,91 +366,120 @@ struct execution_config {
     float noise_scale = 1.f;          // flow heads: initial noise scale (policy::predict)
 };
 
-// Factory for sim::run_episodes: one session per copy (each harness thread copies the factory),
-// one executor per episode. Noise is seeded per episode from (seed, instruction, init id), so
-// results do not depend on the thread count.
-template <class Policy>
-class policy_runner {
+// The actions executed from the chunks (C actions each) a closed loop predicts, one chunk a call:
+// open loop, the first replan_every actions of the chunk (all C when 0); or ACT temporal
+// ensembling, one action a call, the mean of what the last C chunks predicted for this step,
+// weighted exp(-m i) with i = 0 the oldest chunk (m = ensemble_decay).
+template <std::size_t C>
+class chunk_execution {
 public:
-    static constexpr std::size_t C = Policy::C;
-    policy_runner(const Policy& p, execution_config ex = {}, std::uint64_t seed = 0) : p_(&p), ex_(ex), seed_(seed) {
-        VLAT_CHECK(ex.replan_every <= C, "policy_runner: replan_every " << ex.replan_every << " exceeds the chunk length " << C);
-        VLAT_CHECK(!ex.temporal_ensemble || ex.ensemble_decay >= 0, "policy_runner: ensemble_decay must be >= 0");
+    explicit chunk_execution(execution_config ex) : ex_(ex) {}
+
+    void operator()(const std::array<sim::action, C>& chunk, std::vector<sim::action>& out) {
+        if (!ex_.temporal_ensemble) {
+            const std::size_t k = ex_.replan_every ? ex_.replan_every : C;
+            out.assign(chunk.begin(), chunk.begin() + std::ptrdiff_t(k));
+            return;
+        }
+        // Ring of the last C chunks; slot j holds the chunk predicted at step start_[j].
+        const std::size_t slot = std::size_t(step_ % int(C));
+        hist_[slot] = chunk;
+        start_[slot] = step_;
+        sim::action acc{};
+        double wsum = 0;
+        // Oldest first: the chunk from step_ - (C-1) .. step_.
+        std::size_t i = 0;
+        for (int age = int(C) - 1; age >= 0; --age) {
+            const int st = step_ - age;
+            if (st < 0) continue;
+            const std::size_t j = std::size_t(st % int(C));
+            if (start_[j] != st) continue;
+            const double w = std::exp(-double(ex_.ensemble_decay) * double(i++));
+            for (std::size_t k = 0; k < acc.size(); ++k) acc[k] += float(w * hist_[j][std::size_t(age)][k]);
+            wsum += w;
+        }
+        for (auto& v : acc) v = float(v / wsum);
+        out.assign(1, acc);
+        ++step_;
     }
-    policy_runner(const policy_runner& o) : p_(o.p_), ex_(o.ex_), seed_(o.seed_) {}
-    policy_runner& operator=(const policy_runner& o) {
+
+private:
+    execution_config ex_;
+    std::array<std::array<sim::action, C>, C> hist_{};
+    std::array<int, C> start_ = [] {
+        std::array<int, C> a{};
+        a.fill(-1);
+        return a;
+    }();
+    int step_ = 0;
+};
+
+// The state of a closed-loop factory (policy_runner, history_runner): the policy, the execution,
+// the seed, and this copy's session, made on first use. A copy shares the policy, never the
+// session (each harness thread copies the factory).
+template <class Policy>
+class runner_state {
+protected:
+    runner_state(const Policy& p, execution_config ex, std::uint64_t seed) : p_(&p), ex_(ex), seed_(seed) {}
+    runner_state(const runner_state& o) : p_(o.p_), ex_(o.ex_), seed_(o.seed_) {}
+    runner_state& operator=(const runner_state& o) {
         p_ = o.p_;
         ex_ = o.ex_;
         seed_ = o.seed_;
         s_.reset();
         return *this;
     }
+    typename Policy::session& session() {
+        if (!s_) s_ = std::make_unique<typename Policy::session>();
+        return *s_;
+    }
+
+    const Policy* p_;
+    execution_config ex_;
+    std::uint64_t seed_;
+    std::unique_ptr<typename Policy::session> s_;
+};
+
+// Factory for sim::run_episodes: one session per copy (each harness thread copies the factory),
+// one executor per episode. Noise is seeded per episode from (seed, instruction, init id), so
+// results do not depend on the thread count.
+template <class Policy>
+class policy_runner : runner_state<Policy> {
+public:
+    static constexpr std::size_t C = Policy::C;
+    policy_runner(const Policy& p, execution_config ex = {}, std::uint64_t seed = 0) : runner_state<Policy>(p, ex, seed) {
+        VLAT_CHECK(ex.replan_every <= C, "policy_runner: replan_every " << ex.replan_every << " exceeds the chunk length " << C);
+        VLAT_CHECK(!ex.temporal_ensemble || ex.ensemble_decay >= 0, "policy_runner: ensemble_decay must be >= 0");
+    }
 
     class executor {
     public:
         executor(const Policy& p, typename Policy::session& s, execution_config ex, std::uint64_t seed)
-            : p_(&p), s_(&s), ex_(ex), r_(seed) {}
+            : p_(&p), s_(&s), run_(ex), r_(seed) {}
         void operator()(const sim::observation& obs, std::vector<sim::action>& out) {
             p_->act(obs, *s_, chunk_, r_);
-            if (!ex_.temporal_ensemble) {
-                const std::size_t k = ex_.replan_every ? ex_.replan_every : C;
-                out.assign(chunk_.begin(), chunk_.begin() + std::ptrdiff_t(k));
-                return;
-            }
-            // Ring of the last C chunks; slot j holds the chunk predicted at step start_[j].
-            const std::size_t slot = std::size_t(step_ % int(C));
-            hist_[slot] = chunk_;
-            start_[slot] = step_;
-            sim::action acc{};
-            double wsum = 0;
-            // Oldest first: the chunk from step_ - (C-1) .. step_.
-            std::size_t i = 0;
-            for (int age = int(C) - 1; age >= 0; --age) {
-                const int st = step_ - age;
-                if (st < 0) continue;
-                const std::size_t j = std::size_t(st % int(C));
-                if (start_[j] != st) continue;
-                const double w = std::exp(-double(ex_.ensemble_decay) * double(i++));
-                for (std::size_t k = 0; k < sim::action{}.size(); ++k) acc[k] += float(w * hist_[j][std::size_t(age)][k]);
-                wsum += w;
-            }
-            for (auto& v : acc) v = float(v / wsum);
-            out.assign(1, acc);
-            ++step_;
+            run_(chunk_, out);
         }
 
     private:
         const Policy* p_;
         typename Policy::session* s_;
-        execution_config ex_;
+        chunk_execution<C> run_;
         rng r_;
         std::array<sim::action, C> chunk_{};
-        std::array<std::array<sim::action, C>, C> hist_{};
-        std::array<int, C> start_ = [] {
-            std::array<int, C> a{};
-            a.fill(-1);
-            return a;
-        }();
-        int step_ = 0;
     };
 
     executor operator()(const sim::episode& ep) {
-        if (!s_) s_ = std::make_unique<typename Policy::session>();
-        s_->noise_scale = ex_.noise_scale;
-        std::uint64_t h = 1469598103934665603ull ^ seed_;
+        auto& s = this->session();
+        s.noise_scale = this->ex_.noise_scale;
+        std::uint64_t h = 1469598103934665603ull ^ this->seed_;
         for (unsigned char ch : ep.task.language) h = (h ^ ch) * 1099511628211ull;
         h = (h ^ std::uint64_t(ep.init_id)) * 1099511628211ull;
         h = (h ^ std::uint64_t(ep.pert.ax)) * 1099511628211ull;
         h = (h ^ std::uint64_t(ep.pert.level)) * 1099511628211ull;
         h = (h ^ std::uint64_t(ep.pert.variant)) * 1099511628211ull;
-        return executor(*p_, *s_, ex_, h);
+        return executor(*this->p_, s, this->ex_, h);
     }
-
-private:
-    const Policy* p_;
-    execution_config ex_;
-    std::uint64_t seed_;
-    std::unique_ptr<typename Policy::session> s_;
 };
 
 // ---------------------------------------------------------------------------------------------

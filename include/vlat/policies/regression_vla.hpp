@@ -438,84 +438,41 @@ using study_data_t = typename study_data<P>::type;
 // Run the harness with eval_options::replan_every >= C so that every returned action executes.
 
 template <class HP>
-class history_runner {
+class history_runner : runner_state<HP> {
 public:
     static constexpr std::size_t C = HP::C;
-    history_runner(const HP& p, execution_config ex = {}, std::uint64_t seed = 0) : p_(&p), ex_(ex), seed_(seed) {
+    history_runner(const HP& p, execution_config ex = {}, std::uint64_t seed = 0) : runner_state<HP>(p, ex, seed) {
         VLAT_CHECK(ex.replan_every <= C, "history_runner: replan_every " << ex.replan_every << " exceeds the chunk length " << C);
         VLAT_CHECK(!ex.temporal_ensemble || ex.ensemble_decay >= 0, "history_runner: ensemble_decay must be >= 0");
-    }
-    history_runner(const history_runner& o) : p_(o.p_), ex_(o.ex_), seed_(o.seed_) {}
-    history_runner& operator=(const history_runner& o) {
-        p_ = o.p_;
-        ex_ = o.ex_;
-        seed_ = o.seed_;
-        s_.reset();
-        return *this;
     }
 
     class executor {
     public:
         executor(const HP& p, typename HP::session& s, execution_config ex, std::uint64_t seed)
-            : p_(&p), s_(&s), ex_(ex), r_(seed) {
+            : p_(&p), s_(&s), run_(ex), r_(seed) {
             p.reset_history(s);
         }
         void operator()(const sim::observation& obs, std::vector<sim::action>& out) {
             p_->act(obs, *s_, chunk_, r_);
-            if (!ex_.temporal_ensemble) {
-                const std::size_t k = ex_.replan_every ? ex_.replan_every : C;
-                out.assign(chunk_.begin(), chunk_.begin() + std::ptrdiff_t(k));
-            } else {
-                const std::size_t slot = std::size_t(step_ % int(C));
-                hist_[slot] = chunk_;
-                start_[slot] = step_;
-                sim::action acc{};
-                double wsum = 0;
-                std::size_t i = 0;
-                for (int age = int(C) - 1; age >= 0; --age) {  // oldest chunk first
-                    const int st = step_ - age;
-                    if (st < 0) continue;
-                    const std::size_t j = std::size_t(st % int(C));
-                    if (start_[j] != st) continue;
-                    const double w = std::exp(-double(ex_.ensemble_decay) * double(i++));
-                    for (std::size_t k = 0; k < acc.size(); ++k) acc[k] += float(w * hist_[j][std::size_t(age)][k]);
-                    wsum += w;
-                }
-                for (auto& v : acc) v = float(v / wsum);
-                out.assign(1, acc);
-                ++step_;
-            }
+            run_(chunk_, out);
             for (const auto& a : out) p_->push_executed(*s_, a);
         }
 
     private:
         const HP* p_;
         typename HP::session* s_;
-        execution_config ex_;
+        chunk_execution<C> run_;
         rng r_;
         std::array<sim::action, C> chunk_{};
-        std::array<std::array<sim::action, C>, C> hist_{};
-        std::array<int, C> start_ = [] {
-            std::array<int, C> a{};
-            a.fill(-1);
-            return a;
-        }();
-        int step_ = 0;
     };
 
     executor operator()(const sim::episode& ep) {
-        if (!s_) s_ = std::make_unique<typename HP::session>();
-        std::uint64_t h = 1469598103934665603ull ^ seed_;
+        auto& s = this->session();
+        std::uint64_t h = 1469598103934665603ull ^ this->seed_;
         for (unsigned char ch : ep.task.language) h = (h ^ ch) * 1099511628211ull;
         h = (h ^ std::uint64_t(ep.init_id)) * 1099511628211ull;
-        return executor(*p_, *s_, ex_, h);
+        return executor(*this->p_, s, this->ex_, h);
     }
-
-private:
-    const HP* p_;
-    execution_config ex_;
-    std::uint64_t seed_;
-    std::unique_ptr<typename HP::session> s_;
 };
 
 // The closed-loop factory of a policy type: policy_runner, or history_runner for history_policy.
