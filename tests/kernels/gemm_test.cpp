@@ -26,6 +26,7 @@
 #include <cstdint>
 #include <limits>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "support/test_util.hpp"
@@ -223,6 +224,8 @@ TEST_CASE("gemm: 1 and 2 threads give bitwise identical results on every path", 
         {transpose::no, transpose::no, 8, 1000, 256, "small-M NN"},
         {transpose::yes, transpose::no, 13, 700, 300, "small-M TN"},
         {transpose::no, transpose::yes, 16, 1000, 100, "dot NT"},
+        {transpose::no, transpose::yes, 8, 256, 256, "dot NT, a 256-wide layer at batch 1"},
+        {transpose::no, transpose::yes, 3, 250, 90, "dot NT, just above the threading threshold"},
         {transpose::no, transpose::yes, 1, 4000, 600, "GEMV NT"},
         {transpose::no, transpose::no, 1, 4000, 600, "GEMV NN"},
         {transpose::no, transpose::no, 4000, 1, 600, "N = 1, A not transposed"},
@@ -260,6 +263,29 @@ TEST_CASE("thread_pool: every task runs once; nested runs execute serially", "[k
     REQUIRE(vlat::kernels::default_thread_pool().size() == 2);
     vlat::kernels::set_default_threads(1);
     REQUIRE(vlat::kernels::default_thread_pool().size() == 1);
+}
+
+TEST_CASE("thread_pool: short runs back to back, pauses past the polling window, two callers", "[kernels][threads]") {
+    vlat::kernels::thread_pool pool(2);
+    std::atomic<long> sum{0};
+    long want = 0;
+    for (int rep = 0; rep < 3000; ++rep) {
+        const std::size_t tasks = 2 + std::size_t(rep % 4);
+        pool.run(tasks, [&](std::size_t t) { sum.fetch_add(long(t) + 1); });
+        want += long(tasks * (tasks + 1) / 2);
+        // Every 500 runs the worker outlives its polling window and goes to sleep.
+        if (rep % 500 == 499) std::this_thread::sleep_for(vlat::kernels::thread_pool::spin_window * 3);
+        REQUIRE(sum.load() == want);  // run() returns only after every task has finished
+    }
+    // Two user threads share the pool: one of them runs serially whenever the pool is busy.
+    std::atomic<long> hits{0};
+    auto user = [&] {
+        for (int rep = 0; rep < 2000; ++rep) pool.run(3, [&](std::size_t) { hits.fetch_add(1); });
+    };
+    std::thread other(user);
+    user();
+    other.join();
+    REQUIRE(hits.load() == 2 * 2000 * 3);
 }
 
 TEST_CASE("gemm: agrees with Eigen on A B, A B^T and A^T B", "[kernels][gemm][eigen]") {

@@ -10,6 +10,7 @@
 #pragma once
 
 #include <atomic>
+#include <chrono>
 #include <condition_variable>
 #include <cstddef>
 #include <functional>
@@ -19,11 +20,20 @@
 #include <vector>
 
 #include "vlat/core/assert.hpp"
+#include "vlat/kernels/arch/cpu_relax.hpp"
 
 namespace vlat::kernels {
 
 class thread_pool {
 public:
+    // How long an idle worker, and a caller waiting for the last task, poll before sleeping on a
+    // condition variable: kernels issue runs a few microseconds apart (a batch-1 policy chunk
+    // makes ~150 GEMM calls in a few milliseconds), and a futex wake-up costs tens of
+    // microseconds on a VM. The first spin_tight of it is a pause loop (a task is claimed within
+    // a fraction of a microsecond); after that every round yields the CPU, so a runnable thread
+    // is not kept off the core.
+    static constexpr std::chrono::microseconds spin_tight{20}, spin_window{200};
+
     explicit thread_pool(std::size_t threads = 1) {
         VLAT_CHECK(threads >= 1 && threads <= 1024, "thread_pool: thread count " << threads << " not in [1, 1024]");
         workers_.reserve(threads - 1);
@@ -34,7 +44,7 @@ public:
     ~thread_pool() {
         {
             std::lock_guard<std::mutex> lk(m_);
-            stop_ = true;
+            stop_.store(true, std::memory_order_release);
         }
         cv_.notify_all();
         for (auto& w : workers_) w.join();
@@ -56,51 +66,80 @@ public:
             job_ = &job;
             tasks_ = tasks;
             next_.store(0, std::memory_order_relaxed);
-            pending_ = tasks;
-            ++generation_;
+            pending_.store(tasks, std::memory_order_relaxed);
+            generation_.fetch_add(1, std::memory_order_release);
         }
         cv_.notify_all();
         drain();
+        const auto finished = [this] {
+            return pending_.load(std::memory_order_acquire) == 0 && active_.load(std::memory_order_acquire) == 0;
+        };
+        poll(finished);
         std::unique_lock<std::mutex> lk(m_);
-        done_cv_.wait(lk, [this] { return pending_ == 0 && active_ == 0; });
-        job_ = nullptr;
+        done_cv_.wait(lk, finished);
+        job_ = nullptr;  // under m_: a worker that has not registered yet now finds no job
     }
 
 private:
-    // Claims tasks until none are left; the last finisher wakes run().
+    // Polls `ready` for up to spin_window; true when it became true.
+    template <class P>
+    static bool poll(P&& ready) {
+        if (ready()) return true;
+        const auto start = std::chrono::steady_clock::now();
+        for (;;) {
+            for (int i = 0; i < 64; ++i) {
+                arch::cpu_relax();
+                if (ready()) return true;
+            }
+            const auto waited = std::chrono::steady_clock::now() - start;
+            if (waited >= spin_window) return false;
+            if (waited >= spin_tight) std::this_thread::yield();
+        }
+    }
+
+    // Claims tasks until none are left; the finisher of the last task wakes a sleeping run().
     void drain() {
         for (;;) {
             const std::size_t t = next_.fetch_add(1, std::memory_order_relaxed);
             if (t >= tasks_) return;
             (*job_)(t);
-            std::lock_guard<std::mutex> lk(m_);
-            if (--pending_ == 0 && active_ == 0) done_cv_.notify_one();
+            if (pending_.fetch_sub(1, std::memory_order_acq_rel) == 1) {
+                std::lock_guard<std::mutex> lk(m_);
+                done_cv_.notify_one();
+            }
         }
     }
     void worker_loop() {
         std::size_t seen = 0;
         for (;;) {
+            poll([&] {
+                return stop_.load(std::memory_order_acquire) || generation_.load(std::memory_order_acquire) != seen;
+            });
             {
                 std::unique_lock<std::mutex> lk(m_);
-                cv_.wait(lk, [&] { return stop_ || generation_ != seen; });
-                if (stop_) return;
-                seen = generation_;
+                cv_.wait(lk, [&] {
+                    return stop_.load(std::memory_order_relaxed) || generation_.load(std::memory_order_relaxed) != seen;
+                });
+                if (stop_.load(std::memory_order_relaxed)) return;
+                seen = generation_.load(std::memory_order_relaxed);
                 if (job_ == nullptr) continue;
-                ++active_;  // run() does not return (nor reuse job_/tasks_) while a worker drains
+                active_.fetch_add(1, std::memory_order_relaxed);  // run() waits for it before reusing job_
             }
             drain();
-            std::lock_guard<std::mutex> lk(m_);
-            if (--active_ == 0 && pending_ == 0) done_cv_.notify_one();
+            if (active_.fetch_sub(1, std::memory_order_acq_rel) == 1) {
+                std::lock_guard<std::mutex> lk(m_);
+                done_cv_.notify_one();
+            }
         }
     }
 
     std::vector<std::thread> workers_;
     std::mutex m_, run_m_;
     std::condition_variable cv_, done_cv_;
-    std::function<void(std::size_t)>* job_ = nullptr;
-    std::size_t tasks_ = 0, pending_ = 0, active_ = 0, generation_ = 0;
-    std::atomic<std::size_t> next_{0};
-    bool stop_ = false;
+    std::function<void(std::size_t)>* job_ = nullptr;  // guarded by m_; read in drain() by registered threads
+    std::size_t tasks_ = 0;
+    std::atomic<std::size_t> next_{0}, pending_{0}, active_{0}, generation_{0};
+    std::atomic<bool> stop_{false};
 };
 
 namespace detail {

@@ -101,6 +101,12 @@ struct engine {
         return mr == 1 ? std::min<std::size_t>(8, t) : std::max<std::size_t>(1, t / mr);
     }
     static constexpr std::size_t dot_nb = 96;
+    // Threads split the dot path's columns (M <= 16, y = x W^T) on multiples of dot_split, so
+    // that two threads get near-equal halves of a 256-wide layer; a tile cut at the boundary is
+    // an edge tile, whose elements see the same operations as in a full one.
+    static constexpr std::size_t dot_split = 16;
+    // A product of fewer multiply-adds than this stays on the caller.
+    static constexpr std::size_t parallel_min_macs = std::size_t(1) << 16;
 
     // ---------------------------------------------------------------------------------------
     // Packing. A block rows [i0, i0 + m), k [p0, p0 + k) -> ceil(m / MR) panels; rows past m are 0.
@@ -271,9 +277,11 @@ struct engine {
             scale_c(M, N, beta, C, ldc);
             return;
         }
-        // Threads only when each gets a few microseconds of work (~2^20 multiply-adds).
+        // Threads only when each gets at least ~2^15 multiply-adds (about a microsecond).
         const double macs = double(M) * double(N) * double(K);
-        const std::size_t want = macs < double(1u << 20) ? 1 : std::min<std::size_t>(pool.size(), std::size_t(macs / double(1u << 19)));
+        const std::size_t want = macs < double(parallel_min_macs)
+                                     ? 1
+                                     : std::min<std::size_t>(pool.size(), std::size_t(macs / double(parallel_min_macs / 2)));
 
         if (N == 1 && M > 1 && (ldc == 1 || !ta)) {
             // C^T (1, M) = b^T (1, K) op(A)^T (K, M), with b = op(B) (K, 1) made contiguous.
@@ -313,9 +321,9 @@ struct engine {
                     a = t;
                     a_ld = K;
                 }
-                const std::size_t tasks = std::min(want, (N + dot_nb - 1) / dot_nb);
+                const std::size_t tasks = std::min(want, (N + dot_split - 1) / dot_split);
                 pool.run(tasks, [&](std::size_t t) {
-                    const auto [lo, hi] = split(N, dot_nb, tasks, t);
+                    const auto [lo, hi] = split(N, dot_split, tasks, t);
                     if (lo < hi) dot_block(M, K, alpha, a, a_ld, B, ldb, beta, C, ldc, 1, lo, hi);
                 });
             }
