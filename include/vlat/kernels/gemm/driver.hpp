@@ -329,9 +329,11 @@ struct engine {
             }
             return;
         }
-        // Packed path: split the extent with more tiles.
+        // Packed path. Splitting M makes every task pack all of op(B), splitting N all of op(A):
+        // with M <= N split N (at batch 1 each core then streams half the weights, e.g. 80 rows
+        // through a 256 x 768 layer), otherwise the extent with more tiles.
         const std::size_t mt = (M + MR - 1) / MR, nt = (N + NR - 1) / NR;
-        const bool split_n = nt >= mt;
+        const bool split_n = M <= N ? nt >= 2 : nt >= mt;
         const std::size_t tasks = std::min(want, split_n ? nt : mt);
         pool.run(tasks, [&](std::size_t t) {
             const auto [lo, hi] = split_n ? split(N, NR, tasks, t) : split(M, MR, tasks, t);
