@@ -9,7 +9,7 @@
 // policy_chunk/<impl>/threads:<n>   one chunk (backbone once + 10 velocity evaluations)
 // policy_train/<impl>/B32/threads:<n>  one training step at batch 32 (forward, flow-matching loss,
 //                                   backward, AdamW); counter samples/s
-// policy_part/vlat/{backbone,head_10_steps}  the two parts of a chunk alone
+// policy_part/vlat/{backbone,head_10_steps}/threads:<n>  the two parts of a chunk alone
 // actalign_chunk/{flow,actalign}    one chunk of the actalign example's policy (70 tokens, CLS
 //                                   repeated to the chunk of 16) through policy::predict: the plain
 //                                   flow policy, and the policy member of an ActAlign model (the
@@ -187,6 +187,8 @@ void bm_chunk_vlat(benchmark::State& st) {
 // The chunk's two parts alone (single thread): the backbone forward, and the head's K/V
 // projection + 10 Euler steps from a fixed backbone output.
 void bm_part_backbone(benchmark::State& st) {
+    const auto threads = std::size_t(st.range(0));
+    vlat::kernels::set_default_threads(threads);
     const auto& p = shared_policy();
     inputs x(1, 7);
     vlat::workspace ws;
@@ -196,9 +198,11 @@ void bm_part_backbone(benchmark::State& st) {
         p.backbone.forward(x.bb_input(), c, ws);
         benchmark::DoNotOptimize(c.out.data());
     }
-    set_chunk_counters(st, backbone_flops(1), 1);
+    set_chunk_counters(st, backbone_flops(1), threads);
+    vlat::kernels::set_default_threads(1);
 }
 void bm_part_head(benchmark::State& st) {
+    const auto threads = std::size_t(st.range(0));
     const auto& p = shared_policy();
     inputs x(1, 7);
     vlat::workspace ws;
@@ -207,12 +211,14 @@ void bm_part_head(benchmark::State& st) {
     std::vector<float> cond(c.out.data(), c.out.data() + T * D), chunk(C * A);
     std::array<head_t::kv_cache, 2> kv;
     vlat::workspace hws;
+    vlat::kernels::set_default_threads(threads);
     for (auto _ : st) {
         hws.reset();
         p.head.predict_from_noise({cond.data(), T}, {x.noise.data(), C}, {chunk.data(), C}, kv, hws);
         benchmark::DoNotOptimize(chunk.data());
     }
-    set_chunk_counters(st, kv_flops(1) + n_steps * head_step_flops(1), 1);
+    set_chunk_counters(st, kv_flops(1) + n_steps * head_step_flops(1), threads);
+    vlat::kernels::set_default_threads(1);
 }
 
 // ---- ActAlign: the example's policy with and without the alignment module ----------------------
@@ -581,8 +587,11 @@ int main(int argc, char** argv) {
         benchmark::RegisterBenchmark(("policy_chunk/libtorch" + s).c_str(), bm_chunk_torch)->Arg(th)->Unit(benchmark::kMillisecond)->UseRealTime();
 #endif
     }
-    benchmark::RegisterBenchmark("policy_part/vlat/backbone", bm_part_backbone)->Unit(benchmark::kMillisecond)->UseRealTime();
-    benchmark::RegisterBenchmark("policy_part/vlat/head_10_steps", bm_part_head)->Unit(benchmark::kMillisecond)->UseRealTime();
+    for (long th : {1L, 2L}) {
+        const std::string s = "/threads:" + std::to_string(th);
+        benchmark::RegisterBenchmark(("policy_part/vlat/backbone" + s).c_str(), bm_part_backbone)->Arg(th)->Unit(benchmark::kMillisecond)->UseRealTime();
+        benchmark::RegisterBenchmark(("policy_part/vlat/head_10_steps" + s).c_str(), bm_part_head)->Arg(th)->Unit(benchmark::kMillisecond)->UseRealTime();
+    }
     for (long th : {1L, 2L}) {
         const std::string s = "/B32/threads:" + std::to_string(th);
         benchmark::RegisterBenchmark(("policy_train/vlat" + s).c_str(), bm_train_vlat)->Arg(th)->Unit(benchmark::kMillisecond)->UseRealTime();
