@@ -308,6 +308,44 @@ double loss_double(const problem& p, const std::vector<double>& q, const std::ve
 }
 }  // namespace
 
+TEST_CASE("attention: 1 and 2 threads give bitwise identical results for every mask", "[kernels][attention][threads]") {
+    // Big enough (>= 2^16 multiply-adds) for the (b, h) pairs to be shared out over two threads.
+    const attention_shape shapes[] = {{2, 3, 37, 37, 64}, {1, 4, 8, 80, 64}, {3, 2, 21, 45, 40}};
+    const mask_kind kinds[] = {mask_kind::none, mask_kind::causal, mask_kind::prefix_lm};
+    std::uint64_t seed = 9100;
+    for (const attention_shape& s : shapes)
+        for (mask_kind kind : kinds)
+            for (bool padding : {false, true}) {
+                if (kind == mask_kind::prefix_lm && s.Tq != s.Tk) continue;
+                for (bool interleaved : {true, false}) {
+                    INFO("B " << s.B << " H " << s.H << " Tq " << s.Tq << " Tk " << s.Tk << " Dh " << s.Dh << " mask "
+                              << kind_name(kind) << (padding ? " padded" : "") << (interleaved ? " interleaved" : " contiguous"));
+                    const problem p = make_problem(s, kind, padding, vlat::test::test_seed(seed++), interleaved, 3);
+                    set_default_threads(1);
+                    const outputs one = run_fused<vlat::simd::abi::native>(p, 0.125f);
+                    set_default_threads(2);
+                    const outputs two = run_fused<vlat::simd::abi::native>(p, 0.125f);
+                    set_default_threads(1);
+                    CHECK(one.o == two.o);
+                    CHECK(one.lse == two.lse);
+                    CHECK(one.dq == two.dq);
+                    CHECK(one.dk == two.dk);
+                    CHECK(one.dv == two.dv);
+                    compare<vlat::simd::abi::native>(p, 0.125f, "2 threads");
+                }
+            }
+    // A supplied prefix-LM cum that decreases is reported on the caller, not inside a task.
+    problem bad = make_problem({2, 2, 40, 40, 64}, mask_kind::prefix_lm, false, vlat::test::test_seed(9200));
+    std::vector<std::int32_t> cum(2 * 40);
+    for (std::size_t i = 0; i < cum.size(); ++i) cum[i] = std::int32_t(i % 40);
+    cum[40 + 17] = -1;
+    bad.mask.cum = cum.data();
+    set_default_threads(2);
+    REQUIRE_THROWS_WITH(run_fused<vlat::simd::abi::native>(bad, 0.125f),
+                        Catch::Contains("prefix_lm cum decreases at batch 1, token 17"));
+    set_default_threads(1);
+}
+
 TEST_CASE("attention: backward matches central finite differences", "[kernels][attention]") {
     // Central differences of the double-precision loss with eps = 1e-4: truncation ~eps^2 |f'''|
     // ~1e-8 and round-off ~1e-16 / eps, both far below the float kernel's gradient error (~1e-6

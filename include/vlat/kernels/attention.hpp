@@ -24,8 +24,9 @@
 // other Dh runs the same kernels with a runtime width. Scratch (forward: packed V, Qt and the P^T
 // tile; backward: packed K and V, tiles, dK/dV accumulators) lives in a thread_local buffer that
 // grows to the largest problem seen on the thread and is then reused: steady-state calls
-// allocate nothing. The kernels are single-threaded
-// and deterministic (fixed reduction order).
+// allocate nothing. Deterministic (fixed reduction order). When the default thread pool has more
+// than one thread and a call has at least 2^16 multiply-adds, its (b, h) pairs are shared out
+// over the pool, each pair computed exactly as in the one-thread call (bitwise equal results).
 #pragma once
 
 #include <algorithm>
@@ -39,6 +40,7 @@
 #include "vlat/kernels/attention_types.hpp"
 #include "vlat/kernels/ref/attention_ref.hpp"
 #include "vlat/kernels/simd/vec.hpp"
+#include "vlat/kernels/thread_pool.hpp"
 
 namespace vlat::kernels {
 
@@ -543,6 +545,51 @@ struct fused {
     }
 };
 
+// Threading over (b, h) pairs. tasks_for: 1 (the whole call on the caller) unless the default
+// pool has threads to share and the call is worth it. Every pair then runs as a B = 1, H = 1
+// problem on views moved to it, which is the same computation the loop over (b, h) does.
+inline std::size_t tasks_for(const attention_shape& s) {
+    const std::size_t pairs = s.B * s.H, threads = default_thread_pool().size();
+    if (threads == 1 || pairs < 2) return 1;
+    const double macs = 2.0 * double(s.Tq) * double(s.Tk) * double(s.Dh) * double(pairs);
+    return macs < double(std::size_t(1) << 16) ? 1 : std::min(threads, pairs);
+}
+template <class T>
+strided4<T> head_view(strided4<T> x, std::size_t b, std::size_t h) noexcept {
+    return {x.data ? x.at(b, h, 0) : nullptr, x.sb, x.sh, x.st};
+}
+// The mask of batch row b alone (its (B, Tk) arrays start at row b).
+inline attention_mask batch_mask(const attention_mask& m, std::size_t b, std::size_t Tk) noexcept {
+    attention_mask r = m;
+    if (r.ar_flags) r.ar_flags += b * Tk;
+    if (r.key_valid) r.key_valid += b * Tk;
+    if (r.cum) r.cum += b * Tk;
+    return r;
+}
+// The one check a task could fail (a supplied prefix-LM cum that decreases), made on the caller
+// before the pairs are shared out, with key_limits' message.
+inline void check_cum(const char* what, const attention_shape& s, const attention_mask& m) {
+    if (m.kind != mask_kind::prefix_lm || !m.cum) return;
+    for (std::size_t b = 0; b < s.B; ++b) {
+        const std::int32_t* cum = m.cum + b * s.Tk;
+        for (std::size_t t = 1; t < s.Tk; ++t)
+            VLAT_CHECK(cum[t] >= cum[t - 1], what << ": prefix_lm cum decreases at batch " << b << ", token " << t
+                                                  << " (" << cum[t - 1] << " -> " << cum[t] << ")");
+    }
+}
+// f(b, h, sub_shape, sub_mask) for every pair, over `tasks` contiguous ranges of pairs.
+template <class F>
+void for_each_pair(const attention_shape& s, const attention_mask& m, std::size_t tasks, F&& f) {
+    const std::size_t pairs = s.B * s.H;
+    const attention_shape one{1, 1, s.Tq, s.Tk, s.Dh};
+    default_thread_pool().run(tasks, [&](std::size_t t) {
+        for (std::size_t p = pairs * t / tasks; p < pairs * (t + 1) / tasks; ++p) {
+            const std::size_t b = p / s.H, h = p % s.H;
+            f(b, h, one, batch_mask(m, b, s.Tk));
+        }
+    });
+}
+
 // Runtime Dh -> compile-time kernel width.
 template <class Abi, class F>
 void dispatch_dh(std::size_t dh, F&& f) {
@@ -566,7 +613,20 @@ void attention_forward_fused(const attention_shape& s, strided4<const float> q, 
     detail::attn::check_operands("attention_forward", s, m);
     detail::attn::check_data("attention_forward", s, q.data, k.data, v.data, o.data);
     if (s.B * s.H * s.Tq == 0) return;
-    detail::attn::dispatch_dh<Abi>(s.Dh, [&](auto kern) { kern.forward(s, q, k, v, o, lse, m, scale); });
+    const std::size_t tasks = detail::attn::tasks_for(s);
+    if (tasks == 1) {
+        detail::attn::dispatch_dh<Abi>(s.Dh, [&](auto kern) { kern.forward(s, q, k, v, o, lse, m, scale); });
+        return;
+    }
+    detail::attn::check_cum("attention_forward", s, m);
+    detail::attn::dispatch_dh<Abi>(s.Dh, [&](auto kern) {
+        detail::attn::for_each_pair(s, m, tasks, [&](std::size_t b, std::size_t h, const attention_shape& one,
+                                                     const attention_mask& mb) {
+            using detail::attn::head_view;
+            kern.forward(one, head_view(q, b, h), head_view(k, b, h), head_view(v, b, h), head_view(o, b, h),
+                         lse ? lse + (b * s.H + h) * s.Tq : nullptr, mb, scale);
+        });
+    });
 }
 
 template <class Abi>
@@ -577,8 +637,22 @@ void attention_backward_fused(const attention_shape& s, strided4<const float> q,
     detail::attn::check_operands("attention_backward", s, m);
     VLAT_CHECK(lse != nullptr || s.B * s.H * s.Tq == 0, "attention_backward: lse (B, H, Tq) is null");
     if (s.B * s.H * s.Tk == 0 && s.B * s.H * s.Tq == 0) return;
-    detail::attn::dispatch_dh<Abi>(
-        s.Dh, [&](auto kern) { kern.backward(s, q, k, v, o, lse, dout, dq, dk, dv, m, scale); });
+    const std::size_t tasks = detail::attn::tasks_for(s);
+    if (tasks == 1) {
+        detail::attn::dispatch_dh<Abi>(
+            s.Dh, [&](auto kern) { kern.backward(s, q, k, v, o, lse, dout, dq, dk, dv, m, scale); });
+        return;
+    }
+    detail::attn::check_cum("attention_backward", s, m);
+    detail::attn::dispatch_dh<Abi>(s.Dh, [&](auto kern) {
+        detail::attn::for_each_pair(s, m, tasks, [&](std::size_t b, std::size_t h, const attention_shape& one,
+                                                     const attention_mask& mb) {
+            using detail::attn::head_view;
+            kern.backward(one, head_view(q, b, h), head_view(k, b, h), head_view(v, b, h), head_view(o, b, h),
+                          lse + (b * s.H + h) * s.Tq, head_view(dout, b, h), head_view(dq, b, h), head_view(dk, b, h),
+                          head_view(dv, b, h), mb, scale);
+        });
+    });
 }
 
 // q (B, H, Tq, Dh), k and v (B, H, Tk, Dh) -> o (B, H, Tq, Dh), lse (B, H, Tq) (may be null).
