@@ -606,6 +606,24 @@ void dispatch_dh(std::size_t dh, F&& f) {
 
 // The fused kernels for an explicit ABI (tests run every available ABI; the entry points below use
 // the native one).
+namespace detail::attn {
+// call(kern, shape, mask, b, h) once on the whole problem (b = h = 0: the views unmoved) when it
+// stays on one thread, else once per (b, h) pair over the pool, with a B = 1, H = 1 shape.
+template <class Abi, class Call>
+void dispatch_pairs(const char* what, const attention_shape& s, const attention_mask& m, Call&& call) {
+    const std::size_t tasks = tasks_for(s);
+    if (tasks > 1) check_cum(what, s, m);
+    dispatch_dh<Abi>(s.Dh, [&](auto kern) {
+        if (tasks == 1) {
+            call(kern, s, m, 0, 0);
+            return;
+        }
+        for_each_pair(s, m, tasks, [&](std::size_t b, std::size_t h, const attention_shape& one,
+                                       const attention_mask& mb) { call(kern, one, mb, b, h); });
+    });
+}
+}  // namespace detail::attn
+
 template <class Abi>
 void attention_forward_fused(const attention_shape& s, strided4<const float> q, strided4<const float> k,
                              strided4<const float> v, strided4<float> o, float* lse, const attention_mask& m,
@@ -613,19 +631,11 @@ void attention_forward_fused(const attention_shape& s, strided4<const float> q, 
     detail::attn::check_operands("attention_forward", s, m);
     detail::attn::check_data("attention_forward", s, q.data, k.data, v.data, o.data);
     if (s.B * s.H * s.Tq == 0) return;
-    const std::size_t tasks = detail::attn::tasks_for(s);
-    if (tasks == 1) {
-        detail::attn::dispatch_dh<Abi>(s.Dh, [&](auto kern) { kern.forward(s, q, k, v, o, lse, m, scale); });
-        return;
-    }
-    detail::attn::check_cum("attention_forward", s, m);
-    detail::attn::dispatch_dh<Abi>(s.Dh, [&](auto kern) {
-        detail::attn::for_each_pair(s, m, tasks, [&](std::size_t b, std::size_t h, const attention_shape& one,
-                                                     const attention_mask& mb) {
-            using detail::attn::head_view;
-            kern.forward(one, head_view(q, b, h), head_view(k, b, h), head_view(v, b, h), head_view(o, b, h),
-                         lse ? lse + (b * s.H + h) * s.Tq : nullptr, mb, scale);
-        });
+    using detail::attn::head_view;
+    detail::attn::dispatch_pairs<Abi>("attention_forward", s, m, [&](auto& kern, const attention_shape& ss,
+                                                                     const attention_mask& mm, std::size_t b, std::size_t h) {
+        kern.forward(ss, head_view(q, b, h), head_view(k, b, h), head_view(v, b, h), head_view(o, b, h),
+                     lse ? lse + (b * s.H + h) * s.Tq : nullptr, mm, scale);
     });
 }
 
@@ -637,21 +647,12 @@ void attention_backward_fused(const attention_shape& s, strided4<const float> q,
     detail::attn::check_operands("attention_backward", s, m);
     VLAT_CHECK(lse != nullptr || s.B * s.H * s.Tq == 0, "attention_backward: lse (B, H, Tq) is null");
     if (s.B * s.H * s.Tk == 0 && s.B * s.H * s.Tq == 0) return;
-    const std::size_t tasks = detail::attn::tasks_for(s);
-    if (tasks == 1) {
-        detail::attn::dispatch_dh<Abi>(
-            s.Dh, [&](auto kern) { kern.backward(s, q, k, v, o, lse, dout, dq, dk, dv, m, scale); });
-        return;
-    }
-    detail::attn::check_cum("attention_backward", s, m);
-    detail::attn::dispatch_dh<Abi>(s.Dh, [&](auto kern) {
-        detail::attn::for_each_pair(s, m, tasks, [&](std::size_t b, std::size_t h, const attention_shape& one,
-                                                     const attention_mask& mb) {
-            using detail::attn::head_view;
-            kern.backward(one, head_view(q, b, h), head_view(k, b, h), head_view(v, b, h), head_view(o, b, h),
-                          lse + (b * s.H + h) * s.Tq, head_view(dout, b, h), head_view(dq, b, h), head_view(dk, b, h),
-                          head_view(dv, b, h), mb, scale);
-        });
+    using detail::attn::head_view;
+    detail::attn::dispatch_pairs<Abi>("attention_backward", s, m, [&](auto& kern, const attention_shape& ss,
+                                                                      const attention_mask& mm, std::size_t b, std::size_t h) {
+        kern.backward(ss, head_view(q, b, h), head_view(k, b, h), head_view(v, b, h), head_view(o, b, h),
+                      lse ? lse + (b * s.H + h) * s.Tq : nullptr, head_view(dout, b, h), head_view(dq, b, h),
+                      head_view(dk, b, h), head_view(dv, b, h), mm, scale);
     });
 }
 
