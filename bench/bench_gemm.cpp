@@ -156,20 +156,23 @@ void bm_tile(benchmark::State& st, std::size_t n) {
 }
 template <class Tr>
 void add_tile(const char* name) {
-    for (std::size_t n : {256u, 512u}) {
+    for (std::size_t n : {256u, 512u, 1024u, 2048u}) {
         const std::string full = std::string("gemm_nn_tiles/") + name + "/" + std::to_string(n) + "/" +
                                  std::to_string(n) + "/" + std::to_string(n) + "/threads:1";
         benchmark::RegisterBenchmark(full.c_str(), bm_tile<Tr>, n)->UseRealTime()->Unit(benchmark::kMicrosecond);
     }
 }
 void add_tile_study() {
-    add_tile<tile_variant<14, 2, 256, 336, 2048, false>>("vlat_14x32_kc256");
-    add_tile<tile_variant<12, 2, 256, 336, 2048, false>>("vlat_12x32_kc256");
-    add_tile<tile_variant<8, 3, 192, 320, 2048, false>>("vlat_8x48_kc192");
-    add_tile<tile_variant<6, 4, 128, 240, 1024, true>>("vlat_6x64_kc128_ar");
-    add_tile<tile_variant<6, 4, 256, 240, 1024, false>>("vlat_6x64_kc256");
-    add_tile<tile_variant<6, 4, 256, 240, 1024, true>>("vlat_6x64_kc256_ar");
-    add_tile<tile_variant<6, 4, 384, 240, 512, true>>("vlat_6x64_kc384_ar");
+    add_tile<tile_variant<14, 2, 256, 336, 2048, false>>("vlat_14x32_kc256_nc2048");
+    add_tile<tile_variant<12, 2, 256, 336, 2048, false>>("vlat_12x32_kc256_nc2048");
+    add_tile<tile_variant<8, 3, 192, 320, 2048, false>>("vlat_8x48_kc192_nc2048");
+    add_tile<tile_variant<6, 4, 128, 240, 1024, true>>("vlat_6x64_kc128_nc1024_ar");
+    add_tile<tile_variant<6, 4, 128, 240, 1024, false>>("vlat_6x64_kc128_nc1024");
+    add_tile<tile_variant<6, 4, 256, 240, 1024, false>>("vlat_6x64_kc256_nc1024");
+    add_tile<tile_variant<6, 4, 256, 240, 1024, true>>("vlat_6x64_kc256_nc1024_ar");
+    add_tile<tile_variant<6, 4, 256, 240, 512, true>>("vlat_6x64_kc256_nc512_ar");
+    add_tile<tile_variant<6, 4, 256, 240, 256, true>>("vlat_6x64_kc256_nc256_ar");
+    add_tile<tile_variant<6, 4, 384, 240, 512, true>>("vlat_6x64_kc384_nc512_ar");
 }
 #else
 void add_tile_study() {}

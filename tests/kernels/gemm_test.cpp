@@ -132,6 +132,20 @@ TEST_CASE("gemm: random shapes, transposes, leading dims, alpha and beta", "[ker
     }
 }
 
+TEST_CASE("gemm: small-M N tails of whole and partial vectors, every row count", "[kernels][gemm]") {
+    // The small-M path runs the last columns of N on a narrower tile: in place when they are whole
+    // vectors, from a zero-padded copy otherwise. N covers both for every row chunk width.
+    std::uint64_t salt = 5000;
+    for (transpose ta : both)
+        for (std::size_t M = 1; M <= 16; ++M)
+            for (std::size_t N : {16u, 32u, 64u, 80u, 100u, 112u, 256u, 272u, 300u})
+                for (std::size_t K : {1u, 37u, 300u}) {
+                    const float beta = salt % 2 ? 1.f : 0.f;
+                    const problem p(ta, transpose::no, M, N, K, 2, 0.75f, beta, vlat::test::test_seed(salt++));
+                    check_against_ref(p, run_gemm);
+                }
+}
+
 TEST_CASE("gemm: small cache blocks exercise every block loop", "[kernels][gemm]") {
     using traits = vlat::kernels::gemm_traits<vlat::simd::abi::native>;
     vlat::kernels::thread_pool pool(1);

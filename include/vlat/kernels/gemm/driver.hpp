@@ -224,14 +224,21 @@ struct engine {
                             float* c = C + r * ldc + j;
                             if (j + nr <= N) {
                                 tile_kernel<V, mr, nv, 16>(kb, a, a_rs, a_cs, bk + j, ldb, c, ldc, mr, n, alpha, beta_k);
-                            } else {  // global N tail: the last columns, zero-padded to nr
-                                const std::size_t w = N - j;
-                                float* t = scratch(2, kb * nr);
-                                for (std::size_t p = 0; p < kb; ++p) {
-                                    for (std::size_t q = 0; q < w; ++q) t[p * nr + q] = bk[p * ldb + j + q];
-                                    for (std::size_t q = w; q < nr; ++q) t[p * nr + q] = 0.f;
-                                }
-                                tile_kernel<V, mr, nv>(kb, a, a_rs, a_cs, t, nr, c, ldc, mr, n, alpha, beta_k);
+                            } else {  // global N tail: w < nr columns on a tile of ceil(w / L) vectors
+                                const std::size_t w = N - j, tv = (w + L - 1) / L;
+                                dispatch_rows(tv, [&](auto tv_c) {
+                                    constexpr std::size_t tnv = decltype(tv_c)::value, tnr = tnv * L;
+                                    if (w == tnr) {  // whole vectors: B read in place
+                                        tile_kernel<V, mr, tnv, 16>(kb, a, a_rs, a_cs, bk + j, ldb, c, ldc, mr, w, alpha, beta_k);
+                                        return;
+                                    }
+                                    float* t = scratch(2, kb * tnr);  // the last vector zero-padded
+                                    for (std::size_t p = 0; p < kb; ++p) {
+                                        for (std::size_t q = 0; q < w; ++q) t[p * tnr + q] = bk[p * ldb + j + q];
+                                        for (std::size_t q = w; q < tnr; ++q) t[p * tnr + q] = 0.f;
+                                    }
+                                    tile_kernel<V, mr, tnv>(kb, a, a_rs, a_cs, t, tnr, c, ldc, mr, w, alpha, beta_k);
+                                }, std::make_index_sequence<nv>{});
                             }
                         }
                     }, std::make_index_sequence<SM>{});
