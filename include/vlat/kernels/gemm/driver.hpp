@@ -91,9 +91,9 @@ struct engine {
     }
     static constexpr std::size_t small_nb = small_nb_vecs() * L;
     static constexpr std::size_t small_kb = 128;  // k block of the small-M path
-    // Dot tiles: up to 4 rows; MR x NR accumulators fill whole vectors of sums
+    // Dot tiles: up to dot_m rows; MR x NR accumulators fill whole vectors of sums
     // (reduce_add_lanes), at most acc_regs of them.
-    static constexpr std::size_t DM = 4;
+    static constexpr std::size_t DM = Traits::dot_m;
     static constexpr std::size_t dot_nr(std::size_t mr) {
         const std::size_t t = Traits::acc_regs >= L ? Traits::acc_regs / L * L : Traits::acc_regs;
         // One row (GEMV): 8 weight rows at a time; 16 concurrent row streams measured ~15%

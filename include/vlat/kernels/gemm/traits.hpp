@@ -10,6 +10,7 @@
 //   a_resident  inner loop order: A micro-panel held in L1 (true) or B micro-panel (false).
 //   acc_regs  vector registers the small-M and dot tiles may spend on accumulators.
 //   small_m   M at or below which op(A) is read in place (no packing): batch-1 inference shapes.
+//   dot_m     rows per dot-product tile of the M <= small_m, y = x W^T path.
 #pragma once
 
 #include <cstddef>
@@ -31,6 +32,7 @@ struct gemm_traits_generic {
     static constexpr std::size_t nc = 1024;
     static constexpr std::size_t acc_regs = 8;
     static constexpr std::size_t small_m = 16;
+    static constexpr std::size_t dot_m = 4;
     static constexpr bool a_resident = false;  // inner loop order, see gemm/driver.hpp
 };
 

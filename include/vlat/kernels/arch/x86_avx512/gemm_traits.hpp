@@ -9,6 +9,10 @@
 // not fit L1, so the A panel is the L1-resident one (6 x 256 x 4 B = 6 KiB, a_resident) and the
 // packed (kc x nc) B block streams from L2: 256 x 1024 x 4 B = 1 MiB, half of L2, leaving room
 // for the (mc x kc) A block (240 x 256 x 4 B = 240 KiB) and C.
+// Dot tiles (M <= 16, y = x W^T) of 8 rows x 2 weight rows: 16 accumulators, 10 vector loads per
+// 16 FMAs, and the weights read once per 8 rows instead of once per 4. In two interleaved
+// bench_gemm rounds 4 x 4 tiles were 0-19% slower at M = 8 (N, K in {256, 1024}) and within
+// +-6% either way at M = 16.
 #pragma once
 
 #include "vlat/kernels/gemm/traits.hpp"
@@ -25,6 +29,7 @@ struct gemm_traits<simd::abi::avx512> : gemm_traits_generic<simd::abi::avx512> {
     static constexpr std::size_t nc = 1024;
     static constexpr bool a_resident = true;
     static constexpr std::size_t acc_regs = 24;
+    static constexpr std::size_t dot_m = 8;  // 8 x 2 dot tiles: each weight row is read once for 8 rows
 };
 
 }  // namespace vlat::kernels
