@@ -552,7 +552,7 @@ inline std::size_t tasks_for(const attention_shape& s) {
     const std::size_t pairs = s.B * s.H, threads = default_thread_pool().size();
     if (threads == 1 || pairs < 2) return 1;
     const double macs = 2.0 * double(s.Tq) * double(s.Tk) * double(s.Dh) * double(pairs);
-    return macs < double(std::size_t(1) << 16) ? 1 : std::min(threads, pairs);
+    return macs < double(parallel_min_macs) ? 1 : std::min(threads, pairs);
 }
 template <class T>
 strided4<T> head_view(strided4<T> x, std::size_t b, std::size_t h) noexcept {

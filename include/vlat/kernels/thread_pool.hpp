@@ -24,6 +24,10 @@
 
 namespace vlat::kernels {
 
+// A kernel call of fewer multiply-adds than this stays on the caller (GEMM, attention): below
+// it a task is shorter than the hand-off to a worker.
+inline constexpr std::size_t parallel_min_macs = std::size_t(1) << 16;
+
 class thread_pool {
 public:
     // How long an idle worker, and a caller waiting for the last task, poll before sleeping on a

@@ -106,7 +106,7 @@ struct engine {
     // an edge tile, whose elements see the same operations as in a full one.
     static constexpr std::size_t dot_split = 16;
     // A product of fewer multiply-adds than this stays on the caller.
-    static constexpr std::size_t parallel_min_macs = std::size_t(1) << 16;
+    static constexpr std::size_t parallel_min_macs = kernels::parallel_min_macs;
 
     // ---------------------------------------------------------------------------------------
     // Packing. A block rows [i0, i0 + m), k [p0, p0 + k) -> ceil(m / MR) panels; rows past m are 0.
