@@ -105,8 +105,6 @@ struct engine {
     // that two threads get near-equal halves of a 256-wide layer; a tile cut at the boundary is
     // an edge tile, whose elements see the same operations as in a full one.
     static constexpr std::size_t dot_split = 16;
-    // A product of fewer multiply-adds than this stays on the caller.
-    static constexpr std::size_t parallel_min_macs = kernels::parallel_min_macs;
 
     // ---------------------------------------------------------------------------------------
     // Packing. A block rows [i0, i0 + m), k [p0, p0 + k) -> ceil(m / MR) panels; rows past m are 0.
@@ -286,9 +284,9 @@ struct engine {
         }
         // Threads only when each gets at least ~2^15 multiply-adds (about a microsecond).
         const double macs = double(M) * double(N) * double(K);
-        const std::size_t want = macs < double(parallel_min_macs)
-                                     ? 1
-                                     : std::min<std::size_t>(pool.size(), std::size_t(macs / double(parallel_min_macs / 2)));
+        constexpr double min_macs = double(kernels::parallel_min_macs);  // fewer stay on the caller
+        const std::size_t want =
+            macs < min_macs ? 1 : std::min<std::size_t>(pool.size(), std::size_t(macs / (min_macs / 2)));
 
         if (N == 1 && M > 1 && (ldc == 1 || !ta)) {
             // C^T (1, M) = b^T (1, K) op(A)^T (K, M), with b = op(B) (K, 1) made contiguous.
