@@ -144,11 +144,23 @@ struct engine {
             } else {  // B stored (N, K): op(B)(p, j) = B[j * ldb + p]; L x L blocks, transposed in registers
                 for (std::size_t g = 0; g < NR; g += L) {
                     const std::size_t w = g < nr ? std::min(L, nr - g) : 0;  // valid columns in this group
-                    for (std::size_t p = 0; p < k; p += L) {
+                    const float* src0 = B + (j0 + s + g) * ldb + p0;
+                    std::size_t p = 0;
+                    if (w == L) {  // whole blocks: L rows loaded straight into registers
+                        for (; p + L <= k; p += L) {
+                            V blk[L];
+#pragma GCC unroll 16
+                            for (std::size_t q = 0; q < L; ++q) blk[q] = V::loadu(src0 + q * ldb + p);
+                            simd::transpose_lanes(blk);
+#pragma GCC unroll 16
+                            for (std::size_t q = 0; q < L; ++q) blk[q].storeu(dst + (p + q) * NR + g);
+                        }
+                    }
+                    for (; p < k; p += L) {  // edge blocks: fewer valid columns (w) or k values (t)
                         const std::size_t t = std::min(L, k - p);
                         V blk[L];
                         for (std::size_t q = 0; q < L; ++q) {
-                            const float* src = B + (j0 + s + g + q) * ldb + p0 + p;
+                            const float* src = src0 + q * ldb + p;
                             blk[q] = q >= w ? V::zero() : t == L ? V::loadu(src) : V::load_partial(src, t);
                         }
                         simd::transpose_lanes(blk);
@@ -180,18 +192,30 @@ struct engine {
                 for (std::size_t ic = i0; ic < i1; ic += bk.mc) {
                     const std::size_t mc = std::min(bk.mc, i1 - ic);
                     pack_a(TA, A, lda, ic, mc, pc, kc, abuf);
+                    // One tile; the last panel of a block may hold fewer than MR rows, and runs on
+                    // a tile of exactly that many (each accumulator is its own FMA chain over k,
+                    // so the result does not depend on the tile height; M = 80 would otherwise
+                    // spend 4 of its 84 computed rows on padding).
+                    const auto tile = [&](std::size_t ir, std::size_t jr) {
+                        const std::size_t m = std::min(MR, mc - ir), n = std::min(NR, nc - jr);
+                        const float* ap = abuf + ir * KC;
+                        const float* bp = bbuf + jr * kc;
+                        float* cp = C + (ic + ir) * ldc + jc + jr;
+                        if (m == MR) {
+                            tile_kernel<V, MR, NV>(kc, ap, a_rs, a_cs, bp, NR, cp, ldc, m, n, alpha, beta_k);
+                            return;
+                        }
+                        dispatch_rows(m, [&](auto mr_c) {
+                            constexpr std::size_t mr = decltype(mr_c)::value;
+                            tile_kernel<V, mr, NV>(kc, ap, a_rs, a_cs, bp, NR, cp, ldc, m, n, alpha, beta_k);
+                        }, std::make_index_sequence<MR - 1>{});
+                    };
                     if constexpr (a_resident) {
                         for (std::size_t ir = 0; ir < mc; ir += MR)
-                            for (std::size_t jr = 0; jr < nc; jr += NR)
-                                tile_kernel<V, MR, NV>(kc, abuf + ir * KC, a_rs, a_cs, bbuf + jr * kc, NR,
-                                                       C + (ic + ir) * ldc + jc + jr, ldc, std::min(MR, mc - ir),
-                                                       std::min(NR, nc - jr), alpha, beta_k);
+                            for (std::size_t jr = 0; jr < nc; jr += NR) tile(ir, jr);
                     } else {
                         for (std::size_t jr = 0; jr < nc; jr += NR)
-                            for (std::size_t ir = 0; ir < mc; ir += MR)
-                                tile_kernel<V, MR, NV>(kc, abuf + ir * KC, a_rs, a_cs, bbuf + jr * kc, NR,
-                                                       C + (ic + ir) * ldc + jc + jr, ldc, std::min(MR, mc - ir),
-                                                       std::min(NR, nc - jr), alpha, beta_k);
+                            for (std::size_t ir = 0; ir < mc; ir += MR) tile(ir, jr);
                     }
                 }
             }
