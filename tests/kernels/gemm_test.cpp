@@ -183,10 +183,37 @@ template <class... A>
 void check_abis(vlat::simd::abi_list<A...>) {
     (check_abi<A>(), ...);
 }
+// Packed path (M > small_m): mr consecutive row counts give every height 1..mr of the last row panel.
+template <class Abi>
+void check_abi_last_panel() {
+    using traits = vlat::kernels::gemm_traits<Abi>;
+    vlat::kernels::thread_pool pool(1);
+    std::uint64_t salt = 6000;
+    for (transpose ta : both)
+        for (transpose tb : both)
+            for (std::size_t M = traits::small_m + 1; M <= traits::small_m + traits::mr; ++M)
+                for (std::size_t N : {17u, 65u})
+                    for (std::size_t K : {16u, 300u}) {
+                        INFO("ABI with " << traits::lanes << " lanes, mr " << traits::mr << ", M " << M);
+                        const problem p(ta, tb, M, N, K, 2, 1.5f, 0.5f, vlat::test::test_seed(salt++));
+                        check_against_ref(p, [&](const problem& q, std::vector<float>& c) {
+                            vlat::kernels::gemm_tiled<traits>(q.ta, q.tb, q.M, q.N, q.K, q.alpha, q.A.data(), q.lda,
+                                                              q.B.data(), q.ldb, q.beta, c.data(), q.ldc, pool);
+                        });
+                    }
+}
+template <class... A>
+void check_abis_last_panel(vlat::simd::abi_list<A...>) {
+    (check_abi_last_panel<A>(), ...);
+}
 }  // namespace
 
 TEST_CASE("gemm: every ABI this build can run matches ref", "[kernels][gemm]") {
     check_abis(vlat::simd::available_abis{});
+}
+
+TEST_CASE("gemm: packed path, every height of the last row panel, every ABI", "[kernels][gemm]") {
+    check_abis_last_panel(vlat::simd::available_abis{});
 }
 
 TEST_CASE("gemm: beta = 0 never reads C, alpha = 0 and K = 0 never read A or B", "[kernels][gemm]") {
