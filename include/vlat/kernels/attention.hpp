@@ -173,7 +173,7 @@ struct fused {
             for (std::size_t c = 0; c < NK; ++c) s[r][c] = V::zero();
         for (std::size_t d = 0; d < dh; ++d) {
             V kv[NK];
-            for (std::size_t c = 0; c < NK; ++c) kv[c] = V::load(bt + d * ldb + c * L);
+            for (std::size_t c = 0; c < NK; ++c) kv[c] = V::loadu_reg(bt + d * ldb + c * L);  // reused mr times
             for (std::size_t r = 0; r < mr; ++r) {
                 const V qv = V::broadcast(a[r * lda + d]);
                 for (std::size_t c = 0; c < NK; ++c) s[r][c] = fma(qv, kv[c], s[r][c]);
@@ -208,7 +208,7 @@ struct fused {
         }
         for (std::size_t j = 0; j < nk; ++j) {
             V xv[CH];
-            for (std::size_t c = 0; c < CH; ++c) xv[c] = V::load(x + j * ldx + c * L);
+            for (std::size_t c = 0; c < CH; ++c) xv[c] = V::loadu_reg(x + j * ldx + c * L);  // reused mr times
             for (std::size_t r = 0; r < mr; ++r) {
                 const V pv = V::broadcast(p[r * prs + j * pjs]);
                 for (std::size_t c = 0; c < CH; ++c) acc[r][c] = fma(pv, xv[c], acc[r][c]);

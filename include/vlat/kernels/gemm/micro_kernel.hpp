@@ -44,7 +44,7 @@ VLAT_GEMM_INLINE void tile_kernel(std::size_t k, const float* a, std::size_t a_r
     for (std::size_t p = 0; p < k; ++p) {
         V bv[NV];
 #pragma GCC unroll 8
-        for (std::size_t v = 0; v < NV; ++v) bv[v] = V::loadu(b + v * L);
+        for (std::size_t v = 0; v < NV; ++v) bv[v] = MR > 1 ? V::loadu_reg(b + v * L) : V::loadu(b + v * L);
         if constexpr (PF > 0) {  // b rows in place, one page apart: the hardware streamer stops at pages
 #pragma GCC unroll 8
             for (std::size_t v = 0; v < NV; v += (64 / sizeof(float) + L - 1) / L) simd::prefetch(b + PF * b_rs + v * L);
@@ -103,10 +103,12 @@ VLAT_GEMM_INLINE void dot_tile(std::size_t k, const float* a, std::size_t lda, c
     for (; p + L <= k; p += L) {
         V bv[NR];
 #pragma GCC unroll 16
-        for (std::size_t j = 0; j < NR; ++j) bv[j] = V::loadu(br[j] + p);
+        for (std::size_t j = 0; j < NR; ++j) bv[j] = V::loadu_reg(br[j] + p);
 #pragma GCC unroll 16
         for (std::size_t i = 0; i < MR; ++i) {
-            const V av = V::loadu(ar[i] + p);
+            // Loaded once for its NR FMAs; plain loadu was folded into each of them (GCC 12),
+            // 18 loads per 16 FMAs in the 8 x 2 tile, 10-20% slower (bench_gemm, M = 8, 16).
+            const V av = V::loadu_reg(ar[i] + p);
 #pragma GCC unroll 16
             for (std::size_t j = 0; j < NR; ++j) acc[i][j] = fma(av, bv[j], acc[i][j]);
         }

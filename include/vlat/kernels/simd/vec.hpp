@@ -3,6 +3,8 @@
 //
 // Every ABI provides (V = vec<float, Abi>, L = V::lanes):
 //   V::load(p)  aligned to 4*L bytes      V::loadu(p)        V::broadcast(x)     V::zero()
+//   V::loadu_reg(p)  loadu whose value stays in one register: x86 compilers otherwise fold a
+//       load shared by several FMAs into each of them as a memory operand, one load per use
 //   v.store(p)  aligned                   v.storeu(p)        V::load_partial(p, n) / v.store_partial(p, n), n < L
 //   a + b, a - b, a * b, a / b, fma(a, b, c) = a*b + c, fnma(a, b, c) = c - a*b, max, min, abs, neg
 //   reduce_add(v), reduce_max(v), round_nearest(v), pow2i(v) = 2^v for integral v in [-126, 127]
@@ -39,6 +41,7 @@ struct vec<float, abi::scalar> {
     float v;
     static vec load(const float* p) noexcept { return {*p}; }
     static vec loadu(const float* p) noexcept { return {*p}; }
+    static vec loadu_reg(const float* p) noexcept { return {*p}; }
     static vec broadcast(float x) noexcept { return {x}; }
     static vec zero() noexcept { return {0.f}; }
     static vec load_partial(const float* p, std::size_t n) noexcept { return {n ? *p : 0.f}; }

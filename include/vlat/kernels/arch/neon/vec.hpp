@@ -15,6 +15,7 @@ struct vec<float, abi::neon> {
     float32x4_t v;
     static vec load(const float* p) noexcept { return {vld1q_f32(p)}; }
     static vec loadu(const float* p) noexcept { return {vld1q_f32(p)}; }
+    static vec loadu_reg(const float* p) noexcept { return {vld1q_f32(p)}; }  // NEON FMAs take no memory operand
     static vec broadcast(float x) noexcept { return {vdupq_n_f32(x)}; }
     static vec zero() noexcept { return {vdupq_n_f32(0.f)}; }
     static vec load_partial(const float* p, std::size_t n) noexcept {

@@ -20,6 +20,11 @@ struct vec<float, abi::avx2> {
     __m256 v;
     static vec load(const float* p) noexcept { return {_mm256_load_ps(p)}; }
     static vec loadu(const float* p) noexcept { return {_mm256_loadu_ps(p)}; }
+    static vec loadu_reg(const float* p) noexcept {
+        __m256 x = _mm256_loadu_ps(p);
+        __asm__("" : "+x"(x));  // opaque to the optimiser: the value stays in a register
+        return {x};
+    }
     static vec broadcast(float x) noexcept { return {_mm256_set1_ps(x)}; }
     static vec zero() noexcept { return {_mm256_setzero_ps()}; }
     static __m256i tail_mask(std::size_t n) noexcept {

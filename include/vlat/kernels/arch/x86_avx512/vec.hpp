@@ -21,6 +21,11 @@ struct vec<float, abi::avx512> {
     __m512 v;
     static vec load(const float* p) noexcept { return {_mm512_load_ps(p)}; }
     static vec loadu(const float* p) noexcept { return {_mm512_loadu_ps(p)}; }
+    static vec loadu_reg(const float* p) noexcept {
+        __m512 x = _mm512_loadu_ps(p);
+        __asm__("" : "+v"(x));  // opaque to the optimiser: the value stays in a register
+        return {x};
+    }
     static vec broadcast(float x) noexcept { return {_mm512_set1_ps(x)}; }
     static vec zero() noexcept { return {_mm512_setzero_ps()}; }
     static __mmask16 tail_mask(std::size_t n) noexcept { return static_cast<__mmask16>((1u << n) - 1u); }
