@@ -13,11 +13,12 @@ template <class Abi>
 void check_abi() {
     using V = vlat::simd::vec<float, Abi>;
     INFO("abi " << vlat::simd::abi::name(Abi{}) << " lanes " << V::lanes);
-    alignas(64) float a[16], b[16], out[16];
+    alignas(64) float a[16], b[17], out[16];
     for (int i = 0; i < 16; ++i) {
         a[i] = float(i) - 5.5f;
         b[i] = 0.25f * float(i * i) - 3.f;
     }
+    b[16] = 61.f;
     const V va = V::load(a), vb = V::loadu(b);
     float ref_add = 0, ref_max = -1e30f;
     for (std::size_t i = 0; i < V::lanes; ++i) {
@@ -32,6 +33,9 @@ void check_abi() {
     for (std::size_t i = 0; i < V::lanes; ++i) CHECK(out[i] == std::fabs(a[i]));
     select_gt(va, vb, V::broadcast(1.f), V::broadcast(-1.f)).storeu(out);
     for (std::size_t i = 0; i < V::lanes; ++i) CHECK(out[i] == (a[i] > b[i] ? 1.f : -1.f));
+    // loadu_reg: the same lanes as loadu, from an address off the vector alignment.
+    V::loadu_reg(b + 1).storeu(out);
+    for (std::size_t i = 0; i < V::lanes; ++i) CHECK(out[i] == b[i + 1]);
     for (std::size_t n = 0; n < V::lanes; ++n) {
         for (float& x : out) x = 9.f;
         V::load_partial(a, n).store_partial(out, n);
