@@ -44,6 +44,8 @@ VLAT_GEMM_INLINE void tile_kernel(std::size_t k, const float* a, std::size_t a_r
     for (std::size_t p = 0; p < k; ++p) {
         V bv[NV];
 #pragma GCC unroll 8
+        // Each B vector feeds MR FMAs: kept in a register when MR > 1; a one-row tile uses it once,
+        // where folding the load into the FMA is the better code.
         for (std::size_t v = 0; v < NV; ++v) bv[v] = MR > 1 ? V::loadu_reg(b + v * L) : V::loadu(b + v * L);
         if constexpr (PF > 0) {  // b rows in place, one page apart: the hardware streamer stops at pages
 #pragma GCC unroll 8

@@ -3,7 +3,7 @@
 //
 // Every ABI provides (V = vec<float, Abi>, L = V::lanes):
 //   V::load(p)  aligned to 4*L bytes      V::loadu(p)        V::broadcast(x)     V::zero()
-//   V::loadu_reg(p)  loadu whose value stays in one register: x86 compilers otherwise fold a
+//   V::loadu_reg(p)  loadu whose value stays in one register: on x86, g++ 12 otherwise folds a
 //       load shared by several FMAs into each of them as a memory operand, one load per use
 //   v.store(p)  aligned                   v.storeu(p)        V::load_partial(p, n) / v.store_partial(p, n), n < L
 //   a + b, a - b, a * b, a / b, fma(a, b, c) = a*b + c, fnma(a, b, c) = c - a*b, max, min, abs, neg
