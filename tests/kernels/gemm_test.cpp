@@ -206,10 +206,46 @@ template <class... A>
 void check_abis_last_panel(vlat::simd::abi_list<A...>) {
     (check_abi_last_panel<A>(), ...);
 }
+// Small-M path, op(B) = B, over a wide B: one row with N >= 768 streams whole rows of B
+// (gemv_rows: K tails of the 8-row pass, N tails of partial vectors, alpha x copied when
+// alpha != 1 or A is a strided column); rows of B 4 KiB or more apart use 512-row k blocks
+// (K = 600: one full block and a short one).
+template <class Abi>
+void check_abi_wide_b() {
+    using traits = vlat::kernels::gemm_traits<Abi>;
+    vlat::kernels::thread_pool pool(1);
+    std::uint64_t salt = 7000;
+    const auto run = [&](const problem& p) {
+        INFO("ABI with " << traits::lanes << " lanes");
+        check_against_ref(p, [&](const problem& q, std::vector<float>& c) {
+            vlat::kernels::gemm_tiled<traits>(q.ta, q.tb, q.M, q.N, q.K, q.alpha, q.A.data(), q.lda, q.B.data(), q.ldb,
+                                              q.beta, c.data(), q.ldc, pool);
+        });
+    };
+    for (transpose ta : both)
+        for (std::size_t N : {767u, 768u, 1029u})
+            for (std::size_t K : {1u, 7u, 8u, 9u, 23u, 600u})
+                for (float alpha : {1.f, 0.75f})
+                    for (float beta : {0.f, 1.f, -0.5f})
+                        run(problem(ta, transpose::no, 1, N, K, 1, alpha, beta, vlat::test::test_seed(salt++)));
+    for (transpose ta : both)  // N = 1: the transposed problem, one row of M >= 768 columns
+        run(problem(ta, transpose::no, 1000, 1, 301, 2, 0.75f, 0.5f, vlat::test::test_seed(salt++)));
+    for (std::size_t M : {2u, 7u, 8u, 9u, 16u})
+        for (std::size_t K : {37u, 600u})
+            run(problem(transpose::no, transpose::no, M, 1030, K, 0, 1.5f, 0.5f, vlat::test::test_seed(salt++)));
+}
+template <class... A>
+void check_abis_wide_b(vlat::simd::abi_list<A...>) {
+    (check_abi_wide_b<A>(), ...);
+}
 }  // namespace
 
 TEST_CASE("gemm: every ABI this build can run matches ref", "[kernels][gemm]") {
     check_abis(vlat::simd::available_abis{});
+}
+
+TEST_CASE("gemm: small-M over a wide B, one row streamed and far rows, every ABI", "[kernels][gemm]") {
+    check_abis_wide_b(vlat::simd::available_abis{});
 }
 
 TEST_CASE("gemm: packed path, every height of the last row panel, every ABI", "[kernels][gemm]") {
@@ -243,6 +279,16 @@ TEST_CASE("gemm: beta = 0 never reads C, alpha = 0 and K = 0 never read A or B",
                             REQUIRE(c2[e] == (j < N ? -2.f * c2_0[e] : c2_0[e]));  // padding untouched
                         }
                 }
+    // One row over a wide B (rows of B streamed whole), directly and as the N = 1 transpose.
+    for (transpose ta : both) {
+        problem p(ta, transpose::no, 1, 800, 70, 2, 1.f, 0.f, vlat::test::test_seed(4100));
+        problem q(ta, transpose::no, 800, 1, 70, 0, 0.5f, 0.f, vlat::test::test_seed(4101));
+        for (problem* r : {&p, &q})
+            for (std::size_t i = 0; i < r->M; ++i)
+                for (std::size_t j = 0; j < r->N; ++j) r->C[i * r->ldc + j] = nan;
+        check_against_ref(p, run_gemm);
+        check_against_ref(q, run_gemm);
+    }
     // M = 0 or N = 0: nothing is written.
     std::vector<float> c(10, 3.f), a(10, 1.f);
     vlat::kernels::gemm(transpose::no, transpose::no, 0, 5, 2, 1.f, a.data(), 2, a.data(), 5, 0.f, c.data(), 5);
@@ -263,6 +309,7 @@ TEST_CASE("gemm: 1 and 2 threads give bitwise identical results on every path", 
         {transpose::yes, transpose::no, 150, 260, 270, "packed TN"},
         {transpose::yes, transpose::yes, 90, 200, 100, "packed TT"},
         {transpose::no, transpose::no, 8, 1000, 256, "small-M NN"},
+        {transpose::no, transpose::no, 16, 1100, 600, "small-M NN, B rows 4 KiB apart"},
         {transpose::yes, transpose::no, 13, 700, 300, "small-M TN"},
         {transpose::no, transpose::yes, 16, 1000, 100, "dot NT"},
         {transpose::no, transpose::yes, 8, 256, 256, "dot NT, a 256-wide layer at batch 1"},

@@ -7,7 +7,8 @@
 //            panels are k-major (kc x nr); A panels are row-major (mr x KC) when A is not
 //            transposed (a plain row copy) and k-major (kc x mr) when it is (again a copy).
 //   small-M  M <= small_m and op(B) = B: A read in place, B rows read in place (outer products),
-//            in (small_kb x small_nb) slices of B shared by all row chunks.
+//            in (small_kb x small_nb) slices of B shared by all row chunks; one row with a wide B
+//            streams whole rows of B instead (gemv_rows).
 //   dot      M <= small_m and op(B) = B^T: rows of A and B are both contiguous along k, so each
 //            output is a vector dot product (y = x W^T for torch's (out, in) weight layout).
 //   N == 1   the transposed problem C^T = op(B)^T op(A)^T on the small-M / dot paths (GEMV).
@@ -39,7 +40,7 @@ namespace gemm_detail {
 // Per-thread packing buffers, grown on demand: after the first call of a given size the
 // kernels allocate nothing.
 inline float* scratch(std::size_t slot, std::size_t n) {
-    thread_local aligned_buffer<float> bufs[4];  // A block, B block, tail panel, caller copies
+    thread_local aligned_buffer<float> bufs[5];  // A block, B block, tail panel, caller copies, alpha x
     if (bufs[slot].size() < n) bufs[slot].resize(n);
     return bufs[slot].data();
 }
@@ -90,7 +91,16 @@ struct engine {
         return l;
     }
     static constexpr std::size_t small_nb = small_nb_vecs() * L;
-    static constexpr std::size_t small_kb = 128;  // k block of the small-M path
+    // k block of the small-M path: small_kb, or small_kb_far when B's rows are a page or more
+    // apart. Then the only prefetch is the tile's own, 16 rows ahead, and the first 16 rows of
+    // every tile go without it; at M = 8 and 16 with N = 1024 (bench_gemm, Zen 5) 512-row tiles
+    // ran 3-5% faster than 128-row ones, while at N = 256 128 rows stayed the faster choice.
+    static constexpr std::size_t small_kb = 128, small_kb_far = 512, far_ld = 4096 / sizeof(float);
+    // One row with N >= gemv_min_n: gemv_rows, gemv_r whole rows of B per pass. On the Zen 5
+    // guest (docs/kernels.md) the (small_kb x 128) column tiles ran at 64-94 GB/s for N = 768 ...
+    // 2048, where a tile's rows are 3-8 KiB apart, against 84-112 GB/s for 8 streamed rows; at
+    // N <= 512 the tiles were 1-5% faster. 16 rows per pass were 4-35% slower than 8.
+    static constexpr std::size_t gemv_r = 8, gemv_min_n = 768;
     // Dot tiles: up to dot_m rows; MR x NR accumulators fill whole vectors of sums
     // (reduce_add_lanes), at most acc_regs of them.
     static constexpr std::size_t DM = Traits::dot_m;
@@ -228,12 +238,23 @@ struct engine {
     static void small_m_block(std::size_t M, std::size_t N, std::size_t K, float alpha, const float* A,
                               std::size_t a_rs, std::size_t a_cs, const float* B, std::size_t ldb, float beta,
                               float* C, std::size_t ldc, std::size_t j0, std::size_t j1) {
-        // k blocks of small_kb rows: the (small_kb x small_nb) slice of B stays in L2 for every row
+        if (M == 1 && N >= gemv_min_n) {
+            const float* x = A;
+            if (alpha != 1.f || a_cs != 1) {
+                float* t = scratch(4, K);
+                for (std::size_t p = 0; p < K; ++p) t[p] = alpha * A[p * a_cs];
+                x = t;
+            }
+            gemv_rows<V, gemv_r>(K, j1 - j0, x, B + j0, ldb, beta, C + j0);
+            return;
+        }
+        // k blocks of skb rows: the (skb x small_nb) slice of B stays in L2 for every row
         // chunk, and successive panels walk each B row upwards inside its page (streamer-friendly).
         for (std::size_t jb = j0; jb < j1; jb += small_nb) {
             const std::size_t je = std::min(j1, jb + small_nb);
-            for (std::size_t pb = 0; pb < K; pb += small_kb) {
-                const std::size_t kb = std::min(small_kb, K - pb);
+            const std::size_t skb = ldb >= far_ld ? small_kb_far : small_kb;
+            for (std::size_t pb = 0; pb < K; pb += skb) {
+                const std::size_t kb = std::min(skb, K - pb);
                 const float beta_k = pb == 0 ? beta : 1.f;
                 const float* bk = B + pb * ldb;
                 for (std::size_t r = 0; r < M; r += SM) {

@@ -7,6 +7,7 @@
 //   The MR x NV accumulators stay in registers for the whole k loop (outer-product form:
 //   one vector load of b per NV, one broadcast of a per row, MR*NV independent FMAs). PF > 0
 //   prefetches the b row PF steps ahead (for b read in place from a large strided matrix).
+// gemv_rows<V, R>:         c (n) = x (k) * b (k, n) + beta * c, R rows of b streamed per pass (M = 1)
 // dot_tile<V, MR, NR>:     C (m, n) = alpha * a (MR, k) * b (NR, k)^T + beta * C, C(i, j) at c[i*ldc + j*csc]
 //   Rows of a and of b are both contiguous along k (y = x W^T with W in (out, in) layout);
 //   each output is an L-lane partial sum, and L of them are reduced at once at the end by
@@ -81,6 +82,46 @@ VLAT_GEMM_INLINE void tile_kernel(std::size_t k, const float* a, std::size_t a_r
             }
         }
     }
+}
+
+// One row, op(B) = B: c (n) = sum_p x[p] * b(p, :) + beta * c, b(p, j) = b[p * ldb + j], x already
+// scaled by alpha. R rows of b per pass, each streamed whole (contiguous along n) into c, which
+// stays in L1; element j sees beta * c (or 0), then one FMA per p in order, whatever range of
+// columns the call covers.
+template <class V, std::size_t R>
+VLAT_GEMM_INLINE void gemv_rows(std::size_t k, std::size_t n, const float* x, const float* b, std::size_t ldb,
+                                float beta, float* c) noexcept {
+    constexpr std::size_t L = V::lanes;
+    const std::size_t nf = n / L * L, t = n - nf;
+    const V vb = V::broadcast(beta);
+    std::size_t p = 0;
+    const auto pass = [&](auto r_c) {
+        constexpr std::size_t r = decltype(r_c)::value;
+        V xv[r];
+        const float* br[r];
+#pragma GCC unroll 16
+        for (std::size_t q = 0; q < r; ++q) {
+            xv[q] = V::broadcast(x[p + q]);
+            br[q] = b + (p + q) * ldb;
+        }
+        const bool first = p == 0;
+        std::size_t j = 0;
+        for (; j < nf; j += L) {
+            V y = !first ? V::loadu(c + j) : beta == 0.f ? V::zero() : V::loadu(c + j) * vb;
+#pragma GCC unroll 16
+            for (std::size_t q = 0; q < r; ++q) y = fma(xv[q], V::loadu(br[q] + j), y);
+            y.storeu(c + j);
+        }
+        if (t) {
+            V y = !first ? V::load_partial(c + j, t) : beta == 0.f ? V::zero() : V::load_partial(c + j, t) * vb;
+#pragma GCC unroll 16
+            for (std::size_t q = 0; q < r; ++q) y = fma(xv[q], V::load_partial(br[q] + j, t), y);
+            y.store_partial(c + j, t);
+        }
+        p += r;
+    };
+    while (p + R <= k) pass(std::integral_constant<std::size_t, R>{});
+    while (p < k) pass(std::integral_constant<std::size_t, 1>{});
 }
 
 template <class V, std::size_t MR, std::size_t NR>
