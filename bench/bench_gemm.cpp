@@ -1,7 +1,8 @@
 // bench_gemm -- SGEMM: vlat beside Eigen, OpenBLAS and oneDNN (when found) in one binary, with a
 // measured FMA peak so "% of peak" comes from this machine in this run.
 // Names: <op>/<impl>/<M>/<N>/<K>/threads:<t>, op in gemm_nn, gemm_nt, gemm_tn; impl in vlat,
-// eigen, openblas, onednn, naive (ref::gemm); fma_peak/vlat/threads:<t> is the register-only peak.
+// eigen, openblas, onednn, naive (ref::gemm); fma_peak/vlat/threads:<t> is the register-only peak;
+// pool_run and pool_pingpong time the hand-off to a second thread (below).
 // Counters (wall-clock, over the timed loop): GFLOP/s (2 M N K per call), pct_peak (of the
 // fma_peak measured at start-up with the same thread count), GB/s of weights (op(B), N x K
 // floats) for M = 1; for one thread also cpu_GFLOP/s, cpu_pct_peak and cpu_GB/s, per CPU-second
@@ -25,15 +26,19 @@
 #include <time.h>
 
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cmath>
+#include <cstdint>
 #include <cstdio>
 #include <memory>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "vlat/core/rng.hpp"
 #include "vlat/core/tensor.hpp"
+#include "vlat/kernels/arch/cpu_relax.hpp"
 #include "vlat/kernels/gemm.hpp"
 #include "vlat/kernels/simd/vec.hpp"
 #include "vlat/kernels/thread_pool.hpp"
@@ -311,6 +316,42 @@ void add(impl i, const shape& s, int threads) {
     benchmark::RegisterBenchmark(name.c_str(), bm_gemm, i, s, threads)->UseRealTime()->Unit(benchmark::kMicrosecond);
 }
 
+// The cost of handing work to the second thread, which bounds two-thread speed-ups of the short
+// GEMMs of batch-1 inference (about 150 per policy chunk).
+//   pool_run/vlat/threads:2        one thread_pool::run of two empty tasks, issue to return
+//   pool_pingpong/atomic/threads:2 the floor: two threads spinning on two atomics, one
+//                                  round trip of a cache line each way per iteration
+void bm_pool_run(benchmark::State& st) {
+    auto& p = pool(2);
+    std::atomic<std::size_t> hits{0};
+    for (auto _ : st) p.run(2, [&](std::size_t) { hits.fetch_add(1, std::memory_order_relaxed); });
+    if (hits.load() != 2 * std::size_t(st.iterations())) st.SkipWithError("pool_run: a task was lost");
+}
+void bm_pool_pingpong(benchmark::State& st) {
+    alignas(64) std::atomic<std::uint64_t> ping{0};
+    alignas(64) std::atomic<std::uint64_t> pong{0};
+    std::atomic<bool> stop{false};
+    std::thread partner([&] {
+        std::uint64_t seen = 0;
+        while (!stop.load(std::memory_order_relaxed)) {
+            const std::uint64_t g = ping.load(std::memory_order_acquire);
+            if (g == seen) {
+                vlat::kernels::arch::cpu_relax();
+                continue;
+            }
+            seen = g;
+            pong.store(g, std::memory_order_release);
+        }
+    });
+    std::uint64_t i = 0;
+    for (auto _ : st) {
+        ping.store(++i, std::memory_order_release);
+        while (pong.load(std::memory_order_acquire) != i) vlat::kernels::arch::cpu_relax();
+    }
+    stop.store(true);
+    partner.join();
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -334,6 +375,10 @@ int main(int argc, char** argv) {
                         for (impl i : peers()) add(i, {ta, tb, m, n, k}, t);
 
     add_tile_study();
+    benchmark::RegisterBenchmark("pool_run/vlat/threads:2", bm_pool_run)->UseRealTime()->Unit(benchmark::kNanosecond);
+    benchmark::RegisterBenchmark("pool_pingpong/atomic/threads:2", bm_pool_pingpong)
+        ->UseRealTime()
+        ->Unit(benchmark::kNanosecond);
 
     measure_peaks();
     benchmark::AddCustomContext("vlat_simd_abi", vlat::simd::abi::name(vlat::simd::abi::native{}));
