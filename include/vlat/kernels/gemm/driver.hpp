@@ -93,13 +93,13 @@ struct engine {
     static constexpr std::size_t small_nb = small_nb_vecs() * L;
     // k block of the small-M path: small_kb, or small_kb_far when B's rows are a page or more
     // apart. Then the only prefetch is the tile's own, 16 rows ahead, and the first 16 rows of
-    // every tile go without it; at M = 8 and 16 with N = 1024 (bench_gemm, Zen 5) 512-row tiles
-    // ran 3-5% faster than 128-row ones, while at N = 256 128 rows stayed the faster choice.
+    // every tile go without it. At M = 8 and 16 with N = 1024 (Zen 5, docs/kernels.md) 512-row
+    // tiles ran 2-8% faster than 128-row ones; at N = 256 128 rows stayed the faster choice.
     static constexpr std::size_t small_kb = 128, small_kb_far = 512, far_ld = 4096 / sizeof(float);
     // One row with N >= gemv_min_n: gemv_rows, gemv_r whole rows of B per pass. On the Zen 5
-    // guest (docs/kernels.md) the (small_kb x 128) column tiles ran at 64-94 GB/s for N = 768 ...
-    // 2048, where a tile's rows are 3-8 KiB apart, against 84-112 GB/s for 8 streamed rows; at
-    // N <= 512 the tiles were 1-5% faster. 16 rows per pass were 4-35% slower than 8.
+    // guest (docs/kernels.md) the (small_kb x 128) column tiles ran at 67-108 GB/s for N = 768 ...
+    // 2048, where a tile's rows are 3-8 KiB apart, against 79-115 GB/s for 8 streamed rows; at
+    // N = 256 and 512 the tiles were 1-6% faster. 16 rows per pass were 5-33% slower than 8.
     static constexpr std::size_t gemv_r = 8, gemv_min_n = 768;
     // Dot tiles: up to dot_m rows; MR x NR accumulators fill whole vectors of sums
     // (reduce_add_lanes), at most acc_regs of them.
