@@ -6,6 +6,7 @@
 #include "vlat/kernels/dot.hpp"
 #include "vlat/kernels/gemm.hpp"
 #include "vlat/kernels/norm.hpp"
+#include "vlat/kernels/optim.hpp"
 #include "vlat/kernels/reduce.hpp"
 #include "vlat/kernels/simd/vec.hpp"
 #include "vlat/kernels/softmax.hpp"

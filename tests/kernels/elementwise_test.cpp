@@ -12,6 +12,9 @@
 #include "vlat/kernels/activation.hpp"
 #include "vlat/kernels/codebook.hpp"
 #include "vlat/kernels/norm.hpp"
+#include "vlat/kernels/optim.hpp"
+#include "vlat/kernels/ref/optim_ref.hpp"
+#include "vlat/kernels/thread_pool.hpp"
 #include "vlat/kernels/reduce.hpp"
 #include "vlat/kernels/softmax.hpp"
 
@@ -223,8 +226,40 @@ void reduce_case() {
     }
 }
 
+// AdamW: p, m, v after three steps against the scalar twin, from random state; gradients span
+// six decades so that sqrt(v) and eps both matter.
+template <class Abi>
+void adamw_case() {
+    INFO("abi " << vlat::simd::abi::name(Abi{}));
+    std::vector<std::size_t> sizes = vlat::test::tail_sizes();
+    sizes.push_back(1000);
+    for (std::size_t n : sizes) {
+        INFO("n " << n);
+        vlat::rng r(40 + n);
+        std::vector<float> p(n), g(n), m(n), v(n);
+        r.fill_normal(p);
+        r.fill_normal(m, 0.f, 1e-2f);
+        for (auto& x : v) x = 1e-4f * r.uniform();
+        auto p2 = p, m2 = m, v2 = v;
+        k::adamw_coeffs c{.decay = 1.f - 1e-5f, .bc2_sqrt = 0.0447f, .eps = 1e-8f, .step_size = 1e-3f / 0.271f};
+        for (int step = 0; step < 3; ++step) {
+            for (auto& x : g) x = r.normal() * std::pow(10.f, -float(r.below(6)));
+            k::adamw_update_serial<Abi>(p.data(), g.data(), m.data(), v.data(), n, c);
+            k::ref::adamw_update(p2.data(), g.data(), m2.data(), v2.data(), n, c);
+        }
+        // Fused multiply-adds differ from the twin's rounding where b1 m and (1 - b1) g nearly
+        // cancel, so the margins are a few ulp of the terms (m ~ 1e-2, v ~ 1e-4), not of the result.
+        for (std::size_t i = 0; i < n; ++i) {
+            CHECK(p[i] == Approx(p2[i]).epsilon(1e-6).margin(1e-6));
+            CHECK(m[i] == Approx(m2[i]).epsilon(1e-6).margin(1e-8));
+            CHECK(v[i] == Approx(v2[i]).epsilon(1e-6).margin(1e-11));
+        }
+    }
+}
+
 template <class... A>
 void for_all(vlat::simd::abi_list<A...>) {
+    (adamw_case<A>(), ...);
     (softmax_case<A>(), ...);
     (norm_case<A>(), ...);
     (activation_case<A>(), ...);
@@ -311,4 +346,50 @@ TEST_CASE("codebook: squared distances and nearest code against direct sums", "[
     CHECK(b < 1e-5f);
     CHECK_THROWS_WITH(k::codebook_sq_dist({cs.data(), 1, 3}, {cs.data(), 3, 2}, cn.data(), {dist.data(), 1, 3}),
                       Catch::Contains("have different D"));
+}
+
+TEST_CASE("adamw_update: split over a pool, bitwise the one-thread result", "[kernels][elementwise]") {
+    // Sizes below, at and across the task size, with tails that are not whole vectors.
+    for (std::size_t n : {k::elementwise_min_task - 1, 2 * k::elementwise_min_task + 5, 5 * k::elementwise_min_task + 17}) {
+        INFO("n " << n);
+        vlat::rng r(n);
+        std::vector<float> p(n), g(n), m(n), v(n);
+        r.fill_normal(p);
+        r.fill_normal(g);
+        auto p2 = p, m2 = m, v2 = v;
+        const k::adamw_coeffs c{.decay = 0.99f, .bc2_sqrt = 0.03f, .eps = 1e-8f, .step_size = 0.01f};
+        vlat::kernels::thread_pool pool(3);
+        k::adamw_update(p.data(), g.data(), m.data(), v.data(), n, c, pool);
+        k::adamw_update_serial(p2.data(), g.data(), m2.data(), v2.data(), n, c);
+        CHECK(p == p2);
+        CHECK(m == m2);
+        CHECK(v == v2);
+    }
+}
+
+TEST_CASE("add_row_bias and sum_rows_acc: split over a pool, bitwise the one-thread result", "[kernels][elementwise]") {
+    // Tall, wide (columns alone past the task size) and strided shapes.
+    const std::size_t shapes[][3] = {{2560, 256, 256}, {80, 1024, 1030}, {3, 70000, 70000}, {1200, 61, 64}};
+    vlat::kernels::thread_pool one(1), three(3);
+    for (const auto& sh : shapes) {
+        const std::size_t N = sh[0], C = sh[1], ld = sh[2];
+        INFO("(" << N << ", " << C << ") ld " << ld);
+        vlat::rng r(N + C);
+        std::vector<float> y(N * ld), b(C), db(C);
+        r.fill_normal(y);
+        r.fill_normal(b);
+        r.fill_normal(db);
+        auto y2 = y, db2 = db;
+        k::add_row_bias(dmatrix_view<float>(y.data(), N, C, ld), b.data(), three);
+        k::add_row_bias(dmatrix_view<float>(y2.data(), N, C, ld), b.data(), one);
+        CHECK(y == y2);
+        k::sum_rows_acc(dmatrix_view<const float>(y.data(), N, C, ld), db.data(), three);
+        k::sum_rows_acc(dmatrix_view<const float>(y2.data(), N, C, ld), db2.data(), one);
+        CHECK(db == db2);
+        // And against the twin's double sums: float sums of N terms in row order, within N ulp.
+        std::vector<float> db3(C, 0.f), db4(C, 0.f);
+        k::sum_rows_acc(dmatrix_view<const float>(y.data(), N, C, ld), db3.data(), three);
+        k::ref::sum_rows_acc(dmatrix_view<const float>(y.data(), N, C, ld), db4.data());
+        for (std::size_t c = 0; c < C; ++c) CHECK(std::fabs(db3[c] - db4[c]) <= 1.2e-7 * double(N) * (1 + std::fabs(db4[c])));
+    }
 }

@@ -33,6 +33,16 @@ void check_abi() {
     for (std::size_t i = 0; i < V::lanes; ++i) CHECK(out[i] == std::fabs(a[i]));
     select_gt(va, vb, V::broadcast(1.f), V::broadcast(-1.f)).storeu(out);
     for (std::size_t i = 0; i < V::lanes; ++i) CHECK(out[i] == (a[i] > b[i] ? 1.f : -1.f));
+    // sqrt: correctly rounded, so bitwise std::sqrt, from 0 and subnormals to the largest floats.
+    {
+        alignas(64) float xs[16], ys[16];
+        const float starts[] = {0.f, 1e-40f, 1e-20f, 0.3f, 7.f, 1e30f, 3.4e38f};
+        for (float x0 : starts) {
+            for (std::size_t i = 0; i < V::lanes; ++i) xs[i] = x0 * (1.f - 0.0625f * float(i)) + (x0 == 0.f ? float(i) : 0.f);
+            sqrt(V::loadu(xs)).storeu(ys);
+            for (std::size_t i = 0; i < V::lanes; ++i) CHECK(ys[i] == std::sqrt(xs[i]));
+        }
+    }
     // loadu_reg: the same lanes as loadu, from an address off the vector alignment.
     V::loadu_reg(b + 1).storeu(out);
     for (std::size_t i = 0; i < V::lanes; ++i) CHECK(out[i] == b[i + 1]);

@@ -2,10 +2,12 @@
 #include <catch2/catch.hpp>
 
 #include <cmath>
+#include <vector>
 
 #include "layer_test_util.hpp"
 #include "vlat/layers/embedding.hpp"
 #include "vlat/layers/mlp.hpp"
+#include "vlat/kernels/thread_pool.hpp"
 #include "vlat/layers/norm.hpp"
 
 using namespace vlat;
@@ -153,4 +155,30 @@ TEST_CASE("embedding, dembedding: gradient check of the table", "[layers][embedd
     test::require_passed(test::check_with<dembedding<3>::cache>(
         d, y, dy, [&](auto& c, workspace& ws) { d.forward(ids, matrix_view<float, 3>(y.data(), 4), c, ws); },
         [&](const auto& c, workspace& ws) { d.backward(c, matrix_view<const float, 3>(dy.data(), 4), ws); }, {}));
+}
+
+TEST_CASE("activation_rows: split over the default pool, bitwise the one-thread result", "[layers]") {
+    // (rows, cols, ld): a batch-32 MLP hidden layer, a batch-1 one, and a strided view.
+    const std::size_t shapes[][3] = {{2560, 1024, 1024}, {80, 1024, 1024}, {700, 100, 128}};
+    for (const auto& sh : shapes) {
+        const std::size_t N = sh[0], C = sh[1], ld = sh[2];
+        INFO("(" << N << ", " << C << ") ld " << ld);
+        vlat::rng r(N);
+        std::vector<float> x(N * ld), dy(N * ld);
+        r.fill_normal(x);
+        r.fill_normal(dy);
+        std::vector<float> y1(N * ld, 0.f), y3 = y1, dx1 = y1, dx3 = y1;
+        const vlat::dmatrix_view<const float> xv(x.data(), N, C, ld), dyv(dy.data(), N, C, ld);
+        vlat::kernels::set_default_threads(1);
+        vlat::activation_rows<vlat::gelu_erf, float>(xv, {y1.data(), N, C, ld});
+        vlat::activation_rows_backward<vlat::gelu_erf, float>(xv, dyv, {dx1.data(), N, C, ld});
+        vlat::kernels::set_default_threads(3);
+        vlat::activation_rows<vlat::gelu_erf, float>(xv, {y3.data(), N, C, ld});
+        vlat::activation_rows_backward<vlat::gelu_erf, float>(xv, dyv, {dx3.data(), N, C, ld});
+        vlat::kernels::set_default_threads(1);
+        CHECK(y1 == y3);
+        CHECK(dx1 == dx3);
+        // Padding columns of the strided outputs are left alone.
+        if (ld > C) CHECK(y3[C] == 0.f);
+    }
 }

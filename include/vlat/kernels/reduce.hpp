@@ -2,6 +2,8 @@
 // row argmax/argmin and top-k, over simd::vec.
 //   add_row_bias:  y (N, C) += b (C) on every row
 //   sum_rows_acc:  db (C) += sum over rows of dy (N, C)
+//   (both split over a thread pool, the default one unless given, when N * C >= 2 elementwise_min_task;
+//   the results do not depend on the thread count)
 //   scale / add / mul over n floats: y = a x;  y = a + b;  y = a * b  (outputs may alias inputs)
 //   argmax_rows / argmin_rows: idx (N) = first index of the row max / min of x (N, C), val (N) may be null
 //   topk_row: the k largest of n values, sorted descending, ties to the lower index
@@ -17,30 +19,40 @@
 #include "vlat/kernels/ref/elementwise_ref.hpp"
 #include "vlat/kernels/simd/vec.hpp"
 #include "vlat/kernels/softmax.hpp"  // detail:: vector loop helpers
+#include "vlat/kernels/thread_pool.hpp"
 
 namespace vlat::kernels {
 
+namespace detail {
+// Items of `n` per pool task when each costs `per_item` floats of traffic.
+inline std::size_t grain_for(std::size_t per_item) noexcept {
+    return (elementwise_min_task + per_item - 1) / (per_item ? per_item : 1);
+}
+}  // namespace detail
+
+// Rows are split over the pool for large y (each row is added on its own: any split, one result).
 template <class Abi = simd::abi::native>
-void add_row_bias(dmatrix_view<float> y, const float* b) {
+void add_row_bias(dmatrix_view<float> y, const float* b, thread_pool& pool = default_thread_pool()) {
     using V = simd::vec<float, Abi>;
     VLAT_CHECK(b != nullptr || y.rows() == 0 || y.cols() == 0, "add_row_bias: bias (" << y.cols() << ") is null");
-    for (std::size_t r = 0; r < y.rows(); ++r) {
-        float* yr = y.row(r);
-        detail::for_vectors<V>(y.cols(), [&](std::size_t i, std::size_t m) {
-            detail::store_n(detail::load_n<V>(yr + i, m) + detail::load_n<V>(b + i, m), yr + i, m);
-        });
-    }
+    parallel_ranges(pool, y.rows(), detail::grain_for(y.cols()), [&](std::size_t r0, std::size_t r1) {
+        for (std::size_t r = r0; r < r1; ++r) {
+            float* yr = y.row(r);
+            detail::for_vectors<V>(y.cols(), [&](std::size_t i, std::size_t m) {
+                detail::store_n(detail::load_n<V>(yr + i, m) + detail::load_n<V>(b + i, m), yr + i, m);
+            });
+        }
+    });
 }
 
-// Column blocks of 4 vectors stay in registers while the rows stream past (one pass over dy).
-template <class Abi = simd::abi::native>
-void sum_rows_acc(dmatrix_view<const float> dy, float* db) {
-    using V = simd::vec<float, Abi>;
-    VLAT_CHECK(db != nullptr || dy.cols() == 0, "sum_rows_acc: db (" << dy.cols() << ") is null");
+namespace detail {
+// db[c0, c1) += column sums of dy. Column blocks of 4 vectors stay in registers while the rows
+// stream past (one pass over dy); every column is summed over the rows in order, whatever the
+// blocking, so a split by columns leaves each sum as it is.
+template <class V>
+void sum_rows_acc_cols(dmatrix_view<const float> dy, float* db, std::size_t c0, std::size_t c1) {
     constexpr std::size_t L = V::lanes, W = 4 * L;
-    const std::size_t C = dy.cols();
-    std::size_t c0 = 0;
-    for (; C - c0 >= W; c0 += W) {
+    for (; c1 - c0 >= W; c0 += W) {
         V a0 = V::loadu(db + c0), a1 = V::loadu(db + c0 + L), a2 = V::loadu(db + c0 + 2 * L), a3 = V::loadu(db + c0 + 3 * L);
         for (std::size_t r = 0; r < dy.rows(); ++r) {
             const float* p = dy.row(r) + c0;
@@ -51,11 +63,22 @@ void sum_rows_acc(dmatrix_view<const float> dy, float* db) {
         }
         a0.storeu(db + c0), a1.storeu(db + c0 + L), a2.storeu(db + c0 + 2 * L), a3.storeu(db + c0 + 3 * L);
     }
-    detail::for_vectors<V>(C - c0, [&](std::size_t i, std::size_t m) {
-        V a = detail::load_n<V>(db + c0 + i, m);
-        for (std::size_t r = 0; r < dy.rows(); ++r) a = a + detail::load_n<V>(dy.row(r) + c0 + i, m);
-        detail::store_n(a, db + c0 + i, m);
+    for_vectors<V>(c1 - c0, [&](std::size_t i, std::size_t m) {
+        V a = load_n<V>(db + c0 + i, m);
+        for (std::size_t r = 0; r < dy.rows(); ++r) a = a + load_n<V>(dy.row(r) + c0 + i, m);
+        store_n(a, db + c0 + i, m);
     });
+}
+}  // namespace detail
+
+// Columns are split over the pool for large dy, in whole cache lines of db.
+template <class Abi = simd::abi::native>
+void sum_rows_acc(dmatrix_view<const float> dy, float* db, thread_pool& pool = default_thread_pool()) {
+    using V = simd::vec<float, Abi>;
+    VLAT_CHECK(db != nullptr || dy.cols() == 0, "sum_rows_acc: db (" << dy.cols() << ") is null");
+    parallel_ranges(
+        pool, dy.cols(), detail::grain_for(dy.rows()),
+        [&](std::size_t c0, std::size_t c1) { detail::sum_rows_acc_cols<V>(dy, db, c0, c1); }, 16);
 }
 
 template <class Abi = simd::abi::native>

@@ -9,6 +9,7 @@
 // with 1 thread and set_default_threads(n) resizes it.
 #pragma once
 
+#include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <condition_variable>
@@ -145,6 +146,31 @@ private:
     std::atomic<std::size_t> next_{0}, pending_{0}, active_{0}, generation_{0};
     std::atomic<bool> stop_{false};
 };
+
+// Floats per task of a memory-bound elementwise kernel split over a pool (activations, bias adds
+// and sums, optimizer updates): 32 Ki floats take tens of microseconds, against ~1.5 us for the
+// hand-off to a worker.
+inline constexpr std::size_t elementwise_min_task = std::size_t(1) << 15;
+
+// Calls f(lo, hi) for contiguous ranges that cover [0, n) in order: at most pool.size() of them,
+// each of at least `grain` items (when n allows) and starting at a multiple of `align`; on the
+// caller alone when one range is enough. For kernels whose every output element is computed the
+// same way whatever the split, so the result never depends on the thread count.
+template <class F>
+void parallel_ranges(thread_pool& pool, std::size_t n, std::size_t grain, F&& f, std::size_t align = 1) {
+    if (n == 0) return;
+    const std::size_t g = grain ? grain : 1, a = align ? align : 1;
+    const std::size_t tasks = std::min(pool.size(), std::max<std::size_t>(1, n / g));
+    if (tasks <= 1) {
+        f(std::size_t(0), n);
+        return;
+    }
+    const std::size_t per = ((n + tasks - 1) / tasks + a - 1) / a * a;
+    pool.run(tasks, [&](std::size_t t) {
+        const std::size_t lo = std::min(n, t * per), hi = std::min(n, lo + per);
+        if (lo < hi) f(lo, hi);
+    });
+}
 
 namespace detail {
 inline std::unique_ptr<thread_pool>& default_pool_slot() {

@@ -15,6 +15,7 @@
 #include "vlat/core/rng.hpp"
 #include "vlat/core/tensor.hpp"
 #include "vlat/kernels/activation.hpp"
+#include "vlat/kernels/thread_pool.hpp"
 
 namespace vlat {
 
@@ -90,23 +91,34 @@ concept activation = requires(const float* x, float* y, std::size_t n) {
     A::backward(x, x, y, n);
 };
 
-// Applies f row by row (views may be strided): y = f(x), both (N, C).
+// Applies f row by row (views may be strided): y = f(x), both (N, C). Large inputs are split by
+// rows over the default thread pool (f is elementwise: any split, one result).
 template <activation Act, class T>
 void activation_rows(dmatrix_view<const T> x, dmatrix_view<T> y) {
-    if (x.contiguous() && y.contiguous()) {
-        Act::forward(x.data(), y.data(), x.size());
-        return;
-    }
-    for (std::size_t r = 0; r < x.rows(); ++r) Act::forward(x.row(r), y.row(r), x.cols());
+    const std::size_t C = x.cols();
+    const bool flat = x.contiguous() && y.contiguous();
+    kernels::parallel_ranges(kernels::default_thread_pool(), x.rows(), (kernels::elementwise_min_task + C - 1) / (C ? C : 1),
+                             [&](std::size_t r0, std::size_t r1) {
+                                 if (flat) {
+                                     Act::forward(x.row(r0), y.row(r0), (r1 - r0) * C);
+                                     return;
+                                 }
+                                 for (std::size_t r = r0; r < r1; ++r) Act::forward(x.row(r), y.row(r), C);
+                             });
 }
-// dx = dy * f'(x), all (N, C). Overwrites dx.
+// dx = dy * f'(x), all (N, C). Overwrites dx. Split by rows as activation_rows.
 template <activation Act, class T>
 void activation_rows_backward(dmatrix_view<const T> x, dmatrix_view<const T> dy, dmatrix_view<T> dx) {
-    if (x.contiguous() && dy.contiguous() && dx.contiguous()) {
-        Act::backward(x.data(), dy.data(), dx.data(), x.size());
-        return;
-    }
-    for (std::size_t r = 0; r < x.rows(); ++r) Act::backward(x.row(r), dy.row(r), dx.row(r), x.cols());
+    const std::size_t C = x.cols();
+    const bool flat = x.contiguous() && dy.contiguous() && dx.contiguous();
+    kernels::parallel_ranges(kernels::default_thread_pool(), x.rows(), (kernels::elementwise_min_task + C - 1) / (C ? C : 1),
+                             [&](std::size_t r0, std::size_t r1) {
+                                 if (flat) {
+                                     Act::backward(x.row(r0), dy.row(r0), dx.row(r0), (r1 - r0) * C);
+                                     return;
+                                 }
+                                 for (std::size_t r = r0; r < r1; ++r) Act::backward(x.row(r), dy.row(r), dx.row(r), C);
+                             });
 }
 
 }  // namespace vlat

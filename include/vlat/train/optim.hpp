@@ -11,7 +11,8 @@
 //     p = p (1 - lr wd);  m = b1 m + (1 - b1) g;  v = b2 v + (1 - b2) g^2
 //     p = p - (lr / (1 - b1^t)) m / (sqrt(v) / sqrt(1 - b2^t) + eps)
 // State and arithmetic are in float, as torch's on float32 parameters; the bias corrections are
-// computed in double as torch computes them in Python floats.
+// computed in double as torch computes them in Python floats. The AdamW update is one fused SIMD
+// pass per parameter (kernels/optim.hpp), split over the default thread pool for large tensors.
 #pragma once
 
 #include <cmath>
@@ -26,6 +27,7 @@
 #include "vlat/core/assert.hpp"
 #include "vlat/core/concepts.hpp"
 #include "vlat/core/tensor.hpp"
+#include "vlat/kernels/optim.hpp"
 
 namespace vlat::train {
 
@@ -205,18 +207,15 @@ public:
             const std::uint64_t t = ++s.step;
             const double bc1 = 1.0 - std::pow(b1d, double(t));
             const double bc2 = 1.0 - std::pow(b2d, double(t));
-            const float step_size = float(lr / bc1);
-            const float bc2_sqrt = float(std::sqrt(bc2));
-            float* mbuf = s.buffers[0].data();
-            float* vbuf = s.buffers[1].data();
-            for (std::size_t i = 0; i < p.size(); ++i) {
-                const float g = p.grad[i];
-                p.value[i] *= decay;
-                mbuf[i] = b1 * mbuf[i] + one_minus_b1 * g;
-                vbuf[i] = b2 * vbuf[i] + one_minus_b2 * g * g;
-                const float denom = std::sqrt(vbuf[i]) / bc2_sqrt + eps;
-                p.value[i] -= step_size * (mbuf[i] / denom);
-            }
+            const kernels::adamw_coeffs c{.decay = decay,
+                                          .beta1 = b1,
+                                          .one_minus_beta1 = one_minus_b1,
+                                          .beta2 = b2,
+                                          .one_minus_beta2 = one_minus_b2,
+                                          .bc2_sqrt = float(std::sqrt(bc2)),
+                                          .eps = eps,
+                                          .step_size = float(lr / bc1)};
+            kernels::adamw_update(p.value.data(), p.grad.data(), s.buffers[0].data(), s.buffers[1].data(), p.size(), c);
         });
     }
     void set_lr(double lr) noexcept { cfg_.lr = lr; }

@@ -7,6 +7,7 @@
 //       load shared by several FMAs into each of them as a memory operand, one load per use
 //   v.store(p)  aligned                   v.storeu(p)        V::load_partial(p, n) / v.store_partial(p, n), n < L
 //   a + b, a - b, a * b, a / b, fma(a, b, c) = a*b + c, fnma(a, b, c) = c - a*b, max, min, abs, neg
+//   sqrt(a), correctly rounded as std::sqrt (IEEE square root on every ISA)
 //   reduce_add(v), reduce_max(v), round_nearest(v), pow2i(v) = 2^v for integral v in [-126, 127]
 //   select_gt(a, b, x, y) = a > b ? x : y lane-wise
 //   frexp(x, e) = m with x = m * 2^e, m in [0.5, 1), for finite x > 0
@@ -56,6 +57,7 @@ inline vf1 operator+(vf1 a, vf1 b) noexcept { return {a.v + b.v}; }
 inline vf1 operator-(vf1 a, vf1 b) noexcept { return {a.v - b.v}; }
 inline vf1 operator*(vf1 a, vf1 b) noexcept { return {a.v * b.v}; }
 inline vf1 operator/(vf1 a, vf1 b) noexcept { return {a.v / b.v}; }
+inline vf1 sqrt(vf1 a) noexcept { return {std::sqrt(a.v)}; }
 inline vf1 fma(vf1 a, vf1 b, vf1 c) noexcept { return {a.v * b.v + c.v}; }
 inline vf1 fnma(vf1 a, vf1 b, vf1 c) noexcept { return {c.v - a.v * b.v}; }
 inline vf1 max(vf1 a, vf1 b) noexcept { return {a.v > b.v ? a.v : b.v}; }

@@ -36,6 +36,7 @@ inline vf4n operator+(vf4n a, vf4n b) noexcept { return {vaddq_f32(a.v, b.v)}; }
 inline vf4n operator-(vf4n a, vf4n b) noexcept { return {vsubq_f32(a.v, b.v)}; }
 inline vf4n operator*(vf4n a, vf4n b) noexcept { return {vmulq_f32(a.v, b.v)}; }
 inline vf4n operator/(vf4n a, vf4n b) noexcept { return {vdivq_f32(a.v, b.v)}; }
+inline vf4n sqrt(vf4n a) noexcept { return {vsqrtq_f32(a.v)}; }
 inline vf4n fma(vf4n a, vf4n b, vf4n c) noexcept { return {vfmaq_f32(c.v, a.v, b.v)}; }
 inline vf4n fnma(vf4n a, vf4n b, vf4n c) noexcept { return {vfmsq_f32(c.v, a.v, b.v)}; }
 // max/min keep the x86 and scalar semantics, a > b ? a : b and a < b ? a : b: with a NaN in

@@ -41,6 +41,7 @@ inline vf8 operator+(vf8 a, vf8 b) noexcept { return {_mm256_add_ps(a.v, b.v)}; 
 inline vf8 operator-(vf8 a, vf8 b) noexcept { return {_mm256_sub_ps(a.v, b.v)}; }
 inline vf8 operator*(vf8 a, vf8 b) noexcept { return {_mm256_mul_ps(a.v, b.v)}; }
 inline vf8 operator/(vf8 a, vf8 b) noexcept { return {_mm256_div_ps(a.v, b.v)}; }
+inline vf8 sqrt(vf8 a) noexcept { return {_mm256_sqrt_ps(a.v)}; }
 inline vf8 fma(vf8 a, vf8 b, vf8 c) noexcept { return {_mm256_fmadd_ps(a.v, b.v, c.v)}; }
 inline vf8 fnma(vf8 a, vf8 b, vf8 c) noexcept { return {_mm256_fnmadd_ps(a.v, b.v, c.v)}; }
 inline vf8 max(vf8 a, vf8 b) noexcept { return {_mm256_max_ps(a.v, b.v)}; }

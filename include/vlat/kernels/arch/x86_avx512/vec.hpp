@@ -39,6 +39,7 @@ inline vf16 operator+(vf16 a, vf16 b) noexcept { return {_mm512_add_ps(a.v, b.v)
 inline vf16 operator-(vf16 a, vf16 b) noexcept { return {_mm512_sub_ps(a.v, b.v)}; }
 inline vf16 operator*(vf16 a, vf16 b) noexcept { return {_mm512_mul_ps(a.v, b.v)}; }
 inline vf16 operator/(vf16 a, vf16 b) noexcept { return {_mm512_div_ps(a.v, b.v)}; }
+inline vf16 sqrt(vf16 a) noexcept { return {_mm512_sqrt_ps(a.v)}; }
 inline vf16 fma(vf16 a, vf16 b, vf16 c) noexcept { return {_mm512_fmadd_ps(a.v, b.v, c.v)}; }
 inline vf16 fnma(vf16 a, vf16 b, vf16 c) noexcept { return {_mm512_fnmadd_ps(a.v, b.v, c.v)}; }
 inline vf16 max(vf16 a, vf16 b) noexcept { return {_mm512_max_ps(a.v, b.v)}; }
