@@ -32,6 +32,7 @@
 #include "support/test_util.hpp"
 #include "vlat/core/rng.hpp"
 #include "vlat/kernels/gemm.hpp"
+#include "vlat/kernels/reduce.hpp"
 #include "vlat/kernels/thread_pool.hpp"
 
 namespace {
@@ -333,6 +334,57 @@ TEST_CASE("gemm: 1 and 2 threads give bitwise identical results on every path", 
                                 c.data(), q.ldc, two);
         });
     }
+}
+
+TEST_CASE("gemm: the bias epilogue is bitwise the GEMM then add_row_bias, on every path and thread count",
+          "[kernels][gemm][threads]") {
+    vlat::kernels::thread_pool one(1), two(2);
+    using traits = vlat::kernels::gemm_traits<vlat::simd::abi::native>;
+    struct shape {
+        transpose ta, tb;
+        std::size_t M, N, K;
+        float alpha, beta;
+        const char* path;
+    };
+    const shape shapes[] = {
+        {transpose::no, transpose::yes, 600, 40, 300, 1.f, 0.f, "packed NT, split M"},
+        {transpose::no, transpose::yes, 80, 768, 256, 1.f, 0.f, "packed NT, split N (batch-1 backbone)"},
+        {transpose::yes, transpose::no, 150, 260, 270, 0.9f, 0.5f, "packed TN"},
+        {transpose::no, transpose::no, 8, 1000, 256, 1.f, 1.f, "small-M NN"},
+        {transpose::no, transpose::yes, 8, 256, 256, 1.f, 0.f, "dot NT"},
+        {transpose::no, transpose::yes, 1, 4000, 600, 1.f, 0.f, "GEMV NT"},
+        {transpose::no, transpose::no, 1, 4000, 600, 0.5f, 0.f, "GEMV NN"},
+        {transpose::no, transpose::no, 4000, 1, 600, 1.f, 0.f, "N = 1, A not transposed"},
+        {transpose::yes, transpose::no, 4000, 1, 600, 1.f, 0.5f, "N = 1, A transposed"},
+        {transpose::no, transpose::yes, 30, 20, 0, 1.f, 0.5f, "K = 0"},
+        {transpose::no, transpose::yes, 2, 3, 4, 1.f, 0.f, "below the threading threshold"},
+    };
+    for (const shape& s : shapes) {
+        INFO(s.path);
+        const problem p(s.ta, s.tb, s.M, s.N, s.K, 1, s.alpha, s.beta, vlat::test::test_seed(7000 + s.M));
+        std::vector<float> bias(s.N);
+        vlat::rng r(s.N);
+        r.fill_normal(bias);
+        std::vector<float> want = p.C;
+        vlat::kernels::gemm(p.ta, p.tb, p.M, p.N, p.K, p.alpha, p.A.data(), p.lda, p.B.data(), p.ldb, p.beta,
+                            want.data(), p.ldc, one);
+        vlat::kernels::add_row_bias(vlat::dmatrix_view<float>(want.data(), p.M, p.N, p.ldc), bias.data(), one);
+        for (vlat::kernels::thread_pool* pool : {&one, &two}) {
+            INFO("threads " << pool->size());
+            std::vector<float> got = p.C;
+            vlat::kernels::gemm_tiled<traits>(p.ta, p.tb, p.M, p.N, p.K, p.alpha, p.A.data(), p.lda, p.B.data(), p.ldb,
+                                              p.beta, got.data(), p.ldc, *pool, {traits::mc, traits::nc}, bias.data());
+            CHECK(std::memcmp(got.data(), want.data(), got.size() * sizeof(float)) == 0);
+        }
+    }
+    // The view form adds it too.
+    const problem p(transpose::no, transpose::yes, 80, 1024, 256, 1, 1.f, 0.f, 9);
+    std::vector<float> bias(1024, 0.25f), want = p.C, got = p.C;
+    const vlat::dmatrix_view<const float> a(p.A.data(), 80, 256, p.lda), b(p.B.data(), 1024, 256, p.ldb);
+    vlat::kernels::gemm_nt(a, b, {want.data(), 80, 1024, p.ldc});
+    vlat::kernels::add_row_bias(vlat::dmatrix_view<float>(want.data(), 80, 1024, p.ldc), bias.data());
+    vlat::kernels::gemm_nt(a, b, {got.data(), 80, 1024, p.ldc}, 0.f, 1.f, bias.data());
+    CHECK(want == got);
 }
 
 TEST_CASE("thread_pool: every task runs once; nested runs execute serially", "[kernels][threads]") {

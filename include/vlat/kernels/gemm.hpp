@@ -28,7 +28,7 @@ template <class Traits>
 inline void gemm_tiled(transpose ta, transpose tb, std::size_t M, std::size_t N, std::size_t K, float alpha,
                        const float* A, std::size_t lda, const float* B, std::size_t ldb, float beta, float* C,
                        std::size_t ldc, thread_pool& pool,
-                       const gemm_blocking& blocks = {Traits::mc, Traits::nc}) {
+                       const gemm_blocking& blocks = {Traits::mc, Traits::nc}, const float* bias = nullptr) {
     const bool a_t = ta == transpose::yes, b_t = tb == transpose::yes;
     // Row lengths of A and B as stored: A is (M, K) or (K, M), B is (K, N) or (N, K).
     VLAT_CHECK(M == 0 || K == 0 || lda >= (a_t ? M : K),
@@ -42,7 +42,7 @@ inline void gemm_tiled(transpose ta, transpose tb, std::size_t M, std::size_t N,
     VLAT_CHECK(M == 0 || N == 0 || K == 0 || alpha == 0.f || (A != nullptr && B != nullptr),
                "gemm: A or B is null with M " << M << ", N " << N << ", K " << K);
     VLAT_CHECK(blocks.mc >= 1 && blocks.nc >= 1, "gemm: cache blocks mc " << blocks.mc << ", nc " << blocks.nc << " must be >= 1");
-    gemm_detail::engine<Traits>::run(ta, tb, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc, pool, blocks);
+    gemm_detail::engine<Traits>::run(ta, tb, M, N, K, alpha, A, lda, B, ldb, beta, C, ldc, pool, blocks, bias);
 }
 
 inline void gemm(transpose ta, transpose tb, std::size_t M, std::size_t N, std::size_t K, float alpha, const float* A,
@@ -65,13 +65,16 @@ inline void gemm_nn(dmatrix_view<const float> a, dmatrix_view<const float> b, dm
     gemm(transpose::no, transpose::no, a.rows(), b.cols(), a.cols(), alpha, a.data(), a.ld(), b.data(), b.ld(), beta,
          c.data(), c.ld());
 }
+// bias (c.cols() floats, or null) is added to every row of C by the task that computed it, as the
+// last step: C = alpha A B^T + beta C + bias, bitwise the GEMM followed by add_row_bias.
 inline void gemm_nt(dmatrix_view<const float> a, dmatrix_view<const float> b, dmatrix_view<float> c, float beta = 0.f,
-                    float alpha = 1.f) {
+                    float alpha = 1.f, const float* bias = nullptr) {
     VLAT_CHECK(a.cols() == b.cols() && c.rows() == a.rows() && c.cols() == b.rows(),
                "gemm_nt: A (" << a.rows() << ", " << a.cols() << ") * B^T with B (" << b.rows() << ", " << b.cols()
                               << ") -> C (" << c.rows() << ", " << c.cols() << ")");
-    gemm(transpose::no, transpose::yes, a.rows(), b.rows(), a.cols(), alpha, a.data(), a.ld(), b.data(), b.ld(), beta,
-         c.data(), c.ld());
+    using traits = gemm_traits<simd::abi::native>;
+    gemm_tiled<traits>(transpose::no, transpose::yes, a.rows(), b.rows(), a.cols(), alpha, a.data(), a.ld(), b.data(),
+                       b.ld(), beta, c.data(), c.ld(), default_thread_pool(), {traits::mc, traits::nc}, bias);
 }
 inline void gemm_tn(dmatrix_view<const float> a, dmatrix_view<const float> b, dmatrix_view<float> c, float beta = 0.f,
                     float alpha = 1.f) {

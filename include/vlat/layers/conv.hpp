@@ -84,8 +84,7 @@ struct patch_embedding {
                             for (std::size_t kx = 0; kx < P; ++kx)
                                 row[(ch * P + ky) * P + kx] = img(b, pixel(ch, py * P + ky, px * P + kx));
                 }
-        kernels::gemm_nt(cols, weight_matrix(), y);
-        kernels::add_row_bias(y, proj.bias.value.data());
+        kernels::gemm_nt(cols, weight_matrix(), y, 0.f, 1.f, proj.bias.value.data());  // y = cols W^T + b
         c.cols = cols;
     }
 
@@ -171,8 +170,7 @@ struct conv1d {
                         row[i * K + k] = (s >= 0 && std::size_t(s) < T) ? x(b * T + std::size_t(s), i) : 0.f;
                     }
             }
-        kernels::gemm_nt(cols, weight_matrix(), y);
-        kernels::add_row_bias(y, bias.value.data());
+        kernels::gemm_nt(cols, weight_matrix(), y, 0.f, 1.f, bias.value.data());  // y = cols W^T + b
         c = {cols, batch, T};
     }
 

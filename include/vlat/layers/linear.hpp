@@ -47,8 +47,10 @@ struct linear {
     void forward(matrix_view<const float, In> x, matrix_view<float, Out> y, cache& c, workspace&) const {
         check_same_rows(x, y, "linear::forward x vs y");
         c.x = x;
-        kernels::gemm_nt(x, weight.view(), y);                   // y = x W^T
-        if constexpr (Bias) kernels::add_row_bias(y, bias.value.data());  // y += b
+        if constexpr (Bias)
+            kernels::gemm_nt(x, weight.view(), y, 0.f, 1.f, bias.value.data());  // y = x W^T + b, one pass
+        else
+            kernels::gemm_nt(x, weight.view(), y);  // y = x W^T
     }
 
     // dy: (N, Out) -> dx: (N, In). Overwrites dx (skipped when dx has no data); ACCUMULATES into

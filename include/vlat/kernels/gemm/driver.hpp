@@ -64,6 +64,16 @@ inline void scale_c(std::size_t m, std::size_t n, float beta, float* c, std::siz
     }
 }
 
+// C[i0..i1) x [j0..j1) += bias[j] on every row: the optional epilogue of a GEMM, run by the task
+// that computed the block while it is in that core's cache (the same float adds as add_row_bias).
+inline void add_bias_block(float* c, std::size_t ldc, const float* bias, std::size_t i0, std::size_t i1,
+                           std::size_t j0, std::size_t j1) {
+    for (std::size_t i = i0; i < i1; ++i) {
+        float* __restrict r = c + i * ldc;
+        for (std::size_t j = j0; j < j1; ++j) r[j] += bias[j];
+    }
+}
+
 template <class Traits>
 struct engine {
     using V = typename Traits::vec_type;
@@ -320,11 +330,12 @@ struct engine {
     // ---------------------------------------------------------------------------------------
     static void run(transpose ta_, transpose tb_, std::size_t M, std::size_t N, std::size_t K, float alpha,
                     const float* A, std::size_t lda, const float* B, std::size_t ldb, float beta, float* C,
-                    std::size_t ldc, thread_pool& pool, const gemm_blocking& bk) {
+                    std::size_t ldc, thread_pool& pool, const gemm_blocking& bk, const float* bias = nullptr) {
         const bool ta = ta_ == transpose::yes, tb = tb_ == transpose::yes;
         if (M == 0 || N == 0) return;
         if (K == 0 || alpha == 0.f) {
             scale_c(M, N, beta, C, ldc);
+            if (bias) add_bias_block(C, ldc, bias, 0, M, 0, N);
             return;
         }
         // Threads only when each gets at least ~2^15 multiply-adds (about a microsecond).
@@ -343,13 +354,15 @@ struct engine {
             }
             const std::size_t tasks = std::min(want, (M + dot_nb - 1) / dot_nb);
             pool.run(tasks, [&](std::size_t t) {
-                if (!ta) {  // op(A)^T = A^T: rows of A are the dot-product partners of b
-                    const auto [lo, hi] = split(M, dot_nb, tasks, t);
-                    if (lo < hi) dot_block(1, K, alpha, b, K, A, lda, beta, C, 0, ldc, lo, hi);
-                } else {  // op(A)^T = A (K, M) read in place; C is contiguous (ldc == 1)
-                    const auto [lo, hi] = split(M, small_nb, tasks, t);
-                    if (lo < hi) small_m_block(1, M, K, alpha, b, 0, 1, A, lda, beta, C, M, lo, hi);
-                }
+                // Rows [lo, hi) of C (M, 1); C[i * ldc] holds row i on both branches (ldc == 1 on the second).
+                const auto [lo, hi] = split(M, ta ? small_nb : dot_nb, tasks, t);
+                if (lo >= hi) return;
+                if (!ta)  // op(A)^T = A^T: rows of A are the dot-product partners of b
+                    dot_block(1, K, alpha, b, K, A, lda, beta, C, 0, ldc, lo, hi);
+                else  // op(A)^T = A (K, M) read in place; C is contiguous (ldc == 1)
+                    small_m_block(1, M, K, alpha, b, 0, 1, A, lda, beta, C, M, lo, hi);
+                if (bias)
+                    for (std::size_t i = lo; i < hi; ++i) C[i * ldc] += bias[0];
             });
             return;
         }
@@ -359,7 +372,9 @@ struct engine {
                 const std::size_t tasks = std::min(want, (N + small_nb - 1) / small_nb);
                 pool.run(tasks, [&](std::size_t t) {
                     const auto [lo, hi] = split(N, small_nb, tasks, t);
-                    if (lo < hi) small_m_block(M, N, K, alpha, A, a_rs, a_cs, B, ldb, beta, C, ldc, lo, hi);
+                    if (lo >= hi) return;
+                    small_m_block(M, N, K, alpha, A, a_rs, a_cs, B, ldb, beta, C, ldc, lo, hi);
+                    if (bias) add_bias_block(C, ldc, bias, 0, M, lo, hi);
                 });
             } else {
                 const float* a = A;
@@ -374,7 +389,9 @@ struct engine {
                 const std::size_t tasks = std::min(want, (N + dot_split - 1) / dot_split);
                 pool.run(tasks, [&](std::size_t t) {
                     const auto [lo, hi] = split(N, dot_split, tasks, t);
-                    if (lo < hi) dot_block(M, K, alpha, a, a_ld, B, ldb, beta, C, ldc, 1, lo, hi);
+                    if (lo >= hi) return;
+                    dot_block(M, K, alpha, a, a_ld, B, ldb, beta, C, ldc, 1, lo, hi);
+                    if (bias) add_bias_block(C, ldc, bias, 0, M, lo, hi);
                 });
             }
             return;
@@ -394,6 +411,7 @@ struct engine {
                 packed_block<true>(tb, K, alpha, A, lda, B, ldb, beta, C, ldc, i0, i1, j0, j1, bk);
             else
                 packed_block<false>(tb, K, alpha, A, lda, B, ldb, beta, C, ldc, i0, i1, j0, j1, bk);
+            if (bias) add_bias_block(C, ldc, bias, i0, i1, j0, j1);
         });
     }
 };
