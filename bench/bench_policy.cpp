@@ -10,6 +10,8 @@
 // policy_train/<impl>/B32/threads:<n>  one training step at batch 32 (forward, flow-matching loss,
 //                                   backward, AdamW); counter samples/s
 // policy_part/vlat/{backbone,head_10_steps}/threads:<n>  the two parts of a chunk alone
+// policy_optim/<impl>/adamw/threads:<n>  one AdamW step over RefPolicy-S's parameters, gradients
+//                                   fixed (the optimizer part of policy_train); counter params
 // actalign_chunk/{flow,actalign}    one chunk of the actalign example's policy (70 tokens, CLS
 //                                   repeated to the chunk of 16) through policy::predict: the plain
 //                                   flow policy, and the policy member of an ActAlign model (the
@@ -321,6 +323,26 @@ void bm_train_vlat(benchmark::State& st) {
     vlat::kernels::set_default_threads(1);
 }
 
+void bm_optim_vlat(benchmark::State& st) {
+    const auto threads = std::size_t(st.range(0));
+    vlat::kernels::set_default_threads(threads);
+    auto p = std::make_unique<ref_policy>(shared_policy());
+    std::size_t n = 0;
+    vlat::rng r(12);
+    p->visit_params([&](std::string_view, auto& q) {
+        r.fill_normal(q.grad.span(), 0.f, 1e-2f);
+        n += q.value.size();
+    });
+    vlat::train::adamw opt{*p, vlat::train::adamw_config{.lr = 1e-4}};
+    opt.step(*p);
+    for (auto _ : st) {
+        opt.step(*p);
+        benchmark::ClobberMemory();
+    }
+    st.counters["params"] = double(n);
+    vlat::kernels::set_default_threads(1);
+}
+
 #if defined(VLAT_HAVE_LIBTORCH)
 // ---- the same model in LibTorch -------------------------------------------------------------------
 namespace nn = torch::nn;
@@ -557,6 +579,24 @@ void bm_train_torch(benchmark::State& st) {
     st.counters["GFLOP/s"] = benchmark::Counter(train_flops(B), benchmark::Counter::kIsIterationInvariantRate);
 }
 
+void bm_optim_torch(benchmark::State& st) {
+    const auto threads = int(st.range(0));
+    at::set_num_threads(threads);
+    auto tp = make_torch_policy(shared_policy());
+    std::int64_t n = 0;
+    for (auto& q : tp->parameters()) {
+        q.mutable_grad() = torch::randn_like(q) * 1e-2;
+        n += q.numel();
+    }
+    torch::optim::AdamW opt(tp->parameters(), torch::optim::AdamWOptions(1e-4).weight_decay(1e-2));
+    opt.step();
+    for (auto _ : st) {
+        opt.step();
+        benchmark::ClobberMemory();
+    }
+    st.counters["params"] = double(n);
+}
+
 // Max |vlat chunk - LibTorch chunk| from the same weights and noise.
 double cross_check() {
     const auto& p = shared_policy();
@@ -597,6 +637,13 @@ int main(int argc, char** argv) {
         benchmark::RegisterBenchmark(("policy_train/vlat" + s).c_str(), bm_train_vlat)->Arg(th)->Unit(benchmark::kMillisecond)->UseRealTime();
 #if defined(VLAT_HAVE_LIBTORCH)
         benchmark::RegisterBenchmark(("policy_train/libtorch" + s).c_str(), bm_train_torch)->Arg(th)->Unit(benchmark::kMillisecond)->UseRealTime();
+#endif
+    }
+    for (long th : {1L, 2L}) {
+        const std::string s = "/adamw/threads:" + std::to_string(th);
+        benchmark::RegisterBenchmark(("policy_optim/vlat" + s).c_str(), bm_optim_vlat)->Arg(th)->Unit(benchmark::kMillisecond)->UseRealTime();
+#if defined(VLAT_HAVE_LIBTORCH)
+        benchmark::RegisterBenchmark(("policy_optim/libtorch" + s).c_str(), bm_optim_torch)->Arg(th)->Unit(benchmark::kMillisecond)->UseRealTime();
 #endif
     }
     for (long align : {0L, 1L}) {
