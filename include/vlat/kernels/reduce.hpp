@@ -23,19 +23,12 @@
 
 namespace vlat::kernels {
 
-namespace detail {
-// Items of `n` per pool task when each costs `per_item` floats of traffic.
-inline std::size_t grain_for(std::size_t per_item) noexcept {
-    return (elementwise_min_task + per_item - 1) / (per_item ? per_item : 1);
-}
-}  // namespace detail
-
 // Rows are split over the pool for large y (each row is added on its own: any split, one result).
 template <class Abi = simd::abi::native>
 void add_row_bias(dmatrix_view<float> y, const float* b, thread_pool& pool = default_thread_pool()) {
     using V = simd::vec<float, Abi>;
     VLAT_CHECK(b != nullptr || y.rows() == 0 || y.cols() == 0, "add_row_bias: bias (" << y.cols() << ") is null");
-    parallel_ranges(pool, y.rows(), detail::grain_for(y.cols()), [&](std::size_t r0, std::size_t r1) {
+    parallel_ranges(pool, y.rows(), elementwise_grain(y.cols()), [&](std::size_t r0, std::size_t r1) {
         for (std::size_t r = r0; r < r1; ++r) {
             float* yr = y.row(r);
             detail::for_vectors<V>(y.cols(), [&](std::size_t i, std::size_t m) {
@@ -77,7 +70,7 @@ void sum_rows_acc(dmatrix_view<const float> dy, float* db, thread_pool& pool = d
     using V = simd::vec<float, Abi>;
     VLAT_CHECK(db != nullptr || dy.cols() == 0, "sum_rows_acc: db (" << dy.cols() << ") is null");
     parallel_ranges(
-        pool, dy.cols(), detail::grain_for(dy.rows()),
+        pool, dy.cols(), elementwise_grain(dy.rows()),
         [&](std::size_t c0, std::size_t c1) { detail::sum_rows_acc_cols<V>(dy, db, c0, c1); }, 16);
 }
 

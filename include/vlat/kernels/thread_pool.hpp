@@ -151,6 +151,10 @@ private:
 // and sums, optimizer updates): 32 Ki floats take tens of microseconds, against ~1.5 us for the
 // hand-off to a worker.
 inline constexpr std::size_t elementwise_min_task = std::size_t(1) << 15;
+// Items per task for such a kernel when each item (a row, a column) is `floats` floats.
+inline constexpr std::size_t elementwise_grain(std::size_t floats) noexcept {
+    return (elementwise_min_task + floats - 1) / (floats ? floats : 1);
+}
 
 // Calls f(lo, hi) for contiguous ranges that cover [0, n) in order: at most pool.size() of them,
 // each of at least `grain` items (when n allows) and starting at a multiple of `align`; on the

@@ -97,7 +97,7 @@ template <activation Act, class T>
 void activation_rows(dmatrix_view<const T> x, dmatrix_view<T> y) {
     const std::size_t C = x.cols();
     const bool flat = x.contiguous() && y.contiguous();
-    kernels::parallel_ranges(kernels::default_thread_pool(), x.rows(), (kernels::elementwise_min_task + C - 1) / (C ? C : 1),
+    kernels::parallel_ranges(kernels::default_thread_pool(), x.rows(), kernels::elementwise_grain(C),
                              [&](std::size_t r0, std::size_t r1) {
                                  if (flat) {
                                      Act::forward(x.row(r0), y.row(r0), (r1 - r0) * C);
@@ -111,7 +111,7 @@ template <activation Act, class T>
 void activation_rows_backward(dmatrix_view<const T> x, dmatrix_view<const T> dy, dmatrix_view<T> dx) {
     const std::size_t C = x.cols();
     const bool flat = x.contiguous() && dy.contiguous() && dx.contiguous();
-    kernels::parallel_ranges(kernels::default_thread_pool(), x.rows(), (kernels::elementwise_min_task + C - 1) / (C ? C : 1),
+    kernels::parallel_ranges(kernels::default_thread_pool(), x.rows(), kernels::elementwise_grain(C),
                              [&](std::size_t r0, std::size_t r1) {
                                  if (flat) {
                                      Act::backward(x.row(r0), dy.row(r0), dx.row(r0), (r1 - r0) * C);

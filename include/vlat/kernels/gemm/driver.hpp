@@ -361,8 +361,7 @@ struct engine {
                     dot_block(1, K, alpha, b, K, A, lda, beta, C, 0, ldc, lo, hi);
                 else  // op(A)^T = A (K, M) read in place; C is contiguous (ldc == 1)
                     small_m_block(1, M, K, alpha, b, 0, 1, A, lda, beta, C, M, lo, hi);
-                if (bias)
-                    for (std::size_t i = lo; i < hi; ++i) C[i * ldc] += bias[0];
+                if (bias) add_bias_block(C, ldc, bias, lo, hi, 0, 1);
             });
             return;
         }
