@@ -42,7 +42,7 @@
 #include "fma_peak.hpp"
 #include "vlat/kernels/thread_pool.hpp"
 #include "vlat/layers/common.hpp"
-#include "vlat/policies/actalign.hpp"
+#include "vlat/recipes/actalign.hpp"
 #include "vlat/policies/backbone.hpp"
 #include "vlat/policies/policy.hpp"
 #include "vlat/policies/vocabulary.hpp"
@@ -230,11 +230,11 @@ using bb_cfg = vlat::policies::backbone_config<D, 4, 4 * D, 2, 20, 1, C, true, f
 using head_t = vlat::heads::flow_matching_head<D, C, 7, D, 4, 4 * D, 2, vlat::heads::time_fusion::mlp,
                                                vlat::heads::flow_mlp_decoder<D, D, 7>>;
 using policy_t = vlat::policies::policy<vlat::policies::backbone<bb_cfg>, head_t>;
-using model_t = vlat::policies::actalign<policy_t>;
+using model_t = vlat::recipes::actalign<policy_t>;
 
 std::unique_ptr<model_t> make(bool align) {
     auto m = std::make_unique<model_t>(vlat::policies::world_tokenizer(),
-                                       vlat::policies::actalign_config{.align = align, .share_decoder = true, .lambda = 0.1f});
+                                       vlat::recipes::actalign_config{.align = align, .share_decoder = true, .lambda = 0.1f});
     vlat::rng r(5);
     m->init(r);
     return m;

@@ -45,10 +45,10 @@
 #include "vlat/io/file.hpp"
 #include "vlat/io/json.hpp"
 #include "vlat/kernels/thread_pool.hpp"
-#include "vlat/policies/actalign.hpp"
+#include "vlat/recipes/actalign.hpp"
 #include "vlat/policies/backbone.hpp"
 #include "vlat/policies/policy.hpp"
-#include "vlat/policies/recipe.hpp"
+#include "vlat/recipes/harness.hpp"
 #include "vlat/policies/vocabulary.hpp"
 #include "vlat/sim.hpp"
 #include "vlat/train/log_plot.hpp"
@@ -65,7 +65,7 @@ constexpr std::size_t D = 128, C = 16, patch = 16;
 using bb_cfg = policies::backbone_config<D, 4, 4 * D, 2, 20, 1, C, true, false, gelu_erf, 64, patch, 8>;
 using head_t = heads::flow_matching_head<D, C, 7, D, 4, 4 * D, 2, heads::time_fusion::mlp, heads::flow_mlp_decoder<D, D, 7>>;
 using policy_t = policies::policy<policies::backbone<bb_cfg>, head_t>;
-using model_t = policies::actalign<policy_t>;
+using model_t = recipes::actalign<policy_t>;
 
 double now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
 
@@ -111,7 +111,7 @@ options parse(int argc, char** argv) {
 
 struct variant {
     std::string key, label;
-    policies::actalign_config cfg;
+    recipes::actalign_config cfg;
     bool in_ablation;  // part of the alignment/sharing ablation and the per-axis table
 };
 
@@ -146,8 +146,8 @@ struct seed_result {
 };
 
 struct run_result {
-    policies::pooled_rate in_domain, ood;
-    std::map<sim::axis, policies::pooled_rate> per_axis;
+    recipes::pooled_rate in_domain, ood;
+    std::map<sim::axis, recipes::pooled_rate> per_axis;
     double flow_loss = 0, align_loss = 0;  // mean of the last 10% of steps, averaged over seeds
     double train_seconds = 0, eval_seconds = 0;
     double knn_object = 0, knn_action = 0;  // seed 0 only
@@ -166,7 +166,7 @@ std::string action_pattern(const std::vector<float>& chunk) {
     sim::vec3 m = sim::vec3::Zero();
     for (std::size_t c = 0; c < C; ++c)
         for (int k = 0; k < 3; ++k) m[k] += chunk[c * 7 + std::size_t(k)] / double(C);
-    const auto w = policies::vocab::direction_word(m, false, 0.15, 1.2);
+    const auto w = sim::vocab::direction_word(m, false, 0.15, 1.2);
     return w.empty() ? std::string("hold") : std::string(w);
 }
 
@@ -311,7 +311,7 @@ int main(int argc, char** argv) {
         sim::dataset demos;
         std::vector<std::pair<sim::suite, int>> tasks;
         for (auto s : o.suites) {
-            sim::dataset d = policies::task_demos(s, o.tasks, o.demos);
+            sim::dataset d = recipes::task_demos(s, o.tasks, o.demos);
             for (auto& e : d.episodes) demos.episodes.push_back(std::move(e));
             for (int k = 0; k < o.tasks; ++k) tasks.push_back({s, k});
         }
@@ -347,11 +347,11 @@ int main(int argc, char** argv) {
             auto m = std::make_unique<model_t>(policies::world_tokenizer(), v.cfg);
             rng init_rng(sd);
             m->init(init_rng);
-            policies::sincos_patch_positions(m->policy);
-            policies::fit_normalizers(m->policy, demos);
+            recipes::sincos_patch_positions(m->policy);
+            recipes::fit_normalizers(m->policy, demos);
             const policies::demo_set<policy_t> data(demos, m->policy, {.shift = 0});
             const std::string dir = o.out + "/" + v.key + "/seed" + std::to_string(sd);
-            auto tc = policies::recipe_trainer_config(o.steps, o.lr, sd, dir);
+            auto tc = recipes::recipe_trainer_config(o.steps, o.lr, sd, dir);
             train::trainer<model_t> tr(*m, tc);
             workspace ws;
             policy_t::batch b;
@@ -376,11 +376,11 @@ int main(int argc, char** argv) {
             sr.flow_loss = fl / double(std::max<std::uint64_t>(tail, 1));
             sr.align_loss = al / double(std::max<std::uint64_t>(tail, 1));
             const double t2 = now();
-            sr.in_domain = policies::success_of(policies::evaluate(m->policy, in_specs, ex, sd, eval_threads, kernel_threads));
+            sr.in_domain = recipes::success_of(recipes::evaluate(m->policy, in_specs, ex, sd, eval_threads, kernel_threads));
             if (v.in_ablation || !o.quick) {
-                policies::pooled_rate ood_seed;
+                recipes::pooled_rate ood_seed;
                 for (const auto& [ax, specs] : axis_specs) {
-                    const auto r = policies::success_of(policies::evaluate(m->policy, specs, ex, sd, eval_threads, kernel_threads));
+                    const auto r = recipes::success_of(recipes::evaluate(m->policy, specs, ex, sd, eval_threads, kernel_threads));
                     sr.per_axis[ax] = r;
                     ood_seed.add(r);
                 }
@@ -399,7 +399,7 @@ int main(int argc, char** argv) {
                          sim::format_rate(sr.in_domain).c_str(), now() - t1);
         };
         kernels::set_default_threads(kernel_threads);
-        policies::run_jobs(runs.size(), std::size_t(o.jobs), run_one);
+        recipes::run_jobs(runs.size(), std::size_t(o.jobs), run_one);
         for (std::size_t vi = 0; vi < vars.size(); ++vi) {
             run_result& rr = res[vars[vi].key];
             for (int seed = 0; seed < o.seeds; ++seed) {
@@ -432,9 +432,9 @@ int main(int argc, char** argv) {
                 const auto& r = res[v.key];
                 rows.push_back({v.label, v.cfg.align ? "yes" : "no", v.cfg.align ? (v.cfg.share_decoder ? "yes" : "no") : "-",
                                 r.in_domain.cell(), r.in_domain.seeds_cell(), r.ood.cell(), r.ood.seeds_cell(),
-                                policies::fixed(r.flow_loss, 4), v.cfg.align ? policies::fixed(r.align_loss, 4) : "-"});
+                                recipes::fixed(r.flow_loss, 4), v.cfg.align ? recipes::fixed(r.align_loss, 4) : "-"});
             }
-            std::printf("%s\n", policies::markdown_table({"variant", "L_align", "shared decoder", "in-domain SR [95% CI]", "per seed %",
+            std::printf("%s\n", recipes::markdown_table({"variant", "L_align", "shared decoder", "in-domain SR [95% CI]", "per seed %",
                                                           "out-of-domain SR [95% CI]", "per seed %", "L_flow", "L_align"},
                                                          rows)
                                     .c_str());
@@ -455,7 +455,7 @@ int main(int argc, char** argv) {
             for (const auto& v : vars)
                 if (v.in_ablation) clean.push_back(res[v.key].in_domain.cell());
             rows.push_back(std::move(clean));
-            std::printf("%s\n", policies::markdown_table(header, rows).c_str());
+            std::printf("%s\n", recipes::markdown_table(header, rows).c_str());
         }
         if (!o.quick) {
             std::printf("### Loss weight lambda\n\n");
@@ -463,10 +463,10 @@ int main(int argc, char** argv) {
             for (const auto& v : vars) {
                 if (!v.cfg.align || !v.cfg.share_decoder) continue;
                 const auto& r = res[v.key];
-                rows.push_back({policies::fixed(v.cfg.lambda, 1), r.in_domain.cell(), r.ood.cell(), r.ood.seeds_cell(),
-                                policies::fixed(r.align_loss, 4)});
+                rows.push_back({recipes::fixed(v.cfg.lambda, 1), r.in_domain.cell(), r.ood.cell(), r.ood.seeds_cell(),
+                                recipes::fixed(r.align_loss, 4)});
             }
-            std::printf("%s\n", policies::markdown_table({"lambda", "in-domain SR [95% CI]", "out-of-domain SR [95% CI]", "per seed %",
+            std::printf("%s\n", recipes::markdown_table({"lambda", "in-domain SR [95% CI]", "out-of-domain SR [95% CI]", "per seed %",
                                                           "L_align"},
                                                          rows)
                                     .c_str());
@@ -476,9 +476,9 @@ int main(int argc, char** argv) {
             std::vector<std::vector<std::string>> rows;
             for (const auto& v : vars)
                 if (v.in_ablation)
-                    rows.push_back({v.label, policies::fixed(100 * res[v.key].knn_object, 1) + "%",
-                                    policies::fixed(100 * res[v.key].knn_action, 1) + "%"});
-            std::printf("%s\n", policies::markdown_table({"variant", "same object", "same action pattern"}, rows).c_str());
+                    rows.push_back({v.label, recipes::fixed(100 * res[v.key].knn_object, 1) + "%",
+                                    recipes::fixed(100 * res[v.key].knn_action, 1) + "%"});
+            std::printf("%s\n", recipes::markdown_table({"variant", "same object", "same action pattern"}, rows).c_str());
         }
         double train_s = 0, eval_s = 0;
         for (auto& [k, r] : res) {

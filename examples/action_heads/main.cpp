@@ -7,7 +7,7 @@
 //                [--no-ablations] [--history K] [--latency-repeats N] [--threads N] [--jobs N]
 //                [--out DIR] [--json FILE] [--help]
 //
-// Setup (the flagship's, policies/recipe.hpp): libero_spatial, the first `tasks` tasks,
+// Setup (the flagship's, recipes/harness.hpp): libero_spatial, the first `tasks` tasks,
 // `demos` expert demonstrations per task (init ids 50 ..), q01/q99 normalization, sine-cosine
 // patch positions, the flagship's trainer settings (AdamW, warmup, cosine, clip 1, EMA 0.999),
 // 64x64 agentview + wrist in 16x16 patches, chunk 16, ACT temporal ensembling, no noise.
@@ -39,8 +39,8 @@
 #include "vlat/kernels/thread_pool.hpp"
 #include "vlat/policies/backbone.hpp"
 #include "vlat/policies/policy.hpp"
-#include "vlat/policies/recipe.hpp"
-#include "vlat/policies/regression_vla.hpp"
+#include "vlat/recipes/harness.hpp"
+#include "vlat/recipes/action_heads.hpp"
 #include "vlat/policies/vocabulary.hpp"
 #include "vlat/sim.hpp"
 #include "vlat/train/log_plot.hpp"
@@ -48,14 +48,14 @@
 
 namespace {
 using namespace vlat;
-using policies::head_variant;
+using recipes::head_variant;
 using policies::norm_mode;
 
 // 64x64 agentview + wrist in 16x16 patches (16 tokens each), proprio, 20 words, 1 CLS: T = 54,
 // D = 128, 4 heads, MLP 512, 2 pre-LN blocks. Heads: chunk 16 x 7, slot width 64, 32 anchors.
 constexpr std::size_t D = 128, C = 16, patch = 16, width = 64, anchors = 32, history_k = 4;
 using bb_cfg = policies::backbone_config<D, 4, 4 * D, 2, 20, 1, 1, true, false, gelu_erf, 64, patch, 8>;
-using study = policies::head_study<bb_cfg, C, 7, width, anchors>;
+using study = recipes::head_study<bb_cfg, C, 7, width, anchors>;
 
 double now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
 
@@ -106,7 +106,7 @@ std::vector<head_variant> parse_heads(const std::string& flag, const std::string
     std::string item;
     while (std::getline(ss, item, ',')) {
         head_variant h{};
-        if (!policies::parse_head_variant(item, h))
+        if (!recipes::parse_head_variant(item, h))
             usage(flag + ": unknown head '" + item + "' (bins, mse, rmse, l1, huber, expectation, xval, fone)");
         if (std::find(v.begin(), v.end(), h) == v.end()) v.push_back(h);
     }
@@ -171,7 +171,7 @@ options parse(int argc, char** argv) {
     if (o.eval_inits == 0) o.eval_inits = o.quick ? 3 : 10;
     if (o.heldout == 0) o.heldout = o.quick ? 1 : 3;
     if (o.latency_repeats == 0) o.latency_repeats = o.quick ? 20 : 50;
-    if (o.heads.empty()) o.heads.assign(policies::all_head_variants.begin(), policies::all_head_variants.end());
+    if (o.heads.empty()) o.heads.assign(recipes::all_head_variants.begin(), recipes::all_head_variants.end());
     if (o.ablation_heads.empty())
         o.ablation_heads = o.quick ? std::vector<head_variant>{head_variant::l1} : std::vector<head_variant>{head_variant::l1, head_variant::bins};
     const int pool = sim::demo_pool_end - sim::demo_pool_begin;
@@ -182,8 +182,8 @@ options parse(int argc, char** argv) {
     if (o.eval_inits > sim::demo_pool_begin)
         usage("--eval-inits " + std::to_string(o.eval_inits) + " exceeds the " + std::to_string(sim::demo_pool_begin) + " evaluation init ids");
     for (auto h : o.ablation_heads)
-        if (h != head_variant::bins && !policies::is_regression_variant(h))
-            usage(std::string("--ablation-heads: '") + policies::head_variant_name(h) + "' is not one of bins, mse, rmse, l1, huber");
+        if (h != head_variant::bins && !recipes::is_regression_variant(h))
+            usage(std::string("--ablation-heads: '") + recipes::head_variant_name(h) + "' is not one of bins, mse, rmse, l1, huber");
     return o;
 }
 
@@ -204,11 +204,11 @@ sim::dataset first_tasks(sim::dataset all, int tasks) {
 setup make_setup(const options& o) {
     setup s;
     const double t0 = now();
-    s.demos = policies::task_demos(sim::suite::spatial, o.tasks, o.demos);
+    s.demos = recipes::task_demos(sim::suite::spatial, o.tasks, o.demos);
     const int hb = sim::demo_pool_begin + o.demos;
     s.heldout = first_tasks(sim::record_demos({sim::suite::spatial}, hb, hb + o.heldout, true), o.tasks);
     s.plot_demo = first_tasks(sim::record_demos({sim::suite::spatial}, 0, 1, false), 1);
-    s.specs = policies::task_specs(sim::suite::spatial, o.tasks, 0, o.eval_inits);
+    s.specs = recipes::task_specs(sim::suite::spatial, o.tasks, 0, o.eval_inits);
     const auto& e = s.heldout.episodes.front();
     s.latency_obs.agentview = e.agentview.front();
     s.latency_obs.wrist = e.wrist.front();
@@ -225,10 +225,10 @@ struct run_result {
     std::size_t history = 0;
     std::uint64_t seed = 0;
     sim::rate rate;
-    policies::executed_smoothness smooth;
-    policies::chunk_error err, bins;
+    recipes::executed_smoothness smooth;
+    recipes::chunk_error err, bins;
     double latency_ms = 0, train_s = 0, eval_s = 0, final_loss = 0;
-    policies::executed_trajectory plot_traj;  // task 0, init 0
+    recipes::executed_trajectory plot_traj;  // task 0, init 0
 };
 
 template <class P>
@@ -237,17 +237,17 @@ run_result run_one(const setup& su, const options& o, head_variant v, norm_mode 
     res.head = v;
     res.norm = m;
     res.seed = seed;
-    if constexpr (policies::is_history_policy<P>) res.history = P::history_len;
+    if constexpr (recipes::is_history_policy<P>) res.history = P::history_len;
     auto p = std::make_unique<P>(policies::world_tokenizer());
     rng init_rng(seed);
     p->init(init_rng);
-    auto& bp = policies::base_policy(*p);
-    policies::set_head_variant(bp.head, v);
-    policies::sincos_patch_positions(bp);
-    policies::fit_normalizers(bp, su.demos, m);
-    const policies::study_data_t<P> data(su.demos, *p, {.shift = 0});
+    auto& bp = recipes::base_policy(*p);
+    recipes::set_head_variant(bp.head, v);
+    recipes::sincos_patch_positions(bp);
+    recipes::fit_normalizers(bp, su.demos, m);
+    const recipes::study_data_t<P> data(su.demos, *p, {.shift = 0});
 
-    auto tc = policies::recipe_trainer_config(o.steps, o.lr, seed);
+    auto tc = recipes::recipe_trainer_config(o.steps, o.lr, seed);
     tc.progress = false;
     kernels::set_default_threads(std::size_t(o.threads));
     workspace ws;
@@ -266,17 +266,17 @@ run_result run_one(const setup& su, const options& o, head_variant v, norm_mode 
 
     const double t1 = now();
     const policies::execution_config ex{.replan_every = C, .temporal_ensemble = true, .noise_scale = 0.f};
-    auto [episodes, trajs] = policies::evaluate_recorded(*p, su.specs, ex, seed, o.threads, std::size_t(o.threads));
-    res.rate = policies::success_of(episodes);
-    res.smooth = policies::executed_trajectory_smoothness(trajs);
+    auto [episodes, trajs] = recipes::evaluate_recorded(*p, su.specs, ex, seed, o.threads, std::size_t(o.threads));
+    res.rate = recipes::success_of(episodes);
+    res.smooth = recipes::executed_trajectory_smoothness(trajs);
     res.plot_traj = trajs.front();
     res.eval_s = now() - t1;
 
-    const policies::study_data_t<P> held(su.heldout, *p, {.shift = 0});
-    std::tie(res.err, res.bins) = policies::chunk_errors(*p, held, 1);
-    res.latency_ms = policies::chunk_latency_ms(*p, su.latency_obs, 5, o.latency_repeats, std::size_t(o.threads));
+    const recipes::study_data_t<P> held(su.heldout, *p, {.shift = 0});
+    std::tie(res.err, res.bins) = recipes::chunk_errors(*p, held, 1);
+    res.latency_ms = recipes::chunk_latency_ms(*p, su.latency_obs, 5, o.latency_repeats, std::size_t(o.threads));
     std::fprintf(stderr, "[%s%s%s seed %llu] train %.1f s (loss %.4f), %d/%d successes, chunk MAE %.4f, %.2f ms/chunk, eval %.1f s\n",
-                 policies::head_variant_name(v), m == norm_mode::mean_std ? " mean/std" : "",
+                 recipes::head_variant_name(v), m == norm_mode::mean_std ? " mean/std" : "",
                  res.history ? " +history" : "", (unsigned long long)seed, res.train_s, res.final_loss, res.rate.successes,
                  res.rate.n, res.err.mae_norm, res.latency_ms, res.eval_s);
     return res;
@@ -285,8 +285,8 @@ run_result run_one(const setup& su, const options& o, head_variant v, norm_mode 
 run_result run_variant(const setup& su, const options& o, head_variant v, norm_mode m, bool history, std::uint64_t seed) {
     if (history) {
         if (v == head_variant::bins)
-            return run_one<policies::history_policy<study::bin_policy, history_k>>(su, o, v, m, seed);
-        return run_one<policies::history_policy<study::regression_policy, history_k>>(su, o, v, m, seed);
+            return run_one<recipes::history_policy<study::bin_policy, history_k>>(su, o, v, m, seed);
+        return run_one<recipes::history_policy<study::regression_policy, history_k>>(su, o, v, m, seed);
     }
     switch (v) {
         case head_variant::bins: return run_one<study::bin_policy>(su, o, v, m, seed);
@@ -303,7 +303,7 @@ struct config_result {
     norm_mode norm = norm_mode::q01_q99;
     std::size_t history = 0;
     std::vector<run_result> runs;
-    policies::pooled_rate pooled;
+    recipes::pooled_rate pooled;
     double mae_norm = 0, mae_action = 0, bins_mae_action = 0, delta_var = 0, jerk = 0, eef_jerk_mm = 0, latency_ms = 0,
            final_loss = 0, train_s = 0;
     void finish() {
@@ -341,7 +341,7 @@ void run_configs(const setup& su, const options& o, std::vector<config_result*> 
     const std::size_t S = std::size_t(o.seeds);
     std::vector<run_result> runs(configs.size() * S);
     kernels::set_default_threads(std::size_t(oj.threads));
-    policies::run_jobs(runs.size(), std::size_t(o.jobs), [&](std::size_t j) {
+    recipes::run_jobs(runs.size(), std::size_t(o.jobs), [&](std::size_t j) {
         const config_result& c = *configs[j / S];
         runs[j] = run_variant(su, oj, c.head, c.norm, c.history > 0, std::uint64_t(j % S + 1));
     });
@@ -351,7 +351,7 @@ void run_configs(const setup& su, const options& o, std::vector<config_result*> 
     }
 }
 
-using policies::fixed;
+using recipes::fixed;
 
 std::string sci(double v) {
     char buf[32];
@@ -359,7 +359,7 @@ std::string sci(double v) {
     return buf;
 }
 
-io::json::value error_json(const policies::chunk_error& e) {
+io::json::value error_json(const recipes::chunk_error& e) {
     using io::json::value;
     value o = value::make_object();
     o.set("mae_normalized", value::make_number(e.mae_norm));
@@ -372,7 +372,7 @@ io::json::value error_json(const policies::chunk_error& e) {
 io::json::value config_result_json(const config_result& c) {
     using io::json::value;
     value o = value::make_object();
-    o.set("head", value::make_string(policies::head_variant_name(c.head)));
+    o.set("head", value::make_string(recipes::head_variant_name(c.head)));
     o.set("normalization", value::make_string(policies::norm_mode_name(c.norm)));
     o.set("history", value::make_number(std::uint64_t(c.history)));
     o.set("success", c.pooled.to_json());
@@ -427,9 +427,9 @@ void write_trajectory_plot(const options& o, const setup& su, const config_resul
         series.push_back(std::move(dem));
     }
     train::plot_options po;
-    po.title = std::string(policies::head_variant_label(c.head)) + ": end effector, task 0 init 0 (seed 1; demo = markers)";
+    po.title = std::string(recipes::head_variant_label(c.head)) + ": end effector, task 0 init 0 (seed 1; demo = markers)";
     po.y_label = "position (m)";
-    const std::string path = o.out + "/trajectory_" + policies::head_variant_name(c.head) + ".svg";
+    const std::string path = o.out + "/trajectory_" + recipes::head_variant_name(c.head) + ".svg";
     train::write_svg_plot(path, series, po);
 }
 
@@ -477,11 +477,11 @@ int main(int argc, char** argv) {
         {
             std::vector<std::vector<std::string>> rows;
             for (const auto& c : main_runs)
-                rows.push_back({policies::head_variant_label(c.head), c.pooled.cell(), c.pooled.seeds_cell(), fixed(c.mae_norm, 4),
+                rows.push_back({recipes::head_variant_label(c.head), c.pooled.cell(), c.pooled.seeds_cell(), fixed(c.mae_norm, 4),
                                 fixed(c.mae_action, 4), sci(c.delta_var), sci(c.jerk), fixed(c.eef_jerk_mm, 3),
                                 fixed(c.latency_ms, 2), fixed(c.final_loss, 4)});
             std::printf("### Heads (q01/q99 normalization)\n\n%s\n",
-                        policies::markdown_table({"head", "success (Wilson 95%)", "per seed %", "chunk MAE (norm)",
+                        recipes::markdown_table({"head", "success (Wilson 95%)", "per seed %", "chunk MAE (norm)",
                                                   "chunk MAE (action)", "action delta var", "action RMS jerk",
                                                   "eef RMS jerk (mm)", "latency (ms/chunk)", "final loss"},
                                                  rows)
@@ -496,18 +496,18 @@ int main(int argc, char** argv) {
         }
         if (o.ablations) {
             std::string heads_used;
-            for (auto v : o.ablation_heads) heads_used += (heads_used.empty() ? "" : ", ") + std::string(policies::head_variant_name(v));
+            for (auto v : o.ablation_heads) heads_used += (heads_used.empty() ? "" : ", ") + std::string(recipes::head_variant_name(v));
             std::vector<std::vector<std::string>> rows;
             for (const auto& c : norm_runs) {
                 for (const config_result* x : {base_of(c.head), &c}) {
                     if (!x) continue;
-                    rows.push_back({policies::head_variant_label(x->head), x->norm == norm_mode::q01_q99 ? "q01/q99" : "mean/std",
+                    rows.push_back({recipes::head_variant_label(x->head), x->norm == norm_mode::q01_q99 ? "q01/q99" : "mean/std",
                                     x->pooled.cell(), x->pooled.seeds_cell(), fixed(x->mae_norm, 4), fixed(x->mae_action, 4),
                                     fixed(x->bins_mae_action, 5)});
                 }
             }
             std::printf("### Ablation: normalization (heads %s only)\n\n%s\n", heads_used.c_str(),
-                        policies::markdown_table({"head", "normalization", "success (Wilson 95%)", "per seed %",
+                        recipes::markdown_table({"head", "normalization", "success (Wilson 95%)", "per seed %",
                                                   "chunk MAE (norm)", "chunk MAE (action)", "bin round trip MAE (action)"},
                                                  rows)
                             .c_str());
@@ -515,14 +515,14 @@ int main(int argc, char** argv) {
             for (const auto& c : hist_runs) {
                 for (const config_result* x : {base_of(c.head), &c}) {
                     if (!x) continue;
-                    rows.push_back({policies::head_variant_label(x->head), x->history ? "k = " + std::to_string(x->history) : "none",
+                    rows.push_back({recipes::head_variant_label(x->head), x->history ? "k = " + std::to_string(x->history) : "none",
                                     x->pooled.cell(), x->pooled.seeds_cell(), fixed(x->mae_action, 4), sci(x->delta_var),
                                     sci(x->jerk), fixed(x->latency_ms, 2)});
                 }
             }
             std::printf("### Ablation: history conditioning, last k executed actions as tokens (heads %s only)\n\n%s\n",
                         heads_used.c_str(),
-                        policies::markdown_table({"head", "history", "success (Wilson 95%)", "per seed %", "chunk MAE (action)",
+                        recipes::markdown_table({"head", "history", "success (Wilson 95%)", "per seed %", "chunk MAE (action)",
                                                   "action delta var", "action RMS jerk", "latency (ms/chunk)"},
                                                  rows)
                             .c_str());

@@ -10,7 +10,7 @@
 //
 // Backbone: D = 128, 4 heads, MLP 512, 3 blocks, 64x64 agentview + wrist in 16x16 patches, proprio,
 // a 16-word text slot, one CLS query: 16 + 16 + 1 + 16 + 1 = 50 tokens. Pretrained here on VQA
-// (policies/vqa.hpp; --pretrain-steps of batch 32, lr 2e-3: 1000 by default, 150 with --quick)
+// (recipes/vqa.hpp; --pretrain-steps of batch 32, lr 2e-3: 1000 by default, 150 with --quick)
 // unless --pretrained PATH gives a checkpoint of this config (save_pretrained_backbone); the
 // checkpoint is written to DIR/backbone_vqa.safetensors. The policy: the same backbone with LoRA rank 16, alpha 32 on every
 // block linear (the paper's rank 64 is for width 896; 16 keeps the same rank-to-width ratio order
@@ -52,13 +52,13 @@
 #include "vlat/io/file.hpp"
 #include "vlat/io/json.hpp"
 #include "vlat/kernels/thread_pool.hpp"
-#include "vlat/policies/anchor_align.hpp"
+#include "vlat/recipes/anchor_align.hpp"
 #include "vlat/policies/backbone.hpp"
 #include "vlat/policies/policy.hpp"
 #include "vlat/policies/presets.hpp"
-#include "vlat/policies/recipe.hpp"
+#include "vlat/recipes/harness.hpp"
 #include "vlat/policies/vocabulary.hpp"
-#include "vlat/policies/vqa.hpp"
+#include "vlat/recipes/vqa.hpp"
 #include "vlat/sim.hpp"
 #include "vlat/train/log_plot.hpp"
 #include "vlat/train/optim.hpp"
@@ -76,8 +76,8 @@ using pre_t = policies::backbone<pre_cfg>;
 using bb_t = policies::backbone<bb_cfg>;
 using head_t = heads::regression_head<D, C, A, 128>;
 using policy_t = policies::policy<bb_t, head_t>;
-using model_t = policies::anchor_align<policy_t>;
-using mode = policies::anchor_align_mode;
+using model_t = recipes::anchor_align<policy_t>;
+using mode = recipes::anchor_align_mode;
 
 double now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
 
@@ -317,8 +317,8 @@ struct seed_result {
 };
 
 struct run_result {
-    policies::pooled_rate in_domain, pro, plus;
-    std::map<sim::axis, policies::pooled_rate> per_axis;
+    recipes::pooled_rate in_domain, pro, plus;
+    std::map<sim::axis, recipes::pooled_rate> per_axis;
     std::array<double, NB + 1> cka{}, probe{}, probe_anchor{};  // averaged over seeds
     std::vector<std::pair<std::uint64_t, double>> vqa_curve;      // (step, accuracy averaged over seeds)
     analysis::acl_counts acl;                                      // pooled over seeds
@@ -326,7 +326,7 @@ struct run_result {
     double train_seconds = 0, eval_seconds = 0, analysis_seconds = 0;
 };
 
-std::string pct(double x) { return policies::fixed(100 * x, 1) + "%"; }
+std::string pct(double x) { return recipes::fixed(100 * x, 1) + "%"; }
 
 std::string acl_cell(std::size_t hit, std::size_t n) {
     if (!n) return "-";
@@ -354,36 +354,36 @@ int main(int argc, char** argv) {
             tok = std::move(p.tokenizer);
             pre_source = o.pretrained;
         }
-        policies::vqa_options vo;
+        recipes::vqa_options vo;
         vo.suites = vqa_suites;
         vo.init_begin = sim::demo_pool_begin;
         vo.init_count = o.vqa_inits;
         vo.seed = 1;
-        const policies::vqa_set vqa_train = policies::make_vqa_set(tok, vo);
+        const recipes::vqa_set vqa_train = recipes::make_vqa_set(tok, vo);
         vo.init_begin = 0;
         vo.init_count = o.quick ? 1 : 2;
         vo.questions_per_scene = o.quick ? 1 : 4;
         vo.seed = 2;
-        const policies::vqa_set vqa_test = policies::make_vqa_set(tok, vo);
+        const recipes::vqa_set vqa_test = recipes::make_vqa_set(tok, vo);
         double pretrain_seconds = 0, pretrain_loss = 0;
         if (o.pretrained.empty()) {
             const double t0 = now();
             pre = pre_t(tok.size());
             rng r(1);
             pre.init(r);
-            policies::vqa_train_options to;
+            recipes::vqa_train_options to;
             to.steps = o.pretrain_steps;
             to.batch = 32;
             to.warmup = o.pretrain_steps / 20;
             to.seed = 1;
-            pretrain_loss = policies::train_vqa(pre, vqa_train, to);
+            pretrain_loss = recipes::train_vqa(pre, vqa_train, to);
             pretrain_seconds = now() - t0;
             pre_source = o.out + "/backbone_vqa.safetensors";
             policies::save_pretrained_backbone(pre_source, pre, tok,
                                                {{"pretrain_steps", std::to_string(o.pretrain_steps)}, {"batch", "32"}, {"lr", "0.002"}});
         }
-        const policies::vqa_scores pre_scores = policies::vqa_accuracy(pre, vqa_test);
-        const auto majority = policies::vqa_majority_baseline(vqa_test);
+        const recipes::vqa_scores pre_scores = recipes::vqa_accuracy(pre, vqa_test);
+        const auto majority = recipes::vqa_majority_baseline(vqa_test);
         std::fprintf(stderr, "anchor_align: VQA backbone (%s): held-out accuracy %.3f (majority %.3f), %zu train / %zu held-out questions, %.0f s\n",
                      pre_source.c_str(), pre_scores.accuracy(), majority.overall, vqa_train.samples.size(), vqa_test.samples.size(),
                      pretrain_seconds);
@@ -440,13 +440,13 @@ int main(int argc, char** argv) {
             const int seed = int(job % std::size_t(o.seeds));
             seed_result& sr = runs[job];
             const std::uint64_t sd = std::uint64_t(seed + 1);
-            auto m = std::make_unique<model_t>(tok, policies::anchor_align_config{.mode = v.m,
+            auto m = std::make_unique<model_t>(tok, recipes::anchor_align_config{.mode = v.m,
                                                                                    .lambda_anchor = float(o.lambda_anchor),
                                                                                    .lambda_align = float(o.lambda_align),
                                                                                    .acl = {}});
             rng init_rng(sd);
             m->from_pretrained(pre, tok, init_rng);
-            policies::fit_normalizers(m->policy, demos);
+            recipes::fit_normalizers(m->policy, demos);
             const policies::demo_set<policy_t> data(demos, m->policy);
             train::adamw_config ac;
             ac.lr = o.lr;
@@ -455,7 +455,7 @@ int main(int argc, char** argv) {
             const train::warmup_cosine_schedule sched(o.lr, o.steps / 20, o.steps, o.lr * 0.05);
             rng r(sd * 7919);
             policy_t::batch b;
-            policies::vqa_batch<bb_cfg> vb;
+            recipes::vqa_batch<bb_cfg> vb;
             std::vector<std::size_t> vidx(8);
             workspace ws;
             double al = 0, an = 0, lg = 0, vq = 0;
@@ -467,7 +467,7 @@ int main(int argc, char** argv) {
             for (std::uint64_t step = 0; step <= o.steps; ++step) {
                 if (ci < curve_steps.size() && curve_steps[ci] == step) {
                     const double te = now();
-                    sr.curve.push_back(policies::vqa_accuracy(m->policy.backbone, vqa_test).accuracy());
+                    sr.curve.push_back(recipes::vqa_accuracy(m->policy.backbone, vqa_test).accuracy());
                     curve_s += now() - te;
                     ++ci;
                 }
@@ -504,10 +504,10 @@ int main(int argc, char** argv) {
             sr.align_acc = lab ? double(cor) / double(lab) : 0.0;
 
             const double t2 = now();
-            sr.in_domain = policies::success_of(policies::evaluate(m->policy, in_specs, ex, sd, eval_threads, kernel_threads));
-            policies::pooled_rate pro_seed, plus_seed;
+            sr.in_domain = recipes::success_of(recipes::evaluate(m->policy, in_specs, ex, sd, eval_threads, kernel_threads));
+            recipes::pooled_rate pro_seed, plus_seed;
             for (const auto& [ax, specs] : axis_specs) {
-                const auto rate = policies::success_of(policies::evaluate(m->policy, specs, ex, sd, eval_threads, kernel_threads));
+                const auto rate = recipes::success_of(recipes::evaluate(m->policy, specs, ex, sd, eval_threads, kernel_threads));
                 sr.per_axis[ax] = rate;
                 (is_pro(ax) ? pro_seed : plus_seed).add(rate);
             }
@@ -534,7 +534,7 @@ int main(int argc, char** argv) {
                          (unsigned long long)sd, sim::format_rate(sr.in_domain).c_str(), train_s, t3 - t2);
         };
         kernels::set_default_threads(kernel_threads);
-        policies::run_jobs(runs.size(), std::size_t(o.jobs), run_one);
+        recipes::run_jobs(runs.size(), std::size_t(o.jobs), run_one);
         for (std::size_t vi = 0; vi < vars.size(); ++vi) {
             run_result& rr = res[vars[vi].key];
             for (std::size_t i = 0; i < curve_steps.size(); ++i) rr.vqa_curve.push_back({curve_steps[i], 0.0});
@@ -576,7 +576,7 @@ int main(int argc, char** argv) {
                     o.lambda_align, o.seeds);
         std::printf("Pretrained VQA backbone: %s (%s); held-out VQA accuracy %s (per-type majority %s, %zu questions)\n\n",
                     pre_source.c_str(),
-                    o.pretrained.empty() ? (std::to_string(o.pretrain_steps) + " steps x batch 32, final loss " + policies::fixed(pretrain_loss, 3)).c_str()
+                    o.pretrained.empty() ? (std::to_string(o.pretrain_steps) + " steps x batch 32, final loss " + recipes::fixed(pretrain_loss, 3)).c_str()
                                          : "loaded",
                     pct(pre_scores.accuracy()).c_str(), pct(majority.overall).c_str(), vqa_test.samples.size());
         std::printf("### Success (in distribution: %d inits/task; PRO: rephrase, object swap, position swap; Plus: 8 axes at level %d; %d inits/task per axis)\n\n",
@@ -587,7 +587,7 @@ int main(int argc, char** argv) {
                 const auto& r = res[v.key];
                 rows.push_back({v.label, r.in_domain.cell(), r.in_domain.seeds_cell(), r.pro.cell(), r.plus.cell(), r.plus.seeds_cell()});
             }
-            std::printf("%s\n", policies::markdown_table({"variant", "in-distribution SR [95% CI]", "per seed %", "LIBERO-PRO SR [95% CI]",
+            std::printf("%s\n", recipes::markdown_table({"variant", "in-distribution SR [95% CI]", "per seed %", "LIBERO-PRO SR [95% CI]",
                                                           "LIBERO-Plus SR [95% CI]", "per seed %"},
                                                          rows)
                                     .c_str());
@@ -605,19 +605,19 @@ int main(int argc, char** argv) {
                 for (const auto& v : vars) row.push_back(res[v.key].per_axis[ax].cell());
                 rows.push_back(std::move(row));
             }
-            std::printf("%s\n", policies::markdown_table(header, rows).c_str());
+            std::printf("%s\n", recipes::markdown_table(header, rows).c_str());
         }
         std::printf("### Training losses (mean of the last 10%% of steps, seed mean)\n\n");
         {
             std::vector<std::vector<std::string>> rows;
             for (const auto& v : vars) {
                 const auto& r = res[v.key];
-                const policies::anchor_align_config cf{.mode = v.m};
-                rows.push_back({v.key, policies::fixed(r.action_loss, 4), cf.anchoring() ? policies::fixed(r.anchor_loss, 5) : "-",
-                                cf.aligning() ? policies::fixed(r.align_loss, 4) : "-", cf.aligning() ? pct(r.align_acc) : "-",
-                                v.m == mode::knowledge_insulation ? policies::fixed(r.vqa_loss, 4) : "-"});
+                const recipes::anchor_align_config cf{.mode = v.m};
+                rows.push_back({v.key, recipes::fixed(r.action_loss, 4), cf.anchoring() ? recipes::fixed(r.anchor_loss, 5) : "-",
+                                cf.aligning() ? recipes::fixed(r.align_loss, 4) : "-", cf.aligning() ? pct(r.align_acc) : "-",
+                                v.m == mode::knowledge_insulation ? recipes::fixed(r.vqa_loss, 4) : "-"});
             }
-            std::printf("%s\n", policies::markdown_table({"variant", "L_action (L1)", "L_anchor", "L_align", "align train acc", "L_vqa"}, rows).c_str());
+            std::printf("%s\n", recipes::markdown_table({"variant", "L_action (L1)", "L_anchor", "L_align", "align train acc", "L_vqa"}, rows).c_str());
         }
         std::printf("### Linear CKA to the pretrained backbone per layer (text tokens of %zu held-out samples)\n\n", probe_test.size());
         {
@@ -626,10 +626,10 @@ int main(int argc, char** argv) {
             std::vector<std::vector<std::string>> rows;
             for (std::size_t l = 1; l <= NB; ++l) {
                 std::vector<std::string> row = {std::to_string(l)};
-                for (const auto& v : vars) row.push_back(policies::fixed(res[v.key].cka[l], 3));
+                for (const auto& v : vars) row.push_back(recipes::fixed(res[v.key].cka[l], 3));
                 rows.push_back(std::move(row));
             }
-            std::printf("%s\n", policies::markdown_table(header, rows).c_str());
+            std::printf("%s\n", recipes::markdown_table(header, rows).c_str());
         }
         std::printf("### Ridge probe R^2 per layer (mean-pooled vision + text -> 256-bin action; %zu train / %zu held-out samples, lambda 1)\n\n",
                     probe_train.size(), probe_test.size());
@@ -639,11 +639,11 @@ int main(int argc, char** argv) {
             std::vector<std::vector<std::string>> rows;
             for (std::size_t l = 0; l <= NB; ++l) {
                 std::vector<std::string> row = {l == 0 ? "0 (embeddings)" : std::to_string(l),
-                                                policies::fixed(res[vars.front().key].probe_anchor[l], 3)};
-                for (const auto& v : vars) row.push_back(policies::fixed(res[v.key].probe[l], 3));
+                                                recipes::fixed(res[vars.front().key].probe_anchor[l], 3)};
+                for (const auto& v : vars) row.push_back(recipes::fixed(res[v.key].probe[l], 3));
                 rows.push_back(std::move(row));
             }
-            std::printf("%s\n", policies::markdown_table(header, rows).c_str());
+            std::printf("%s\n", recipes::markdown_table(header, rows).c_str());
         }
         std::printf("### VQA accuracy over finetuning steps (held-out, %zu questions, seed mean)\n\n", vqa_test.samples.size());
         {
@@ -655,7 +655,7 @@ int main(int argc, char** argv) {
                 for (const auto& v : vars) row.push_back(pct(res[v.key].vqa_curve[i].second));
                 rows.push_back(std::move(row));
             }
-            std::printf("%s\n", policies::markdown_table(header, rows).c_str());
+            std::printf("%s\n", recipes::markdown_table(header, rows).c_str());
         }
         std::printf("### ACL diagnostic (held-out demonstrations, every 2nd step, pooled over seeds): language / action / alignment accuracy\n\n");
         {
@@ -668,7 +668,7 @@ int main(int argc, char** argv) {
                                     acl_cell(a.action[p], a.n[p]), acl_cell(a.aligned[p], a.n[p])});
                 }
             }
-            std::printf("%s\n", policies::markdown_table({"variant", "phase", "n", "language acc", "action acc", "alignment acc"}, rows).c_str());
+            std::printf("%s\n", recipes::markdown_table({"variant", "phase", "n", "language acc", "action acc", "alignment acc"}, rows).c_str());
         }
         double train_s = 0, eval_s = 0, an_s = 0;
         for (auto& [k, r] : res) {

@@ -38,9 +38,9 @@
 #include "vlat/io/json.hpp"
 #include "vlat/kernels/thread_pool.hpp"
 #include "vlat/policies/backbone.hpp"
-#include "vlat/policies/diva.hpp"
+#include "vlat/recipes/diva.hpp"
 #include "vlat/policies/policy.hpp"
-#include "vlat/policies/recipe.hpp"
+#include "vlat/recipes/harness.hpp"
 #include "vlat/policies/vocabulary.hpp"
 #include "vlat/sim.hpp"
 #include "vlat/train/trainer.hpp"
@@ -58,10 +58,10 @@ constexpr std::size_t D = 128, C = 16, patch = 16, Lw = 20, La = 8, K = 64;
 using bb_cfg = policies::backbone_config<D, 4, 4 * D, 2, Lw + La, 0, 1, true, false, gelu_erf, 64, patch, 8>;
 using bb_t = policies::backbone<bb_cfg>;
 using tok_t = heads::action_tokenizer<C, 7, La, K, 32, 64>;
-using conv_head = policies::diva_conv_head<D, La, C, 7, 128>;
-using dp_head = policies::diva_flow_head<heads::flow_matching_head<D, C, 7, 64, 4, 256, 2>>;
-using conv_model = policies::diva<bb_t, tok_t, conv_head, Lw>;
-using dp_model = policies::diva<bb_t, tok_t, dp_head, Lw>;
+using conv_head = heads::diva_conv_head<D, La, C, 7, 128>;
+using dp_head = heads::diva_flow_head<heads::flow_matching_head<D, C, 7, 64, 4, 256, 2>>;
+using conv_model = recipes::diva<bb_t, tok_t, conv_head, Lw>;
+using dp_model = recipes::diva<bb_t, tok_t, dp_head, Lw>;
 
 double now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
 
@@ -105,16 +105,16 @@ options parse(int argc, char** argv) {
 
 struct variant {
     std::string key, label;
-    policies::diva_mode mode;
+    recipes::diva_mode mode;
     bool dp;  // diffusion-policy head (else convolutional)
 };
 const std::vector<variant>& variants() {
     static const std::vector<variant> v = {
-        {"plain-conv", "baseline: conv head, no action tokens", policies::diva_mode::plain, false},
-        {"plain-dp", "baseline: DP head, no action tokens", policies::diva_mode::plain, true},
-        {"tokens", "+ tokenizer (L_ce only, tokenizer decoding)", policies::diva_mode::tokens, false},
-        {"latent-conv", "+ latent-driven learning, conv head", policies::diva_mode::latent, false},
-        {"latent-dp", "+ latent-driven learning, DP head", policies::diva_mode::latent, true},
+        {"plain-conv", "baseline: conv head, no action tokens", recipes::diva_mode::plain, false},
+        {"plain-dp", "baseline: DP head, no action tokens", recipes::diva_mode::plain, true},
+        {"tokens", "+ tokenizer (L_ce only, tokenizer decoding)", recipes::diva_mode::tokens, false},
+        {"latent-conv", "+ latent-driven learning, conv head", recipes::diva_mode::latent, false},
+        {"latent-dp", "+ latent-driven learning, DP head", recipes::diva_mode::latent, true},
     };
     return v;
 }
@@ -132,8 +132,8 @@ decoder_spec sgu(std::size_t groups) {
 }
 
 struct run_result {
-    policies::pooled_rate sr;                            // SGU (G = 4), or the head alone (plain)
-    std::map<std::string, policies::pooled_rate> by_decoder;  // latent models: PD, STU-8, SGU-4
+    recipes::pooled_rate sr;                            // SGU (G = 4), or the head alone (plain)
+    std::map<std::string, recipes::pooled_rate> by_decoder;  // latent models: PD, STU-8, SGU-4
     double ce = 0, recon = 0, reg = 0;                   // last 10% of steps, mean over seeds
     double train_seconds = 0, eval_seconds = 0;
 };
@@ -184,17 +184,17 @@ struct trained {
 template <class M>
 trained<M> train_variant(const variant& v, const sim::dataset& demos, const tok_t& tok, std::uint64_t sd, const options& o) {
     trained<M> t;
-    t.model = std::make_unique<M>(policies::world_tokenizer(), policies::diva_config{.mode = v.mode});
+    t.model = std::make_unique<M>(policies::world_tokenizer(), recipes::diva_config{.mode = v.mode});
     M& m = *t.model;
     rng init_rng(sd);
     m.init(init_rng);
-    policies::sincos_patch_positions(m);
-    policies::fit_normalizers(m, demos);
+    recipes::sincos_patch_positions(m);
+    recipes::fit_normalizers(m, demos);
     m.action_tokenizer = tok;
     m.freeze_tokenizer_encoder();
     const policies::demo_set<M> data(demos, m, {.shift = 0});
     const std::string dir = o.out + "/" + v.key + "/seed" + std::to_string(sd);
-    auto tc = policies::recipe_trainer_config(o.steps, o.lr, sd, dir);
+    auto tc = recipes::recipe_trainer_config(o.steps, o.lr, sd, dir);
     kernels::set_default_threads(std::size_t(o.threads));
     train::trainer<M> tr(m, tc);
     workspace ws;
@@ -224,7 +224,7 @@ trained<M> train_variant(const variant& v, const sim::dataset& demos, const tok_
     return t;
 }
 
-value rate_json(const policies::pooled_rate& r) { return r.to_json(); }
+value rate_json(const recipes::pooled_rate& r) { return r.to_json(); }
 
 }  // namespace
 
@@ -236,7 +236,7 @@ int main(int argc, char** argv) {
         sim::dataset demos;
         std::vector<std::pair<sim::suite, int>> tasks;
         for (auto s : o.suites) {
-            sim::dataset d = policies::task_demos(s, o.tasks, o.demos);
+            sim::dataset d = recipes::task_demos(s, o.tasks, o.demos);
             for (auto& e : d.episodes) demos.episodes.push_back(std::move(e));
             for (int k = 0; k < o.tasks; ++k) tasks.push_back({s, k});
         }
@@ -248,7 +248,7 @@ int main(int argc, char** argv) {
         const policies::execution_config ex{.replan_every = C, .temporal_ensemble = true, .noise_scale = 0.f};
 
         std::map<std::string, run_result> res;
-        std::vector<policies::tokenizer_report> stage1;
+        std::vector<recipes::tokenizer_report> stage1;
         std::vector<latency_row> latency;
         const std::vector<decoder_spec> compared = {pd(), stu(La), sgu(4)};
         for (int seed = 0; seed < o.seeds; ++seed) {
@@ -257,17 +257,17 @@ int main(int argc, char** argv) {
             tok_t tok;
             {
                 conv_model ref(policies::world_tokenizer());
-                policies::fit_normalizers(ref, demos);
+                recipes::fit_normalizers(ref, demos);
                 const auto x = all_chunks(demos, ref);
                 rng r(sd * 7919);
                 tok.init(r);
-                policies::tokenizer_training to;
+                recipes::tokenizer_training to;
                 to.batch = 32;
                 to.warmup = o.quick ? 100 : 200;
                 to.min_steps = o.quick ? 200 : 600;
                 to.max_steps = o.quick ? 600 : 3000;
                 const double t0 = now();
-                stage1.push_back(policies::train_action_tokenizer(tok, matrix_view<const float, 7>(x.data(), x.size() / 7), to, r));
+                stage1.push_back(recipes::train_action_tokenizer(tok, matrix_view<const float, 7>(x.data(), x.size() / 7), to, r));
                 std::fprintf(stderr, "diva: seed %llu tokenizer: %zu steps, MSE %.5f (256 bins %.2e) in %.1f s\n",
                              (unsigned long long)sd, stage1.back().steps, stage1.back().mse, stage1.back().bins_mse, now() - t0);
             }
@@ -282,16 +282,16 @@ int main(int argc, char** argv) {
                     rr.train_seconds += t.seconds;
                     const double t2 = now();
                     auto& m = *t.model;
-                    if (v.mode == policies::diva_mode::latent) {
+                    if (v.mode == recipes::diva_mode::latent) {
                         for (const auto& dspec : compared) {
                             m.cfg.decoding = dspec.opt;
-                            const auto r = policies::success_of(policies::evaluate(m, specs, ex, sd, o.threads));
+                            const auto r = recipes::success_of(recipes::evaluate(m, specs, ex, sd, o.threads));
                             rr.by_decoder[dspec.key].add(r);
                             if (dspec.key == "SGU-4") rr.sr.add(r);
                         }
                         m.cfg.decoding = sgu(4).opt;
                     } else {
-                        rr.sr.add(policies::success_of(policies::evaluate(m, specs, ex, sd, o.threads)));
+                        rr.sr.add(recipes::success_of(recipes::evaluate(m, specs, ex, sd, o.threads)));
                     }
                     rr.eval_seconds += now() - t2;
                     std::fprintf(stderr, "diva: %s seed %llu: %s, train %.0f s, eval %.0f s\n", v.key.c_str(), (unsigned long long)sd,
@@ -300,11 +300,11 @@ int main(int argc, char** argv) {
                 if (v.dp) {
                     auto t = train_variant<dp_model>(v, demos, tok, sd, o);
                     finish(t);
-                    if (seed == 0 && v.mode == policies::diva_mode::latent) keep_dp = std::move(t.model);
+                    if (seed == 0 && v.mode == recipes::diva_mode::latent) keep_dp = std::move(t.model);
                 } else {
                     auto t = train_variant<conv_model>(v, demos, tok, sd, o);
                     finish(t);
-                    if (seed == 0 && v.mode == policies::diva_mode::latent) keep_conv = std::move(t.model);
+                    if (seed == 0 && v.mode == recipes::diva_mode::latent) keep_conv = std::move(t.model);
                 }
             }
             if (seed == 0 && keep_conv && keep_dp) {
@@ -344,25 +344,25 @@ int main(int argc, char** argv) {
             for (std::size_t s = 0; s < stage1.size(); ++s) {
                 const auto& r = stage1[s];
                 rows.push_back({std::to_string(s + 1), "tokenizer: " + std::to_string(La) + " tokens / chunk, K = " + std::to_string(K),
-                                policies::fixed(r.mse, 5), std::to_string(r.steps) + (r.converged ? " (converged)" : " (max)"),
-                                policies::fixed(100 * r.used_fraction, 0) + "%"});
+                                recipes::fixed(r.mse, 5), std::to_string(r.steps) + (r.converged ? " (converged)" : " (max)"),
+                                recipes::fixed(100 * r.used_fraction, 0) + "%"});
                 rows.push_back({std::to_string(s + 1), "256 bins: " + std::to_string(C * 7) + " tokens / chunk",
-                                policies::fixed(r.bins_mse, 7), "-", "-"});
+                                recipes::fixed(r.bins_mse, 7), "-", "-"});
             }
-            std::printf("%s\n", policies::markdown_table({"seed", "codec", "reconstruction MSE", "training steps", "codes used"}, rows).c_str());
+            std::printf("%s\n", recipes::markdown_table({"seed", "codec", "reconstruction MSE", "training steps", "codes used"}, rows).c_str());
         }
         std::printf("### Ablation (Table 2): success rate [Wilson 95%%], SGU G = 4 for token models\n\n");
         {
             std::vector<std::vector<std::string>> rows;
             for (const auto& v : variants()) {
                 const auto& r = res[v.key];
-                const bool tok = v.mode != policies::diva_mode::plain, ldpl = v.mode == policies::diva_mode::latent;
+                const bool tok = v.mode != recipes::diva_mode::plain, ldpl = v.mode == recipes::diva_mode::latent;
                 rows.push_back({v.label, tok ? "yes" : "no", ldpl ? "yes" : "no",
-                                v.mode == policies::diva_mode::tokens ? "- (tokenizer)" : (v.dp ? "DP" : "conv"), r.sr.cell(),
-                                r.sr.seeds_cell(), tok ? policies::fixed(r.ce, 3) : "-", ldpl ? policies::fixed(r.recon, 3) : "-",
-                                v.mode != policies::diva_mode::tokens ? policies::fixed(r.reg, 4) : "-"});
+                                v.mode == recipes::diva_mode::tokens ? "- (tokenizer)" : (v.dp ? "DP" : "conv"), r.sr.cell(),
+                                r.sr.seeds_cell(), tok ? recipes::fixed(r.ce, 3) : "-", ldpl ? recipes::fixed(r.recon, 3) : "-",
+                                v.mode != recipes::diva_mode::tokens ? recipes::fixed(r.reg, 4) : "-"});
             }
-            std::printf("%s\n", policies::markdown_table({"model", "tokens", "latent-driven", "head", "SR [95% CI]", "per seed %",
+            std::printf("%s\n", recipes::markdown_table({"model", "tokens", "latent-driven", "head", "SR [95% CI]", "per seed %",
                                                           "L_ce", "L_recon", "L_reg"},
                                                          rows)
                                     .c_str());
@@ -373,14 +373,14 @@ int main(int argc, char** argv) {
             for (const auto& d : compared)
                 rows.push_back({d.label, res["latent-conv"].by_decoder[d.key].cell(), res["latent-conv"].by_decoder[d.key].seeds_cell(),
                                 res["latent-dp"].by_decoder[d.key].cell(), res["latent-dp"].by_decoder[d.key].seeds_cell()});
-            std::printf("%s\n", policies::markdown_table({"decoder", "conv head", "per seed %", "DP head", "per seed %"}, rows).c_str());
+            std::printf("%s\n", recipes::markdown_table({"decoder", "conv head", "per seed %", "DP head", "per seed %"}, rows).c_str());
         }
         std::printf("### Latency per chunk (batch 1, one thread, median of %d after 3 warm-ups; seed 1)\n\n", o.latency_reps);
         {
             std::vector<std::vector<std::string>> rows;
             for (const auto& l : latency)
-                rows.push_back({l.decoder, std::to_string(l.calls), policies::fixed(l.conv_ms, 2), policies::fixed(l.dp_ms, 2)});
-            std::printf("%s\n", policies::markdown_table({"decoder", "backbone calls (steps + final)", "conv head ms", "DP head ms"}, rows)
+                rows.push_back({l.decoder, std::to_string(l.calls), recipes::fixed(l.conv_ms, 2), recipes::fixed(l.dp_ms, 2)});
+            std::printf("%s\n", recipes::markdown_table({"decoder", "backbone calls (steps + final)", "conv head ms", "DP head ms"}, rows)
                                     .c_str());
         }
         double train_s = 0, eval_s = 0;
@@ -423,7 +423,7 @@ int main(int argc, char** argv) {
                 const auto& r = res[v.key];
                 value x = value::make_object();
                 x.set("label", value::make_string(v.label));
-                x.set("mode", value::make_string(policies::diva_mode_name(v.mode)));
+                x.set("mode", value::make_string(recipes::diva_mode_name(v.mode)));
                 x.set("head", value::make_string(v.dp ? "dp" : "conv"));
                 x.set("success", rate_json(r.sr));
                 value bd = value::make_object();

@@ -68,6 +68,7 @@ args parse(int argc, char** argv) {
 int main(int argc, char** argv) {
     using namespace vlat;
     using namespace vlat::policies;
+    using namespace vlat::recipes;
     const args a = parse(argc, argv);
     kernels::set_default_threads(a.threads);
 

@@ -39,7 +39,7 @@
 #include "vlat/kernels/thread_pool.hpp"
 #include "vlat/policies/backbone.hpp"
 #include "vlat/policies/policy.hpp"
-#include "vlat/policies/recipe.hpp"
+#include "vlat/recipes/harness.hpp"
 #include "vlat/policies/vocabulary.hpp"
 #include "vlat/sim.hpp"
 #include "vlat/train/trainer.hpp"
@@ -179,7 +179,7 @@ suite_result run_suite(sim::suite s, const options& o) {
         policies::load_policy(o.load, *pol);
     } else {
     const double t0 = now();
-    const sim::dataset demos = policies::task_demos(s, o.tasks, o.demos);
+    const sim::dataset demos = recipes::task_demos(s, o.tasks, o.demos);
     res.demo_episodes = demos.episodes.size();
     res.demo_steps = demos.steps();
     std::fprintf(stderr, "[%s] %zu demonstrations (%zu steps) in %.1f s\n", name.c_str(), res.demo_episodes, res.demo_steps,
@@ -187,13 +187,13 @@ suite_result run_suite(sim::suite s, const options& o) {
 
     rng init_rng(o.seed);
     pol->init(init_rng);
-    policies::sincos_patch_positions(*pol);
+    recipes::sincos_patch_positions(*pol);
     pol->action_norm = policies::normalizer(sim::action_stats(demos), policies::norm_mode::q01_q99);
     pol->proprio_norm = policies::normalizer(sim::proprio_stats(demos), policies::norm_mode::q01_q99);
     const policies::demo_set<policy_t> data(demos, *pol, {.shift = 0});
 
     // Periodic closed-loop check on init 0 of every task (the full evaluation runs after training).
-    const auto quick_specs = policies::task_specs(s, o.tasks, 0, 1);
+    const auto quick_specs = recipes::task_specs(s, o.tasks, 0, 1);
 
     train::trainer_config tc;
     tc.steps = o.steps;
@@ -228,7 +228,7 @@ suite_result run_suite(sim::suite s, const options& o) {
             policies::policy_runner<policy_t> runner(p, ex, o.seed);
             const auto r = sim::run_episodes(quick_specs, runner, eo);
             kernels::set_default_threads(std::size_t(o.threads));
-            const auto rate = sim::summarize(r, policies::all_indices(r.size()));
+            const auto rate = sim::summarize(r, recipes::all_indices(r.size()));
             return std::map<std::string, double>{{"success_init0", rate.p()}};
         },
         [&](const policy_t& p) { return policies::policy_meta(p, cfg_json); });
@@ -239,7 +239,7 @@ suite_result run_suite(sim::suite s, const options& o) {
 
     // Closed-loop evaluation: the trained policy (EMA weights) and the random policy.
     const double t2 = now();
-    res.specs = policies::task_specs(s, o.tasks, 0, o.eval_inits);
+    res.specs = recipes::task_specs(s, o.tasks, 0, o.eval_inits);
     policies::policy_runner<policy_t> runner(*pol, ex, o.seed);
     res.policy = sim::run_episodes(res.specs, runner, eo);
     sim::eval_options ro = eo;
@@ -268,8 +268,8 @@ io::json::value results_json(const std::vector<suite_result>& all, const options
     value root = value::make_object();
     value suites = value::make_object();
     for (const auto& r : all) {
-        const auto rate = sim::summarize(r.policy, policies::all_indices(r.policy.size()));
-        const auto rnd = sim::summarize(r.random, policies::all_indices(r.random.size()));
+        const auto rate = sim::summarize(r.policy, recipes::all_indices(r.policy.size()));
+        const auto rnd = sim::summarize(r.random, recipes::all_indices(r.random.size()));
         value s = value::make_object();
         s.set("success_rate", value::make_number(rate.p()));
         const auto [lo, hi] = sim::wilson95(rate.successes, rate.n);
@@ -329,7 +329,7 @@ int main(int argc, char** argv) {
         }
         bool ok = true;
         for (const auto& r : all) {
-            const auto rate = sim::summarize(r.policy, policies::all_indices(r.policy.size()));
+            const auto rate = sim::summarize(r.policy, recipes::all_indices(r.policy.size()));
             if (o.min_success >= 0 && rate.p() < o.min_success) {
                 std::fprintf(stderr, "train_flow_policy: %s success %.3f is below --min-success %.3f\n", std::string(sim::suite_name(r.s)).c_str(),
                              rate.p(), o.min_success);

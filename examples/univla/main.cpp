@@ -47,10 +47,10 @@
 #include "vlat/io/json.hpp"
 #include "vlat/kernels/thread_pool.hpp"
 #include "vlat/policies/backbone.hpp"
-#include "vlat/policies/latent_action_model.hpp"
+#include "vlat/recipes/latent_action_model.hpp"
 #include "vlat/policies/policy.hpp"
-#include "vlat/policies/recipe.hpp"
-#include "vlat/policies/univla.hpp"
+#include "vlat/recipes/harness.hpp"
+#include "vlat/recipes/univla.hpp"
 #include "vlat/policies/vocabulary.hpp"
 #include "vlat/sim.hpp"
 #include "vlat/sim/distractor_video.hpp"
@@ -64,16 +64,16 @@ using io::json::value;
 // Frozen feature encoder: 64x64 agentview in 16x16 patches, D = 32, 2 heads, 1 block, a 1-word
 // text slot (always padding), no proprio, no CLS.
 using fx_bb = policies::backbone<policies::backbone_config<32, 2, 64, 1, 1, 0, 1, false, false, gelu_erf, 64, 16, 0>>;
-using features_t = policies::backbone_patch_features<fx_bb>;
+using features_t = recipes::backbone_patch_features<fx_bb>;
 constexpr std::size_t NF = features_t::tokens, FD = features_t::dim;
 // LAM: width 64, 4 heads, MLP 128, 2 + 2 blocks, 4 queries, 16 codes of width 16.
-using lam_t = policies::latent_action_model<policies::lam_config<NF, FD, 64, 4, 128, 2, 2, FD, 4, 16, 16>>;
+using lam_t = recipes::latent_action_model<recipes::lam_config<NF, FD, 64, 4, 128, 2, 2, FD, 4, 16, 16>>;
 constexpr std::size_t Q = 4, K = 16, C = 8, GAP = 8, Lw = 20;
 // Policy: agentview + wrist in 16x16 patches, the 20-word slot + 4 history + 5 action positions
 // (61 tokens), D = 64, 4 heads, MLP 256, 2 blocks; decoder width 64, chunk 8 x 7.
 using bb_t = policies::backbone<policies::backbone_config<64, 4, 256, 2, Lw + 2 * Q + 1, 0, 1, true, false, gelu_erf, 64, 16, 0>>;
 using dec_t = heads::latent_action_decoder<64, C, 7, 4, 128>;
-using model_t = policies::univla<bb_t, dec_t, Lw, K, Q>;
+using model_t = recipes::univla<bb_t, dec_t, Lw, K, Q>;
 
 double now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
 double cpu_now() { return double(std::clock()) / CLOCKS_PER_SEC; }
@@ -163,7 +163,7 @@ struct lam_report {
 lam_report train_lam(lam_t& m, const std::vector<lam_episode>& eps, std::uint64_t steps, std::size_t B, double lr,
                      std::uint64_t seed) {
     lam_report rep;
-    auto tc = policies::recipe_trainer_config(steps, lr, seed);
+    auto tc = recipes::recipe_trainer_config(steps, lr, seed);
     tc.ema_decay = 0;
     tc.weight_decay = 1e-2;  // upstream LAM: AdamW, wd 1e-2
     tc.progress = false;
@@ -278,7 +278,7 @@ double tail_mean(const std::vector<double>& v) {
 }
 
 struct run_result {
-    policies::pooled_rate sr;
+    recipes::pooled_rate sr;
     double ce_pre = 0, ce = 0, l1 = 0;  // tail means, averaged over seeds
     double seconds = 0;
 };
@@ -290,17 +290,17 @@ struct experiment {
     std::vector<sim::episode_spec> specs;
     policies::execution_config ex{.replan_every = C, .temporal_ensemble = true, .noise_scale = 0.f};
 
-    std::vector<policies::univla_clip> video_clips(const labelled& lab) const {
-        std::vector<policies::univla_clip> v;
+    std::vector<recipes::univla_clip> video_clips(const labelled& lab) const {
+        std::vector<recipes::univla_clip> v;
         for (std::size_t e = 0; e < video.size(); ++e)
             v.push_back({&video[e].agentview, &video[e].wrist, video[e].language, lab.video[e], nullptr});
         return v;
     }
     // The first ceil(frac * demos) demonstrations of every task.
-    std::vector<policies::univla_clip> demo_clips(const labelled& lab, double frac) const {
+    std::vector<recipes::univla_clip> demo_clips(const labelled& lab, double frac) const {
         const std::size_t per_task = std::max<std::size_t>(1, std::size_t(std::ceil(frac * double(o.demos) - 1e-9)));
         std::map<int, std::size_t> taken;
-        std::vector<policies::univla_clip> v;
+        std::vector<recipes::univla_clip> v;
         for (std::size_t e = 0; e < demos.episodes.size(); ++e) {
             const auto& d = demos.episodes[e];
             if (taken[d.task]++ >= per_task) continue;
@@ -310,18 +310,18 @@ struct experiment {
     }
 
     std::unique_ptr<model_t> fresh(std::uint64_t sd, bool history) const {
-        auto m = std::make_unique<model_t>(policies::world_tokenizer(), policies::univla_config{.history = history, .frame_gap = GAP});
+        auto m = std::make_unique<model_t>(policies::world_tokenizer(), recipes::univla_config{.history = history, .frame_gap = GAP});
         rng r(sd);
         m->init(r);
-        policies::sincos_patch_positions(*m);
-        policies::fit_normalizers(*m, demos);
+        recipes::sincos_patch_positions(*m);
+        recipes::fit_normalizers(*m, demos);
         return m;
     }
 
     template <class Fn>
-    double train(model_t& m, const policies::univla_samples<model_t>& data, std::uint64_t steps, std::uint64_t sd, Fn&& loss_fn,
+    double train(model_t& m, const recipes::univla_samples<model_t>& data, std::uint64_t steps, std::uint64_t sd, Fn&& loss_fn,
                  std::vector<double>& curve) const {
-        auto tc = policies::recipe_trainer_config(steps, o.lr, sd);
+        auto tc = recipes::recipe_trainer_config(steps, o.lr, sd);
         tc.ema_decay = 0;
         tc.progress = false;
         tc.log_every = 0;
@@ -345,7 +345,7 @@ struct experiment {
     // Latent-token pretraining on both videos.
     std::unique_ptr<model_t> pretrain(const labelled& lab, std::uint64_t sd, bool history, double& ce, double& secs) const {
         auto m = fresh(sd, history);
-        const policies::univla_samples<model_t> data(video_clips(lab), *m, false);
+        const recipes::univla_samples<model_t> data(video_clips(lab), *m, false);
         std::vector<double> curve;
         secs += train(*m, data, o.pretrain_steps, sd, [](model_t& mm, const model_t::batch& b, workspace& ws) {
             return double(mm.latent_loss_and_backward(b, ws).ce);
@@ -358,7 +358,7 @@ struct experiment {
     sim::rate finetune_eval(model_t& m, const labelled& lab, double frac, bool visual, std::uint64_t sd, double& ce, double& l1,
                             double& secs) const {
         m.decoder.use_visual = visual;
-        const policies::univla_samples<model_t> data(demo_clips(lab, frac), m, true);
+        const recipes::univla_samples<model_t> data(demo_clips(lab, frac), m, true);
         std::vector<double> ces, l1s, totals;
         secs += train(m, data, o.decoder_steps, sd + 100, [&](model_t& mm, const model_t::batch& b, workspace& ws) {
             const auto L = mm.decoder_loss_and_backward(b, ws);
@@ -369,13 +369,13 @@ struct experiment {
         ce = tail_mean(ces);
         l1 = tail_mean(l1s);
         const double t0 = now();
-        const auto r = policies::success_of(policies::evaluate(m, specs, ex, sd, o.threads));
+        const auto r = recipes::success_of(recipes::evaluate(m, specs, ex, sd, o.threads));
         secs += now() - t0;
         return r;
     }
 };
 
-value rate_json(const policies::pooled_rate& r) { return r.to_json(); }
+value rate_json(const recipes::pooled_rate& r) { return r.to_json(); }
 
 }  // namespace
 
@@ -389,7 +389,7 @@ int main(int argc, char** argv) {
         std::vector<sim::episode_spec> vspecs;
         for (int k = 0; k < o.tasks; ++k)
             for (int i = 0; i < o.demos; ++i) vspecs.push_back({sim::suite::spatial, k, sim::demo_pool_begin + i, {}});
-        const sim::dataset demos = policies::task_demos(sim::suite::spatial, o.tasks, o.demos);
+        const sim::dataset demos = recipes::task_demos(sim::suite::spatial, o.tasks, o.demos);
         std::vector<sim::video_episode> video = sim::record_video(vspecs, sim::embodiment::panda(), sim::distractor_settings{});
         {
             auto vb = sim::record_video(vspecs, sim::embodiment::panda_b(), sim::distractor_settings{});
@@ -417,7 +417,7 @@ int main(int argc, char** argv) {
                 lam_episode e;
                 e.feat = episode_features(fx, frames, ws);
                 e.lang.resize(FD);
-                policies::instruction_embedding(fx.backbone, tok, lang, e.lang);
+                recipes::instruction_embedding(fx.backbone, tok, lang, e.lang);
                 e.steps = frames.size();
                 return e;
             };
@@ -427,12 +427,12 @@ int main(int argc, char** argv) {
         }
         std::fprintf(stderr, "univla: features of %zu frames in %.1f s\n", video_frames + demos.steps(), now() - tf);
 
-        experiment X{o, demos, video, policies::task_specs(sim::suite::spatial, o.tasks, 0, o.eval_inits)};
+        experiment X{o, demos, video, recipes::task_specs(sim::suite::spatial, o.tasks, 0, o.eval_inits)};
         const std::vector<double> fracs = {0.10, 0.25, 0.50, 1.00};
         // Results keyed by variant.
         std::map<std::string, run_result> res;
         std::map<std::string, lam_report> lam_rep;  // summed over seeds, averaged at the end
-        std::map<std::string, policies::pooled_rate> curve_tc, curve_scratch;
+        std::map<std::string, recipes::pooled_rate> curve_tc, curve_scratch;
         for (int seed = 0; seed < o.seeds; ++seed) {
             const std::uint64_t sd = std::uint64_t(seed + 1);
             // ---- latent action models -----------------------------------------------------------
@@ -440,9 +440,9 @@ int main(int argc, char** argv) {
             lam_t stage1, genie;
             {
                 rng r(sd * 7919);
-                stage1.init(r, policies::lam_stage::task_irrelevant);
+                stage1.init(r, recipes::lam_stage::task_irrelevant);
                 rng r2(sd * 7919 + 1);
-                genie.init(r2, policies::lam_stage::single);
+                genie.init(r2, recipes::lam_stage::single);
             }
             std::map<std::string, labelled> labs;
             auto label_all = [&](const lam_t& m, labelled& lab) {
@@ -544,10 +544,10 @@ int main(int argc, char** argv) {
                 const auto& r = lam_rep[k];
                 const char* name = k == "Genie" ? "single-stage (Genie)" : k == "TI" ? "stage 1: task-irrelevant (language to the decoder)"
                                                                                       : "stage 2: task-centric (stage-1 codebook frozen)";
-                rows.push_back({name, policies::fixed(r.recon, 4), policies::fixed(r.recon_copy, 4), policies::fixed(100 * r.used, 0) + "%",
-                                policies::fixed(r.perplexity, 2), policies::fixed(r.action_r2, 3), policies::fixed(r.distractor_r2, 3)});
+                rows.push_back({name, recipes::fixed(r.recon, 4), recipes::fixed(r.recon_copy, 4), recipes::fixed(100 * r.used, 0) + "%",
+                                recipes::fixed(r.perplexity, 2), recipes::fixed(r.action_r2, 3), recipes::fixed(r.distractor_r2, 3)});
             }
-            std::printf("%s\n", policies::markdown_table({"latent action model", "recon MSE", "copy-f_t MSE", "codes used", "perplexity",
+            std::printf("%s\n", recipes::markdown_table({"latent action model", "recon MSE", "copy-f_t MSE", "codes used", "perplexity",
                                                           "R2 codes -> expert action", "R2 codes -> distractor motion"},
                                                          rows)
                                     .c_str());
@@ -557,20 +557,20 @@ int main(int argc, char** argv) {
         if (!o.lam_only) {
             auto row = [&](const std::string& label, const std::string& key) {
                 const auto& r = res[key];
-                return std::vector<std::string>{label, r.sr.cell(), r.sr.seeds_cell(), policies::fixed(r.ce_pre, 3), policies::fixed(r.ce, 3),
-                                                policies::fixed(r.l1, 4)};
+                return std::vector<std::string>{label, r.sr.cell(), r.sr.seeds_cell(), recipes::fixed(r.ce_pre, 3), recipes::fixed(r.ce, 3),
+                                                recipes::fixed(r.l1, 4)};
             };
             const std::vector<std::string> hdr = {"variant", "SR [95% CI]", "per seed %", "CE (pretraining)", "CE (decoder stage)", "L1"};
             std::printf("### Latent actions (Table III analogue): success rate [Wilson 95%%], 100%% labels\n\n");
-            std::printf("%s\n", policies::markdown_table(hdr, {row("single-stage (Genie) latents", "Genie"), row("task-irrelevant latents", "TI"),
+            std::printf("%s\n", recipes::markdown_table(hdr, {row("single-stage (Genie) latents", "Genie"), row("task-irrelevant latents", "TI"),
                                                                row("task-centric latents", "TC")})
                                     .c_str());
             std::printf("### Latent action decoder (Table IV analogue)\n\n");
-            std::printf("%s\n", policies::markdown_table(hdr, {row("decoder w/o visual queries", "TC w/o visual"),
+            std::printf("%s\n", recipes::markdown_table(hdr, {row("decoder w/o visual queries", "TC w/o visual"),
                                                                row("decoder with visual queries", "TC")})
                                     .c_str());
             std::printf("### History latent actions (Table V analogue)\n\n");
-            std::printf("%s\n", policies::markdown_table(hdr, {row("instruction only", "TC w/o history"), row("with history action", "TC")}).c_str());
+            std::printf("%s\n", recipes::markdown_table(hdr, {row("instruction only", "TC w/o history"), row("with history action", "TC")}).c_str());
             std::printf("### Data efficiency: success rate against the labelled fraction\n\n");
             {
                 std::vector<std::vector<std::string>> rows;
@@ -580,7 +580,7 @@ int main(int argc, char** argv) {
                     rows.push_back({p + "% (" + std::to_string(per_task) + " demos/task)", curve_tc[p].cell(), curve_tc[p].seeds_cell(),
                                     o.baseline ? curve_scratch[p].cell() : "-", o.baseline ? curve_scratch[p].seeds_cell() : "-"});
                 }
-                std::printf("%s\n", policies::markdown_table({"labelled demos", "UniVLA (task-centric pretraining)", "per seed %",
+                std::printf("%s\n", recipes::markdown_table({"labelled demos", "UniVLA (task-centric pretraining)", "per seed %",
                                                               "no latent pretraining", "per seed %"},
                                                              rows)
                                         .c_str());

@@ -3,3 +3,4 @@
 #include "vlat/analysis/acl.hpp"
 #include "vlat/analysis/cka.hpp"
 #include "vlat/analysis/probe.hpp"
+#include "vlat/analysis/smoothness.hpp"

@@ -4,6 +4,7 @@
 #include "vlat/heads/bin_token.hpp"
 #include "vlat/heads/bins.hpp"
 #include "vlat/heads/common.hpp"
+#include "vlat/heads/diva_heads.hpp"
 #include "vlat/heads/expectation.hpp"
 #include "vlat/heads/flow_matching.hpp"
 #include "vlat/heads/latent_action_decoder.hpp"

@@ -8,6 +8,8 @@
 #include "vlat/sim/eval.hpp"
 #include "vlat/sim/expert.hpp"
 #include "vlat/sim/image.hpp"
+#include "vlat/sim/language.hpp"
+#include "vlat/sim/observation.hpp"
 #include "vlat/sim/observe.hpp"
 #include "vlat/sim/perturb.hpp"
 #include "vlat/sim/png.hpp"

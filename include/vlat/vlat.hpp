@@ -8,6 +8,7 @@
 #include "vlat/heads.hpp"
 #include "vlat/sim.hpp"
 #include "vlat/policies.hpp"
+#include "vlat/recipes.hpp"
 #include "vlat/analysis.hpp"
 #define VLAT_VERSION_MAJOR 0
 #define VLAT_VERSION_MINOR 1

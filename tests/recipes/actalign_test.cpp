@@ -10,7 +10,7 @@
 #include "support/test_util.hpp"
 #include "vlat/heads/flow_matching.hpp"
 #include "vlat/io/safetensors.hpp"
-#include "vlat/policies/actalign.hpp"
+#include "vlat/recipes/actalign.hpp"
 #include "vlat/policies/backbone.hpp"
 #include "vlat/policies/policy.hpp"
 #include "vlat/train/grad_check.hpp"
@@ -48,8 +48,8 @@ typename Policy::batch random_batch(std::size_t B, std::uint64_t seed, std::size
 }
 
 template <class Policy>
-policies::actalign<Policy> make_model(std::uint64_t seed, policies::actalign_config cfg) {
-    policies::actalign<Policy> m(tiny_tokenizer(), cfg);
+recipes::actalign<Policy> make_model(std::uint64_t seed, recipes::actalign_config cfg) {
+    recipes::actalign<Policy> m(tiny_tokenizer(), cfg);
     rng r(seed);
     m.init(r);
     // Larger positions, CLS and text rows than the N(0, 0.02) default: their gradients then sit
@@ -152,7 +152,7 @@ TEST_CASE("actalign: training on one batch lowers both losses", "[recipes]") {
     const auto b = random_batch<mlp_policy>(8, test_seed(8), m.policy.tokenizer.size());
     train::adamw opt(m, train::adamw_config{.lr = 3e-3});
     workspace ws;
-    policies::actalign<mlp_policy>::losses first, last;
+    recipes::actalign<mlp_policy>::losses first, last;
     for (int s = 0; s < 120; ++s) {
         zero_grad(m);
         ws.reset();

@@ -1,4 +1,4 @@
-// The action-head study (policies/regression_vla.hpp): every head variant learns on a tiny
+// The action-head study (recipes/action_heads.hpp): every head variant learns on a tiny
 // configuration, the history tokens' gradients, the smoothness metrics and the bin round trip.
 #include <catch2/catch.hpp>
 
@@ -8,22 +8,22 @@
 #include <vector>
 
 #include "support/test_util.hpp"
-#include "vlat/policies/recipe.hpp"
-#include "vlat/policies/regression_vla.hpp"
+#include "vlat/recipes/harness.hpp"
+#include "vlat/recipes/action_heads.hpp"
 #include "vlat/policies/tokenizer.hpp"
 #include "vlat/train/grad_check.hpp"
 #include "vlat/train/trainer.hpp"
 
 using namespace vlat;
 using namespace vlat::test;
-using policies::head_variant;
+using recipes::head_variant;
 
 namespace {
 
 // 8x8 frames in 4x4 patches (4 tokens per camera), wrist camera, proprio, 3 text tokens, 1 CLS:
 // T = 13 tokens of width 16, 1 block; chunk 4 x 7, slot width 16, 8 expectation anchors.
 using tiny_cfg = policies::backbone_config<16, 2, 32, 1, 3, 1, 1, true, false, gelu_erf, 8, 4, 8>;
-using study = policies::head_study<tiny_cfg, 4, 7, 16, 8>;
+using study = recipes::head_study<tiny_cfg, 4, 7, 16, 8>;
 
 policies::word_tokenizer tiny_tokenizer() {
     const std::vector<std::string> corpus{"pick up the bowl", "place it on the plate"};
@@ -39,10 +39,10 @@ typename P::batch tiny_batch(const P& p, std::size_t B, std::uint64_t seed) {
     b.wrist = random_vector(B * P::image_dim, seed + 1, 0.f, 1.f);
     b.proprio = random_vector(B * P::P, seed + 2);
     for (std::size_t s = 0; s < B; ++s)
-        policies::encode_text_slot(policies::base_policy(p).tokenizer, s % 2 ? "pick up the bowl" : "place it on the plate",
+        policies::encode_text_slot(recipes::base_policy(p).tokenizer, s % 2 ? "pick up the bowl" : "place it on the plate",
                                    {b.text.data() + s * P::L, P::L}, {b.text_valid.data() + s * P::L, P::L});
     b.actions = random_vector(B * P::C * P::A, seed + 3, -0.8f, 0.8f);
-    if constexpr (policies::is_history_policy<P>) b.hist = random_vector(B * P::history_len * P::A, seed + 4, -0.9f, 0.9f);
+    if constexpr (recipes::is_history_policy<P>) b.hist = random_vector(B * P::history_len * P::A, seed + 4, -0.9f, 0.9f);
     return b;
 }
 
@@ -52,9 +52,9 @@ std::pair<double, double> train_tiny(head_variant v, std::uint64_t seed) {
     P p(tiny_tokenizer());
     rng r(seed);
     p.init(r);
-    policies::set_head_variant(policies::base_policy(p).head, v);
+    recipes::set_head_variant(recipes::base_policy(p).head, v);
     const auto b = tiny_batch(p, 6, seed + 10);
-    auto tc = policies::recipe_trainer_config(600, 3e-3, seed);
+    auto tc = recipes::recipe_trainer_config(600, 3e-3, seed);
     tc.progress = false;
     tc.ema_decay = 0;
     train::trainer<P> tr(p, tc);
@@ -84,7 +84,7 @@ struct history_only {
 template <class P>
 void check_falls(head_variant v) {
     const auto [first, last] = train_tiny<P>(v, 3);
-    INFO(policies::head_variant_label(v) << ": first loss " << first << ", last " << last);
+    INFO(recipes::head_variant_label(v) << ": first loss " << first << ", last " << last);
     REQUIRE(std::isfinite(last));
     CHECK(last < 0.75 * first);
 }
@@ -101,20 +101,20 @@ TEST_CASE("action heads: every head variant's loss falls on a tiny configuration
 }
 
 TEST_CASE("action heads: the history-conditioned policy learns (L1 and bins)", "[recipes][action_heads]") {
-    check_falls<policies::history_policy<study::regression_policy, 4>>(head_variant::l1);
-    check_falls<policies::history_policy<study::bin_policy, 4>>(head_variant::bins);
+    check_falls<recipes::history_policy<study::regression_policy, 4>>(head_variant::l1);
+    check_falls<recipes::history_policy<study::bin_policy, 4>>(head_variant::bins);
 }
 
 TEST_CASE("action heads: set_head_variant rejects a non-regression variant on the regression head", "[recipes][action_heads]") {
     study::regression_head h;
-    policies::set_head_variant(h, head_variant::huber);
+    recipes::set_head_variant(h, head_variant::huber);
     CHECK(h.loss_kind == heads::regression_loss_kind::huber);
-    CHECK_THROWS_WITH(policies::set_head_variant(h, head_variant::bins), Catch::Contains("not a regression loss"));
+    CHECK_THROWS_WITH(recipes::set_head_variant(h, head_variant::bins), Catch::Contains("not a regression loss"));
 }
 
 TEST_CASE("action heads: history tokens, analytic vs numeric gradients", "[recipes][action_heads][grad]") {
     SECTION("the layer alone (input, projection, positions)") {
-        policies::history_tokens<7, 16, 4> h;
+        history_tokens<7, 16, 4> h;
         rng r(5);
         h.init(r);
         r.fill_normal(h.pos_embed.value.span(), 0.f, 0.5f);
@@ -125,7 +125,7 @@ TEST_CASE("action heads: history tokens, analytic vs numeric gradients", "[recip
         CHECK(rep.find("proj.weight"));
     }
     SECTION("through the head's loss (MSE regression) of the whole policy") {
-        using hp_t = policies::history_policy<study::regression_policy, 4>;
+        using hp_t = recipes::history_policy<study::regression_policy, 4>;
         hp_t p(tiny_tokenizer());
         rng r(7);
         p.init(r);
@@ -155,7 +155,7 @@ TEST_CASE("action heads: history tokens, analytic vs numeric gradients", "[recip
 }
 
 TEST_CASE("action heads: history_demo_set takes the K previous demonstrated actions, zero-padded", "[recipes][action_heads]") {
-    using hp_t = policies::history_policy<study::regression_policy, 4>;
+    using hp_t = recipes::history_policy<study::regression_policy, 4>;
     hp_t p(tiny_tokenizer());
     sim::dataset d;
     sim::episode_record ep;
@@ -170,7 +170,7 @@ TEST_CASE("action heads: history_demo_set takes the K previous demonstrated acti
         ep.wrist.push_back(img);
     }
     d.episodes.push_back(ep);
-    const policies::history_demo_set<hp_t> data(d, p, {.shift = 0});
+    const recipes::history_demo_set<hp_t> data(d, p, {.shift = 0});
     REQUIRE(data.size() == 6);
     hp_t::batch b;
     b.resize(2);
@@ -197,13 +197,13 @@ TEST_CASE("action heads: history_demo_set takes the K previous demonstrated acti
 TEST_CASE("action heads: smoothness and jerk on hand-computed sequences", "[recipes][action_heads]") {
     SECTION("squares: deltas 1, 3, 5, 7 (variance 5), third difference 0") {
         const std::vector<float> x{0, 1, 4, 9, 16};
-        const auto s = policies::trajectory_smoothness(x, 1, 1);
+        const auto s = analysis::trajectory_smoothness(x, 1, 1);
         CHECK(s.delta_var == Approx(5.0));
         CHECK(s.rms_jerk == Approx(0.0).margin(1e-12));
     }
     SECTION("cubes: deltas 1, 7, 19, 37 (mean 16, variance 189), third difference 6") {
         const std::vector<float> x{0, 1, 8, 27, 64};
-        const auto s = policies::trajectory_smoothness(x, 1, 1);
+        const auto s = analysis::trajectory_smoothness(x, 1, 1);
         CHECK(s.delta_var == Approx(189.0));
         CHECK(s.rms_jerk == Approx(6.0));
     }
@@ -212,14 +212,14 @@ TEST_CASE("action heads: smoothness and jerk on hand-computed sequences", "[reci
         // -> delta_var = (0 + 8/3) / 2 = 4/3; jerk: col 0 3 - 6 + 3 - 0 = 0, col 1 0 - 6 + 0 - 0 = -6
         // -> rms = sqrt(36 / 2) = sqrt(18).
         const std::vector<float> x{0, 0, 99, 1, 0, -99, 2, 2, 99, 3, 0, -99};
-        const auto s = policies::trajectory_smoothness(x, 3, 2);
+        const auto s = analysis::trajectory_smoothness(x, 3, 2);
         CHECK(s.delta_var == Approx(4.0 / 3.0));
         CHECK(s.rms_jerk == Approx(std::sqrt(18.0)));
     }
     SECTION("too short sequences give 0; bad shapes are rejected") {
         const std::vector<float> x{0, 1};
-        CHECK(policies::trajectory_smoothness(x, 1, 1).delta_var == 0);
-        CHECK_THROWS_WITH(policies::trajectory_smoothness(x, 3, 1), Catch::Contains("stride 3"));
+        CHECK(analysis::trajectory_smoothness(x, 1, 1).delta_var == 0);
+        CHECK_THROWS_WITH(analysis::trajectory_smoothness(x, 3, 1), Catch::Contains("stride 3"));
     }
 }
 
@@ -233,7 +233,7 @@ TEST_CASE("action heads: bin round-trip error against hand-computed values", "[r
     n.q99 = {2.f};
     n.mask = {true};
     const std::vector<float> t{0.f, 0.5f, 1.f, -1.f};
-    const auto e = policies::bin_roundtrip_errors(t, 1, n);
+    const auto e = recipes::bin_roundtrip_errors(t, 1, n);
     CHECK(e.values == 4);
     CHECK(e.mae_norm == Approx(2.5 / 1020.0).epsilon(1e-5));
     CHECK(e.mae_action == Approx(5.0 / 1020.0).epsilon(1e-4));

@@ -12,7 +12,7 @@
 #include "vlat/analysis/cka.hpp"
 #include "vlat/analysis/probe.hpp"
 #include "vlat/heads/regression.hpp"
-#include "vlat/policies/anchor_align.hpp"
+#include "vlat/recipes/anchor_align.hpp"
 #include "vlat/policies/backbone.hpp"
 #include "vlat/policies/policy.hpp"
 #include "vlat/train/grad_check.hpp"
@@ -31,7 +31,7 @@ using plain_cfg = policies::backbone_config<8, 2, 16, 2, 4, 1, 1, true, false, g
 using bb_t = policies::backbone<bb_cfg>;
 using head_t = heads::regression_head<8, C, A, 8>;
 using policy_t = policies::policy<bb_t, head_t>;
-using model_t = policies::anchor_align<policy_t>;
+using model_t = recipes::anchor_align<policy_t>;
 
 policies::word_tokenizer tiny_tokenizer() {
     return policies::word_tokenizer(std::vector<std::string>{"pick up the bowl", "front back left right up down yes no"});
@@ -55,7 +55,7 @@ policy_t::batch random_batch(std::size_t B, std::uint64_t seed, std::size_t voca
     return b;
 }
 
-model_t make_model(std::uint64_t seed, policies::anchor_align_mode mode) {
+model_t make_model(std::uint64_t seed, recipes::anchor_align_mode mode) {
     model_t m(tiny_tokenizer(), {.mode = mode, .lambda_anchor = 2.f, .lambda_align = 0.5f, .acl = {}});
     rng r(seed);
     m.init(r);
@@ -87,7 +87,7 @@ std::vector<float> chunk_of(std::array<float, 3> t, std::array<float, 3> rot = {
 
 TEST_CASE("acl: each direction word, the stationary filter, grasp, completion and orientation", "[recipes]") {
     using analysis::acl_direction;
-    const auto& words = policies::vocab::direction_words;
+    const auto& words = sim::vocab::direction_words;
     // front +x, back -x, left +y, right -y, up +z, down -z (the vocabulary's world frame).
     const std::array<std::pair<std::array<float, 3>, std::string_view>, 6> cases{{{{0.5f, 0.1f, -0.1f}, "front"},
                                                                                   {{-0.5f, 0.2f, 0.f}, "back"},
@@ -131,7 +131,7 @@ TEST_CASE("acl: each direction word, the stationary filter, grasp, completion an
 }
 
 TEST_CASE("anchor_align: the anchoring loss is 0 with zero adapters and positive after a step", "[recipes]") {
-    auto m = make_model(test_seed(1), policies::anchor_align_mode::anchor);
+    auto m = make_model(test_seed(1), recipes::anchor_align_mode::anchor);
     const auto b = random_batch(3, test_seed(2), m.policy.tokenizer.size());
     workspace ws;
     rng r(1);
@@ -197,7 +197,7 @@ TEST_CASE("ridge probe: R^2 ~ 1 on a linear problem, ~ 0 on noise", "[recipes]")
 }
 
 TEST_CASE("anchor_align: gradients check through anchoring and alignment; LM head and anchor stay fixed", "[recipes]") {
-    auto m = make_model(test_seed(7), policies::anchor_align_mode::anchor_align);
+    auto m = make_model(test_seed(7), recipes::anchor_align_mode::anchor_align);
     m.policy.head.loss_kind = heads::regression_loss_kind::mse;  // smooth, for finite differences
     rng r(test_seed(8));
     // Non-zero adapters (the anchoring term is non-trivial) and a W_proj away from the identity;
@@ -263,7 +263,7 @@ TEST_CASE("anchor_align: pretrained weights load into the LoRA backbone; modes r
     policies::backbone<plain_cfg> pre(tiny_tokenizer().size());
     rng r(test_seed(10));
     pre.init(r);
-    model_t m(tiny_tokenizer(), {.mode = policies::anchor_align_mode::frozen});
+    model_t m(tiny_tokenizer(), {.mode = recipes::anchor_align_mode::frozen});
     m.from_pretrained(pre, tiny_tokenizer(), r);
     CHECK(m.policy.backbone.blocks[1].ffn.fc1.base_layer.weight.value.data()[5] == pre.blocks[1].ffn.fc1.weight.value.data()[5]);
     const auto b = random_batch(2, test_seed(11), m.policy.tokenizer.size());
@@ -293,7 +293,7 @@ TEST_CASE("anchor_align: pretrained weights load into the LoRA backbone; modes r
         CHECK(max_abs_diff({c0.out.data(), c0.out.size()}, {c1.out.data(), c1.out.size()}) == 0.0);
     }
     // Knowledge insulation needs its VQA batch.
-    m.cfg.mode = policies::anchor_align_mode::knowledge_insulation;
+    m.cfg.mode = recipes::anchor_align_mode::knowledge_insulation;
     m.freeze();
     CHECK_THROWS_WITH(m.loss_and_backward(b, ws, r), Catch::Contains("VQA batch"));
 }

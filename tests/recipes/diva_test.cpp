@@ -13,7 +13,7 @@
 #include "vlat/heads/action_tokenizer.hpp"
 #include "vlat/heads/flow_matching.hpp"
 #include "vlat/policies/backbone.hpp"
-#include "vlat/policies/diva.hpp"
+#include "vlat/recipes/diva.hpp"
 #include "vlat/train/grad_check.hpp"
 #include "vlat/train/optim.hpp"
 
@@ -28,10 +28,10 @@ constexpr std::size_t Dm = 16, C = 4, A = 7, Lw = 3, La = 4, K = 8;
 using bb_cfg = policies::backbone_config<Dm, 2, 32, 1, Lw + La, 0, 1, false, false, gelu_erf, 8, 4, 8>;
 using bb_t = policies::backbone<bb_cfg>;
 using tok_t = heads::action_tokenizer<C, A, La, K, 4, 8>;
-using conv_t = policies::diva_conv_head<Dm, La, C, A, 8>;
-using flow_t = policies::diva_flow_head<heads::flow_matching_head<Dm, C, A, 8, 2, 16, 1>>;
-using conv_model = policies::diva<bb_t, tok_t, conv_t, Lw>;
-using flow_model = policies::diva<bb_t, tok_t, flow_t, Lw>;
+using conv_t = heads::diva_conv_head<Dm, La, C, A, 8>;
+using flow_t = heads::diva_flow_head<heads::flow_matching_head<Dm, C, A, 8, 2, 16, 1>>;
+using conv_model = recipes::diva<bb_t, tok_t, conv_t, Lw>;
+using flow_model = recipes::diva<bb_t, tok_t, flow_t, Lw>;
 
 policies::word_tokenizer tiny_tokenizer() { return policies::word_tokenizer(std::vector<std::string>{"pick up the bowl", "open drawer"}); }
 
@@ -50,7 +50,7 @@ typename M::batch random_batch(std::size_t B, std::uint64_t seed) {
 }
 
 template <class M>
-M make_model(std::uint64_t seed, policies::diva_mode mode) {
+M make_model(std::uint64_t seed, recipes::diva_mode mode) {
     M m(tiny_tokenizer(), {.mode = mode});
     rng r(seed);
     m.init(r);
@@ -113,13 +113,13 @@ TEST_CASE("diva: the stage-1 tokenizer reconstructs the chunks it was trained on
     rng r(test_seed(1));
     t.init(r);
     const auto x = smooth_chunks(96, test_seed(2));
-    policies::tokenizer_training o;
+    recipes::tokenizer_training o;
     o.batch = 16;
     o.warmup = 100;
     o.min_steps = 300;
     o.max_steps = 1500;
     o.lr = 3e-3;
-    const auto rep = policies::train_action_tokenizer(t, matrix_view<const float, A>(x.data(), 96 * C), o, r);
+    const auto rep = recipes::train_action_tokenizer(t, matrix_view<const float, A>(x.data(), 96 * C), o, r);
     double var = 0;
     for (float v : x) var += double(v) * v / double(x.size());
     INFO("steps " << rep.steps << ", MSE " << rep.mse << ", data mean square " << var << ", bins MSE " << rep.bins_mse
@@ -131,7 +131,7 @@ TEST_CASE("diva: the stage-1 tokenizer reconstructs the chunks it was trained on
 }
 
 TEST_CASE("diva: SGU commits exactly one whole group per step and never re-masks", "[recipes]") {
-    auto m = make_model<conv_model>(test_seed(3), policies::diva_mode::latent);
+    auto m = make_model<conv_model>(test_seed(3), recipes::diva_mode::latent);
     const auto b = random_batch<conv_model>(1, test_seed(4));
     workspace ws;
     for (std::size_t G : {std::size_t(2), std::size_t(4)}) {
@@ -166,7 +166,7 @@ TEST_CASE("diva: SGU commits exactly one whole group per step and never re-masks
 }
 
 TEST_CASE("diva: STU commits the most confident masked token, PD finishes in one step", "[recipes]") {
-    auto m = make_model<conv_model>(test_seed(5), policies::diva_mode::latent);
+    auto m = make_model<conv_model>(test_seed(5), recipes::diva_mode::latent);
     const auto b = random_batch<conv_model>(1, test_seed(6));
     workspace ws;
     heads::decode_options stu{heads::unmask_strategy::token, 0, 4};
@@ -202,7 +202,7 @@ TEST_CASE("diva: STU commits the most confident masked token, PD finishes in one
 }
 
 TEST_CASE("diva: the three decoders are deterministic under a seed", "[recipes]") {
-    auto m = make_model<flow_model>(test_seed(7), policies::diva_mode::latent);
+    auto m = make_model<flow_model>(test_seed(7), recipes::diva_mode::latent);
     const auto b = random_batch<flow_model>(2, test_seed(8));
     for (auto st : {heads::unmask_strategy::parallel, heads::unmask_strategy::token, heads::unmask_strategy::group}) {
         heads::decode_options opt{st, 0, 2};
@@ -217,7 +217,7 @@ TEST_CASE("diva: the three decoders are deterministic under a seed", "[recipes]"
         CHECK(y1 != y3);
     }
     // The tokens mode decodes through the tokenizer: deterministic with temperature 0.
-    auto t = make_model<conv_model>(test_seed(9), policies::diva_mode::tokens);
+    auto t = make_model<conv_model>(test_seed(9), recipes::diva_mode::tokens);
     const auto bt = random_batch<conv_model>(1, test_seed(10));
     std::vector<float> z1(C * A), z2(C * A);
     workspace ws;
@@ -229,7 +229,7 @@ TEST_CASE("diva: the three decoders are deterministic under a seed", "[recipes]"
 
 TEST_CASE("diva: gradients of L_ce + L_recon + L_reg check end to end", "[recipes]") {
     SECTION("convolutional head") {
-        auto m = make_model<conv_model>(test_seed(11), policies::diva_mode::latent);
+        auto m = make_model<conv_model>(test_seed(11), recipes::diva_mode::latent);
         const auto b = random_batch<conv_model>(2, test_seed(12));
         const auto rep = check_model(m, b, 1e-2);
         INFO(rep.str());
@@ -242,7 +242,7 @@ TEST_CASE("diva: gradients of L_ce + L_recon + L_reg check end to end", "[recipe
         CHECK(!rep.find("action_tokenizer.encoder.conv1.weight"));  // frozen: the codes stay fixed
     }
     SECTION("diffusion-policy (flow) head") {
-        auto m = make_model<flow_model>(test_seed(13), policies::diva_mode::latent);
+        auto m = make_model<flow_model>(test_seed(13), recipes::diva_mode::latent);
         const auto b = random_batch<flow_model>(2, test_seed(14));
         const auto rep = check_model(m, b, 1e-2);
         INFO(rep.str());
@@ -250,18 +250,18 @@ TEST_CASE("diva: gradients of L_ce + L_recon + L_reg check end to end", "[recipe
         REQUIRE(rep.find("head.flow.action_in_proj.weight"));
     }
     SECTION("plain and tokens modes") {
-        for (auto mode : {policies::diva_mode::plain, policies::diva_mode::tokens}) {
+        for (auto mode : {recipes::diva_mode::plain, recipes::diva_mode::tokens}) {
             auto m = make_model<conv_model>(test_seed(15), mode);
             const auto b = random_batch<conv_model>(2, test_seed(16));
             const auto rep = check_model(m, b, 1e-2);
-            INFO(policies::diva_mode_name(mode) << "\n" << rep.str());
+            INFO(recipes::diva_mode_name(mode) << "\n" << rep.str());
             CHECK(rep.passed());
         }
     }
 }
 
 TEST_CASE("diva: a tiny model trains with all three losses falling", "[recipes]") {
-    auto m = make_model<conv_model>(test_seed(17), policies::diva_mode::latent);
+    auto m = make_model<conv_model>(test_seed(17), recipes::diva_mode::latent);
     const auto b = random_batch<conv_model>(8, test_seed(18));
     train::adamw opt(m, train::adamw_config{.lr = 3e-3});
     workspace ws;

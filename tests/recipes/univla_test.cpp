@@ -16,8 +16,8 @@
 #include "vlat/analysis/probe.hpp"
 #include "vlat/heads/latent_action_decoder.hpp"
 #include "vlat/policies/backbone.hpp"
-#include "vlat/policies/latent_action_model.hpp"
-#include "vlat/policies/univla.hpp"
+#include "vlat/recipes/latent_action_model.hpp"
+#include "vlat/recipes/univla.hpp"
 #include "vlat/policies/vocabulary.hpp"
 #include "vlat/sim/distractor_video.hpp"
 #include "vlat/train/grad_check.hpp"
@@ -30,7 +30,7 @@ namespace {
 
 // LAM: 3 feature tokens of width 6, D = 16, 2 heads, one block each side, language width 5,
 // 2 queries over 4 codes of width 4.
-using lam_t = policies::latent_action_model<policies::lam_config<3, 6, 16, 2, 32, 1, 1, 5, 2, 4, 4>>;
+using lam_t = recipes::latent_action_model<recipes::lam_config<3, 6, 16, 2, 32, 1, 1, 5, 2, 4, 4>>;
 constexpr std::size_t Bl = 2;
 
 struct lam_data {
@@ -55,15 +55,15 @@ struct lam_data {
     }
 };
 
-lam_t make_lam(std::uint64_t seed, policies::lam_stage s) {
+lam_t make_lam(std::uint64_t seed, recipes::lam_stage s) {
     lam_t m;
     rng r(seed);
-    m.init(r, s == policies::lam_stage::single ? s : policies::lam_stage::task_irrelevant);
+    m.init(r, s == recipes::lam_stage::single ? s : recipes::lam_stage::task_irrelevant);
     // Spread codes so that latents sit far from the Voronoi boundaries (no argmin flips under eps).
     r.fill_normal(m.vq_ti.embed.value.span(), 0.f, 1.f);
     r.fill_normal(m.enc_pos.value.span(), 0.f, 0.5f);
     r.fill_normal(m.dec_pos.value.span(), 0.f, 0.5f);
-    if (s == policies::lam_stage::task_centric) {
+    if (s == recipes::lam_stage::task_centric) {
         m.begin_task_centric(r);
         r.fill_normal(m.vq_tc.embed.value.span(), 0.f, 1.f);
     }
@@ -99,7 +99,7 @@ constexpr std::size_t Dm = 16, Lw = 3, Kc = 4, Qc = 2;
 using bb_cfg = policies::backbone_config<Dm, 2, 32, 1, Lw + 2 * Qc + 1, 0, 1, false, false, gelu_erf, 8, 4, 0>;
 using bb_t = policies::backbone<bb_cfg>;
 using dec_t = heads::latent_action_decoder<Dm, 2, 7, 2, 32>;
-using model_t = policies::univla<bb_t, dec_t, Lw, Kc, Qc>;
+using model_t = recipes::univla<bb_t, dec_t, Lw, Kc, Qc>;
 
 model_t make_model(std::uint64_t seed) {
     model_t m(policies::word_tokenizer(std::vector<std::string>{"pick up the bowl", "open drawer"}));
@@ -131,8 +131,8 @@ model_t::batch random_batch(std::size_t B, std::uint64_t seed) {
 }  // namespace
 
 TEST_CASE("univla: latent action model gradients in every stage (encoder, VQ straight-through, decoder)", "[recipes]") {
-    for (auto s : {policies::lam_stage::single, policies::lam_stage::task_irrelevant, policies::lam_stage::task_centric}) {
-        INFO("stage " << policies::lam_stage_name(s));
+    for (auto s : {recipes::lam_stage::single, recipes::lam_stage::task_irrelevant, recipes::lam_stage::task_centric}) {
+        INFO("stage " << recipes::lam_stage_name(s));
         lam_t m = make_lam(11, s);
         lam_data d(21);
         const auto rep = check_lam(m, d);
@@ -140,7 +140,7 @@ TEST_CASE("univla: latent action model gradients in every stage (encoder, VQ str
         CHECK(rep.passed());
         // The paths are live: the encoder and the codebook(s) in use receive gradient.
         CHECK(rep.find("encoder.patch_proj.weight") != nullptr);
-        if (s == policies::lam_stage::task_centric) {
+        if (s == recipes::lam_stage::task_centric) {
             CHECK(rep.find("vq_task._codebook.embed") != nullptr);
             CHECK(rep.find("vq._codebook.embed") == nullptr);  // frozen: not checked, never updated
         } else {
@@ -177,7 +177,7 @@ TEST_CASE("univla: latent-token policy gradients (L_ce, L_1 through the latent a
 }
 
 TEST_CASE("univla: stage 2 leaves the stage-1 codebook and the language projection bitwise unchanged", "[recipes]") {
-    lam_t m = make_lam(3, policies::lam_stage::task_irrelevant);
+    lam_t m = make_lam(3, recipes::lam_stage::task_irrelevant);
     rng r(4);
     m.begin_task_centric(r);
     m.vq_ti.cfg.dead_threshold = m.vq_tc.cfg.dead_threshold = 100.f;  // every code "dead": restarts are exercised
@@ -236,7 +236,7 @@ TEST_CASE("univla: distractor video differs from the plain render, the task stat
 
 TEST_CASE("univla: losses fall on a tiny configuration", "[recipes]") {
     {
-        lam_t m = make_lam(7, policies::lam_stage::task_irrelevant);
+        lam_t m = make_lam(7, recipes::lam_stage::task_irrelevant);
         lam_data d(8);
         train::adamw opt(m, train::adamw_config{.lr = 3e-3, .weight_decay = 0.0});
         workspace ws;
@@ -288,8 +288,8 @@ TEST_CASE("univla: losses fall on a tiny configuration", "[recipes]") {
 namespace {
 // Frozen features: 64x64 agentview in 16x16 patches through a random D = 16 backbone: 16 x 16.
 using vfx_bb = policies::backbone<policies::backbone_config<16, 2, 32, 1, 1, 0, 1, false, false, gelu_erf, 64, 16, 0>>;
-using vfx_t = policies::backbone_patch_features<vfx_bb>;
-using vlam_t = policies::latent_action_model<policies::lam_config<vfx_t::tokens, vfx_t::dim, 32, 2, 64, 1, 1, vfx_t::dim, 2, 8, 4>>;
+using vfx_t = recipes::backbone_patch_features<vfx_bb>;
+using vlam_t = recipes::latent_action_model<recipes::lam_config<vfx_t::tokens, vfx_t::dim, 32, 2, 64, 1, 1, vfx_t::dim, 2, 8, 4>>;
 }  // namespace
 
 TEST_CASE("univla: the latent action model's reconstruction falls on rendered distractor video", "[recipes]") {
@@ -310,10 +310,10 @@ TEST_CASE("univla: the latent action model's reconstruction falls on rendered di
             fx.extract(v.agentview[t], {feat.back().data() + t * NF, NF}, ws);
         }
         lang.emplace_back(vfx_t::dim);
-        policies::instruction_embedding(fx.backbone, tok, v.language, lang.back());
+        recipes::instruction_embedding(fx.backbone, tok, v.language, lang.back());
     }
     vlam_t m;
-    m.init(r, policies::lam_stage::task_irrelevant);
+    m.init(r, recipes::lam_stage::task_irrelevant);
     train::adamw opt(m, train::adamw_config{.lr = 2e-3, .weight_decay = 0.0});
     std::vector<float> ft(B * NF), fk(B * NF), lb(B * vfx_t::dim);
     const vlam_t::input in{B, {ft.data(), B * vfx_t::tokens}, {fk.data(), B * vfx_t::tokens}, {lb.data(), B}};
@@ -353,7 +353,7 @@ namespace {
 // of 4 planar directions). Independently of the task a distractor moves by d ~ U(-1, 1)^2:
 //   f_k = f_t + P_a a + P_d d + 0.05 n,   f_t, n ~ N(0, 1)
 // with fixed random maps P_a, P_d of equal gain. Language explains a, nothing explains d.
-using dlam_t = policies::latent_action_model<policies::lam_config<4, 8, 32, 2, 64, 1, 1, 8, 2, 8, 4>>;
+using dlam_t = recipes::latent_action_model<recipes::lam_config<4, 8, 32, 2, 64, 1, 1, 8, 2, 8, 4>>;
 constexpr std::size_t DN = dlam_t::N, DF = dlam_t::F, DNF = DN * DF;
 
 struct factor_stream {
@@ -444,7 +444,7 @@ TEST_CASE("univla: with a distractor present, task-centric codes carry the actio
     const factor_stream s(100 + seed);
     rng r(seed);
     dlam_t ti;
-    ti.init(r, policies::lam_stage::task_irrelevant);
+    ti.init(r, recipes::lam_stage::task_irrelevant);
     const double recon1 = train_stage(ti, s, 800, r);
     dlam_t tc = ti;
     tc.begin_task_centric(r);

@@ -5,7 +5,7 @@
 // in its own units (the de-normalized actions; gripper > 0 closes). Labels (all from one chunk):
 //   direction    v = mean over the C rows of (dx, dy, dz); masked (-1) when ||v||_2 < tau_dir;
 //                else the dominant axis j* = argmax |v_j| and its sign -> one of the six
-//                direction words of policies::vocab (world frame: front +x, back -x, left +y,
+//                direction words of sim::vocab (world frame: front +x, back -x, left +y,
 //                right -y, up +z, down -z), index 2 j* + (v_j* < 0) into vocab::direction_words
 //   orientation  the same rule on the mean rotation (rx, ry, rz) with tau_rot: the word of the
 //                dominant rotation axis and its sign (e.g. "up" = about +z)
@@ -30,7 +30,7 @@
 #include <string_view>
 
 #include "vlat/core/assert.hpp"
-#include "vlat/policies/vocabulary.hpp"
+#include "vlat/sim/language.hpp"
 
 namespace vlat::analysis {
 
@@ -56,7 +56,7 @@ inline std::string_view acl_phase_name(acl_phase p) {
 inline constexpr std::array<std::string_view, 2> yes_no_words{"yes", "no"};
 // The label words of a phase, indexed by the label.
 inline std::span<const std::string_view> acl_words(acl_phase p) {
-    if (p == acl_phase::direction || p == acl_phase::orientation) return policies::vocab::direction_words;
+    if (p == acl_phase::direction || p == acl_phase::orientation) return sim::vocab::direction_words;
     return yes_no_words;
 }
 
@@ -65,9 +65,9 @@ namespace detail {
 // ||m|| < tau.
 inline int dominant_direction(const sim::vec3& m, double tau) {
     if (m.norm() < tau) return -1;
-    const std::string_view w = policies::vocab::direction_word(m, false, 0.0, 1.0);
-    for (std::size_t i = 0; i < policies::vocab::direction_words.size(); ++i)
-        if (policies::vocab::direction_words[i] == w) return int(i);
+    const std::string_view w = sim::vocab::direction_word(m, false, 0.0, 1.0);
+    for (std::size_t i = 0; i < sim::vocab::direction_words.size(); ++i)
+        if (sim::vocab::direction_words[i] == w) return int(i);
     return -1;
 }
 inline sim::vec3 mean_of(std::span<const float> chunk, std::size_t A, std::size_t first_col, std::size_t row0, std::size_t row1) {

@@ -9,6 +9,7 @@
 #include <array>
 #include <cstddef>
 #include <span>
+#include <string_view>
 #include <vector>
 
 #include "vlat/core/assert.hpp"
@@ -73,5 +74,22 @@ struct dparam {
         return {grad.data(), dims[0], dims[1]};
     }
 };
+
+// ---- over a model's parameters (anything with visit_params) --------------------------------------
+// Zeroes every gradient.
+template <class Model>
+void zero_grad(Model& m) {
+    m.visit_params([](std::string_view, auto& p) { p.grad.fill(0.f); });
+}
+
+// Number of scalars over all parameters (trainable_only: the parameters not frozen).
+template <class Model>
+std::size_t count_params(Model& m, bool trainable_only = false) {
+    std::size_t n = 0;
+    m.visit_params([&](std::string_view, auto& p) {
+        if (!trainable_only || !p.frozen) n += p.size();
+    });
+    return n;
+}
 
 }  // namespace vlat

@@ -27,7 +27,7 @@
 //
 // Sharing: `decoder` (type decoder_t, params "final_norm.*" and "action_out_proj.*" or
 // "action_decoder.*") is a trainable layer D -> A that another module may call on its own
-// features (ActAlign maps CLS states through W, b and this decoder, policies/actalign.hpp); its
+// features (ActAlign maps CLS states through W, b and this decoder, recipes/actalign.hpp); its
 // parameter gradients accumulate (+=) across users.
 #pragma once
 

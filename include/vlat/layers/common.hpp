@@ -46,20 +46,6 @@ void fill_value(P& p, float v) {
     for (std::size_t i = 0; i < p.size(); ++i) p.value[i] = v;
 }
 
-// Zeroes every gradient of a parameterized model.
-template <class M>
-void zero_grad(M& m) {
-    m.visit_params([](std::string_view, auto& p) { p.grad.fill(0.f); });
-}
-
-// Number of scalars over all parameters.
-template <class M>
-std::size_t count_params(M& m) {
-    std::size_t n = 0;
-    m.visit_params([&](std::string_view, auto& p) { n += p.size(); });
-    return n;
-}
-
 // Parameters-free placeholder for optional members (a linear without bias); visits nothing.
 struct no_param {};
 

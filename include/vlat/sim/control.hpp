@@ -21,10 +21,9 @@
 
 #include "vlat/core/assert.hpp"
 #include "vlat/sim/arm.hpp"
+#include "vlat/sim/observation.hpp"
 
 namespace vlat::sim {
-
-using action = std::array<float, 7>;  // [dx dy dz drx dry drz gripper], LIBERO convention
 
 inline constexpr double action_pos_scale = 0.05;  // m per unit action
 inline constexpr double action_rot_scale = 0.5;   // rad per unit action

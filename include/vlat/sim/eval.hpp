@@ -26,21 +26,13 @@
 #include "vlat/core/rng.hpp"
 #include "vlat/sim/dataset.hpp"
 #include "vlat/sim/expert.hpp"
+#include "vlat/sim/observation.hpp"
 #include "vlat/sim/observe.hpp"
 #include "vlat/sim/perturb.hpp"
 #include "vlat/sim/tasks.hpp"
 #include "vlat/sim/world.hpp"
 
 namespace vlat::sim {
-
-struct observation {
-    rgb_image agentview, wrist;            // H x W x 3, row 0 = top (empty when rendering is off)
-    std::array<float, 8> proprio{};        // OpenVLA-OFT LIBERO state
-    std::string language;
-    int step = 0;
-    const world* state = nullptr;          // privileged state, for scripted and replay baselines only
-    const episode* ep = nullptr;           // the episode being run (task after perturbation)
-};
 
 struct eval_options {
     int threads = 2;

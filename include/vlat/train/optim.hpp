@@ -26,15 +26,15 @@
 
 #include "vlat/core/assert.hpp"
 #include "vlat/core/concepts.hpp"
+#include "vlat/core/param.hpp"
 #include "vlat/core/tensor.hpp"
 #include "vlat/kernels/optim.hpp"
 
 namespace vlat::train {
 
-template <class Model>
-void zero_grad(Model& m) {
-    m.visit_params([](std::string_view, auto& p) { p.grad.fill(0); });
-}
+// zero_grad and count_params (core/param.hpp), also reachable as train::zero_grad, ...
+using vlat::count_params;
+using vlat::zero_grad;
 
 // Sets frozen on every parameter whose name starts with prefix ("" = all); returns how many matched.
 template <class Model>
@@ -53,14 +53,6 @@ std::size_t freeze(Model& m, std::string_view prefix) { return set_frozen(m, pre
 template <class Model>
 std::size_t unfreeze(Model& m, std::string_view prefix) { return set_frozen(m, prefix, false); }
 
-template <class Model>
-std::size_t count_params(Model& m, bool trainable_only = false) {
-    std::size_t n = 0;
-    m.visit_params([&](std::string_view, auto& p) {
-        if (!trainable_only || !p.frozen) n += p.size();
-    });
-    return n;
-}
 
 // Global L2 norm of the gradients of the non-frozen parameters (accumulated in double).
 template <class Model>

@@ -1,4 +1,4 @@
-// vlat/policies/recipe.hpp -- the pieces the recipe experiments share.
+// vlat/recipes/harness.hpp -- the pieces the recipe experiments share.
 //
 //   task_demos:          expert demonstrations of the first `tasks` tasks of a suite, init ids
 //                        [50, 50 + demos) of the demo pool, rendered
@@ -36,13 +36,21 @@
 #include "vlat/kernels/thread_pool.hpp"
 #include "vlat/policies/normalizer.hpp"
 #include "vlat/policies/policy.hpp"
+#include "vlat/policies/runner.hpp"
 #include "vlat/sim/dataset.hpp"
 #include "vlat/sim/eval.hpp"
 #include "vlat/sim/perturb.hpp"
 #include "vlat/sim/tasks.hpp"
 #include "vlat/train/trainer.hpp"
 
-namespace vlat::policies {
+namespace vlat::recipes {
+
+using policies::execution_config;
+using policies::norm_mode;
+using policies::normalizer;
+using policies::policy;
+using policies::policy_runner;
+
 
 inline sim::dataset task_demos(sim::suite s, int tasks, int demos, const sim::visual_settings& vs = {}) {
     VLAT_CHECK(tasks >= 1 && tasks <= sim::tasks_per_suite, "task_demos: tasks " << tasks << " outside 1.." << sim::tasks_per_suite);
@@ -235,4 +243,4 @@ void run_jobs(std::size_t n, std::size_t jobs, F&& fn) {
     if (err) std::rethrow_exception(err);
 }
 
-}  // namespace vlat::policies
+}  // namespace vlat::recipes

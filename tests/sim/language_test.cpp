@@ -19,7 +19,7 @@ TEST_CASE("world vocabulary covers every instruction, rewrite and question", "[p
     CHECK(tok.size() > 100);
     CHECK(tok.size() < 1000);
     for (std::string_view w : word_tokenizer::required_words) CHECK(tok.contains(w));
-    for (const auto& c : policies::vocab::colour_points) CHECK(tok.contains(c.name));
+    for (const auto& c : sim::vocab::colour_points) CHECK(tok.contains(c.name));
     CHECK(tok.contains("nothing"));
     sim::world w;
     std::size_t n_checked = 0;
@@ -36,7 +36,7 @@ TEST_CASE("world vocabulary covers every instruction, rewrite and question", "[p
             // Every question of the scene fits the 16-word slot and encodes strictly.
             sim::make_init_state(w, t, 7);
             std::vector<std::string> qs;
-            policies::vocab::append_questions(w, qs);
+            sim::vocab::append_questions(w, qs);
             for (const auto& q : qs) {
                 INFO(q);
                 CHECK(word_tokenizer::split(q).size() <= policies::tiny_vlm_config::text_tokens);
@@ -49,7 +49,7 @@ TEST_CASE("world vocabulary covers every instruction, rewrite and question", "[p
 }
 
 TEST_CASE("world vocabulary: colour names of the assets", "[policies]") {
-    using policies::vocab::colour_name;
+    using sim::vocab::colour_name;
     auto col = [](std::string_view type) { return std::string(colour_name(sim::make_asset(type).rgb)); };
     CHECK(col("akita_black_bowl") == "black");
     CHECK(col("plate") == "white");
@@ -67,12 +67,12 @@ TEST_CASE("world vocabulary: colour names of the assets", "[policies]") {
     CHECK(col("moka_pot") == "grey");
     CHECK(col("caddy_compartment") == "blue");
     CHECK(col("milk") == "white");
-    CHECK(policies::vocab::answer_word("tomato sauce") == "tomato");
-    CHECK(policies::vocab::answer_word("black bowl") == "bowl");
+    CHECK(sim::vocab::answer_word("tomato sauce") == "tomato");
+    CHECK(sim::vocab::answer_word("black bowl") == "bowl");
 }
 
 TEST_CASE("direction words follow the robot frame (front +x, left +y, up +z)", "[policies]") {
-    using policies::vocab::direction_word;
+    using sim::vocab::direction_word;
     CHECK(direction_word({0.10, 0.01, 0}, true) == "front");
     CHECK(direction_word({-0.10, 0.01, 0}, true) == "back");
     CHECK(direction_word({0.01, 0.10, 0}, true) == "left");

@@ -1,4 +1,4 @@
-// vlat/policies/regression_vla.hpp -- the action-head study (paper 003, "regression alternatives
+// vlat/recipes/action_heads.hpp -- the action-head study (paper 003, "regression alternatives
 // for VLA action heads"): one backbone, the head swapped at compile time, equal compute.
 //
 //   head_study<Cfg>      policy<backbone<Cfg>, Head> for every head of the study, all with the same
@@ -14,10 +14,12 @@
 //                        (history_tokens: a linear A -> D projection plus learned positions),
 //                        appended after the backbone's T output tokens, before the head
 //   history_demo_set     demo_set plus the previous K demonstrated actions of every sample
-//   history_runner       closed-loop factory that feeds the executed actions back
+//                        (policies::policy_runner feeds the executed actions back: the
+//                        executed_action_feedback concept)
 //   recording_factory    wraps any episode factory and keeps the executed actions and the
 //                        end-effector positions of every episode
-//   metrics              trajectory_smoothness, chunk_errors, bin_roundtrip_errors, chunk_latency
+//   metrics              chunk_errors, bin_roundtrip_errors, chunk_latency; trajectory smoothness
+//                        is analysis::trajectory_smoothness (analysis/smoothness.hpp)
 //
 // Metric definitions (x_t, t = 0 .. n-1, rows of the first `dims` columns of a trajectory):
 //   delta variance   Delta_t = x_{t+1} - x_t (t = 0 .. n-2);
@@ -68,14 +70,29 @@
 #include "vlat/heads/regression.hpp"
 #include "vlat/kernels/thread_pool.hpp"
 #include "vlat/layers/common.hpp"
+#include "vlat/layers/history_tokens.hpp"
 #include "vlat/layers/linear.hpp"
+#include "vlat/analysis/smoothness.hpp"
 #include "vlat/policies/backbone.hpp"
 #include "vlat/policies/normalizer.hpp"
 #include "vlat/policies/policy.hpp"
+#include "vlat/policies/runner.hpp"
+#include "vlat/policies/demo_set.hpp"
 #include "vlat/sim/dataset.hpp"
 #include "vlat/sim/eval.hpp"
 
-namespace vlat::policies {
+namespace vlat::recipes {
+
+using policies::backbone;
+using policies::demo_set;
+using policies::demo_set_options;
+using policies::execution_config;
+using policies::libero_action_dim;
+using policies::normalizer;
+using policies::policy;
+using policies::policy_runner;
+using policies::word_tokenizer;
+
 
 // ---------------------------------------------------------------------------------------------
 // The heads of the study on one backbone
@@ -157,56 +174,7 @@ void set_head_variant(Head& h, head_variant v) {
     }
 }
 
-// ---------------------------------------------------------------------------------------------
-// History tokens: x (B*K, A) normalized executed actions, oldest first -> y (B*K, D),
-//   y[b K + j] = W x[b K + j] + b_W + pos_embed[j]
-// Names: "proj.weight" (D, A), "proj.bias" (D), "pos_embed" (K, D).
 
-template <std::size_t A, std::size_t D, std::size_t K>
-struct history_tokens {
-    static_assert(K >= 1, "history_tokens: needs at least one history step");
-    using scalar = float;
-    static constexpr std::size_t in_dim = A, out_dim = D, steps = K;
-
-    linear<A, D> proj;
-    param<float, K, D> pos_embed;
-
-    struct cache {
-        typename linear<A, D>::cache proj;
-    };
-
-    void init(rng& r) {
-        proj.init(r);
-        r.fill_normal(pos_embed.value.span(), 0.f, 0.02f);
-    }
-
-    // x: (N, A) -> y: (N, D), N = B * K; overwrites y.
-    void forward(matrix_view<const float, A> x, matrix_view<float, D> y, cache& c, workspace& ws) const {
-        VLAT_CHECK(x.rows() % K == 0, "history_tokens: x has " << x.rows() << " rows, not a multiple of the history length " << K);
-        proj.forward(x, y, c.proj, ws);
-        for (std::size_t i = 0; i < y.rows(); ++i) {
-            float* o = y.row(i);
-            const float* p = pos_embed.value.data() + (i % K) * D;
-            for (std::size_t j = 0; j < D; ++j) o[j] += p[j];
-        }
-    }
-    // dy: (N, D) -> dx: (N, A), overwritten (skipped when dx has no data); param grads +=.
-    void backward(const cache& c, matrix_view<const float, D> dy, matrix_view<float, A> dx, workspace& ws) {
-        if (!pos_embed.frozen)
-            for (std::size_t i = 0; i < dy.rows(); ++i) {
-                const float* d = dy.row(i);
-                float* g = pos_embed.grad.data() + (i % K) * D;
-                for (std::size_t j = 0; j < D; ++j) g[j] += d[j];
-            }
-        proj.backward(c.proj, dy, dx, ws);
-    }
-
-    template <class F>
-    void visit_params(F&& f) {
-        visit_prefixed("proj", proj, f);
-        f("pos_embed", pos_embed);
-    }
-};
 
 // ---------------------------------------------------------------------------------------------
 // history_policy<P, K>: the head of P reads T + K tokens per sample,
@@ -433,61 +401,6 @@ template <class P>
 using study_data_t = typename study_data<P>::type;
 
 // ---------------------------------------------------------------------------------------------
-// Closed loop with history feedback: policy_runner's execution (open loop or ACT temporal
-// ensembling), and every action handed to the harness is pushed into the session's history.
-// Run the harness with eval_options::replan_every >= C so that every returned action executes.
-
-template <class HP>
-class history_runner : runner_state<HP> {
-public:
-    static constexpr std::size_t C = HP::C;
-    history_runner(const HP& p, execution_config ex = {}, std::uint64_t seed = 0) : runner_state<HP>(p, ex, seed) {
-        VLAT_CHECK(ex.replan_every <= C, "history_runner: replan_every " << ex.replan_every << " exceeds the chunk length " << C);
-        VLAT_CHECK(!ex.temporal_ensemble || ex.ensemble_decay >= 0, "history_runner: ensemble_decay must be >= 0");
-    }
-
-    class executor {
-    public:
-        executor(const HP& p, typename HP::session& s, execution_config ex, std::uint64_t seed)
-            : p_(&p), s_(&s), run_(ex), r_(seed) {
-            p.reset_history(s);
-        }
-        void operator()(const sim::observation& obs, std::vector<sim::action>& out) {
-            p_->act(obs, *s_, chunk_, r_);
-            run_(chunk_, out);
-            for (const auto& a : out) p_->push_executed(*s_, a);
-        }
-
-    private:
-        const HP* p_;
-        typename HP::session* s_;
-        chunk_execution<C> run_;
-        rng r_;
-        std::array<sim::action, C> chunk_{};
-    };
-
-    executor operator()(const sim::episode& ep) {
-        auto& s = this->session();
-        std::uint64_t h = 1469598103934665603ull ^ this->seed_;
-        for (unsigned char ch : ep.task.language) h = (h ^ ch) * 1099511628211ull;
-        h = (h ^ std::uint64_t(ep.init_id)) * 1099511628211ull;
-        return executor(*this->p_, s, this->ex_, h);
-    }
-};
-
-// The closed-loop factory of a policy type: policy_runner, or history_runner for history_policy.
-template <class P>
-struct study_runner {
-    using type = policy_runner<P>;
-};
-template <class P, std::size_t K>
-struct study_runner<history_policy<P, K>> {
-    using type = history_runner<history_policy<P, K>>;
-};
-template <class P>
-using study_runner_t = typename study_runner<P>::type;
-
-// ---------------------------------------------------------------------------------------------
 // Recording what was executed
 
 struct executed_trajectory {
@@ -553,7 +466,7 @@ std::pair<std::vector<sim::episode_result>, std::vector<executed_trajectory>> ev
     eo.render = true;
     eo.replan_every = int(Policy::C);
     kernels::set_default_threads(1);
-    recording_factory<study_runner_t<Policy>> rec{study_runner_t<Policy>(p, ex, seed)};
+    recording_factory<policy_runner<Policy>> rec{policy_runner<Policy>(p, ex, seed)};
     auto r = sim::run_episodes(specs, rec, eo);
     kernels::set_default_threads(restore_threads ? restore_threads : std::size_t(threads));
     std::vector<executed_trajectory> trajs;
@@ -567,45 +480,8 @@ std::pair<std::vector<sim::episode_result>, std::vector<executed_trajectory>> ev
 // ---------------------------------------------------------------------------------------------
 // Metrics
 
-struct smoothness {
-    double delta_var = 0;  // mean over dims of the variance of consecutive deltas
-    double rms_jerk = 0;   // RMS of the third difference
-};
-
-// x: n rows of `stride` floats; the first `dims` columns are measured (see the file comment).
-inline smoothness trajectory_smoothness(std::span<const float> x, std::size_t stride, std::size_t dims) {
-    VLAT_CHECK(stride > 0 && dims >= 1 && dims <= stride && x.size() % stride == 0,
-               "trajectory_smoothness: " << x.size() << " values, stride " << stride << ", dims " << dims
-                                         << " (need 1 <= dims <= stride and whole rows)");
-    const std::size_t n = x.size() / stride;
-    smoothness s;
-    if (n >= 3) {
-        double acc = 0;
-        for (std::size_t k = 0; k < dims; ++k) {
-            double mean = 0;
-            for (std::size_t t = 0; t + 1 < n; ++t) mean += double(x[(t + 1) * stride + k]) - double(x[t * stride + k]);
-            mean /= double(n - 1);
-            double var = 0;
-            for (std::size_t t = 0; t + 1 < n; ++t) {
-                const double d = double(x[(t + 1) * stride + k]) - double(x[t * stride + k]) - mean;
-                var += d * d;
-            }
-            acc += var / double(n - 1);
-        }
-        s.delta_var = acc / double(dims);
-    }
-    if (n >= 4) {
-        double acc = 0;
-        for (std::size_t t = 0; t + 3 < n; ++t)
-            for (std::size_t k = 0; k < dims; ++k) {
-                const double j = double(x[(t + 3) * stride + k]) - 3.0 * double(x[(t + 2) * stride + k]) +
-                                 3.0 * double(x[(t + 1) * stride + k]) - double(x[t * stride + k]);
-                acc += j * j;
-            }
-        s.rms_jerk = std::sqrt(acc / double((n - 3) * dims));
-    }
-    return s;
-}
+using analysis::smoothness;
+using analysis::trajectory_smoothness;
 
 // Smoothness of executed trajectories averaged over episodes: actions (motion dims 0..5) and
 // end-effector positions (x, y, z in metres).
@@ -725,4 +601,4 @@ double chunk_latency_ms(const Policy& p, const sim::observation& obs, int warmup
     return m % 2 ? ms[m / 2] : 0.5 * (ms[m / 2 - 1] + ms[m / 2]);
 }
 
-}  // namespace vlat::policies
+}  // namespace vlat::recipes

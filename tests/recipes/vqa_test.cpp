@@ -10,14 +10,14 @@
 
 #include "support/test_util.hpp"
 #include "vlat/policies/presets.hpp"
-#include "vlat/policies/vqa.hpp"
+#include "vlat/recipes/vqa.hpp"
 #include "vlat/sim/tasks.hpp"
 #include "vlat/sim/world.hpp"
 #include "vlat/train/grad_check.hpp"
 
 using namespace vlat;
 using namespace vlat::test;
-using policies::vqa_type;
+using recipes::vqa_type;
 using policies::word_tokenizer;
 
 namespace {
@@ -32,18 +32,18 @@ const word_tokenizer& tok() {
 
 // The answer of `question` among the world's questions; "" when it is not asked.
 std::string answer_of(const sim::world& w, const std::string& question) {
-    for (const auto& q : policies::vqa_questions(w))
+    for (const auto& q : recipes::vqa_questions(w))
         if (q.question == question) return q.answer;
     return {};
 }
 
-const policies::vqa_set& small_set() {
-    static const policies::vqa_set s = [] {
-        policies::vqa_options o;
+const recipes::vqa_set& small_set() {
+    static const recipes::vqa_set s = [] {
+        recipes::vqa_options o;
         o.init_count = 1;
         o.mid_states = 1;
         o.seed = 11;
-        return policies::make_vqa_set(tok(), o);
+        return recipes::make_vqa_set(tok(), o);
     }();
     return s;
 }
@@ -108,7 +108,7 @@ TEST_CASE("vqa: bodies in a shut drawer are not asked about", "[policies]") {
     CHECK(answer_of(w, "what color is the white mug") == "white");
     CHECK(answer_of(w, "what is in the bottom drawer") == "mug");
     w.set_joint(d, 0.0);
-    CHECK(policies::vqa_hidden(w, w.require("white_mug_1")));
+    CHECK(recipes::vqa_hidden(w, w.require("white_mug_1")));
     CHECK(answer_of(w, "what color is the white mug").empty());
     CHECK(answer_of(w, "what is in the bottom drawer").empty());  // a shut drawer is not a visible receptacle
     CHECK(answer_of(w, "is the bottom drawer open") == "no");
@@ -116,11 +116,11 @@ TEST_CASE("vqa: bodies in a shut drawer are not asked about", "[policies]") {
 
 TEST_CASE("vqa: generator is deterministic, covers every type, answers are vocabulary words", "[policies]") {
     const auto& a = small_set();
-    policies::vqa_options o;
+    recipes::vqa_options o;
     o.init_count = 1;
     o.mid_states = 1;
     o.seed = 11;
-    const auto b = policies::make_vqa_set(tok(), o);
+    const auto b = recipes::make_vqa_set(tok(), o);
     REQUIRE(a.samples.size() == b.samples.size());
     REQUIRE(a.scenes.size() == b.scenes.size());
     CHECK(a.scenes.size() == 40 * 3);
@@ -133,14 +133,14 @@ TEST_CASE("vqa: generator is deterministic, covers every type, answers are vocab
         CHECK(a.scenes[i].wrist.pixels == b.scenes[i].wrist.pixels);
     }
     o.seed = 12;
-    const auto c = policies::make_vqa_set(tok(), o);
+    const auto c = recipes::make_vqa_set(tok(), o);
     std::size_t differ = 0;
     for (std::size_t i = 0; i < std::min(a.samples.size(), c.samples.size()); ++i) differ += a.samples[i].question != c.samples[i].question;
     CHECK(differ > 0);
 
     const auto counts = a.count();
-    for (vqa_type t : policies::all_vqa_types) {
-        INFO(policies::vqa_type_name(t));
+    for (vqa_type t : recipes::all_vqa_types) {
+        INFO(recipes::vqa_type_name(t));
         CHECK(counts[static_cast<std::size_t>(t)] >= 20);
     }
     std::size_t done_yes = 0, stages[3] = {0, 0, 0};
@@ -162,10 +162,10 @@ TEST_CASE("vqa: generator is deterministic, covers every type, answers are vocab
 }
 
 TEST_CASE("vqa: answers are balanced within every type", "[policies]") {
-    const auto m = policies::vqa_majority_baseline(small_set());
-    for (vqa_type t : policies::all_vqa_types) {
+    const auto m = recipes::vqa_majority_baseline(small_set());
+    for (vqa_type t : recipes::all_vqa_types) {
         const auto k = static_cast<std::size_t>(t);
-        INFO(policies::vqa_type_name(t) << ": majority '" << m.answer[k] << "' " << m.share[k] << " of " << m.count[k]);
+        INFO(recipes::vqa_type_name(t) << ": majority '" << m.answer[k] << "' " << m.share[k] << " of " << m.count[k]);
         CHECK(m.share[k] <= 0.5 + 1.0 / double(m.count[k]));
     }
     CHECK(m.overall < 0.5);
@@ -180,7 +180,7 @@ TEST_CASE("vqa: the loss is read at the last valid text token, and its gradients
         if (std::none_of(idx.begin(), idx.end(), [&](std::size_t j) { return set.samples[j].words == set.samples[i].words; }))
             idx.push_back(i);
     REQUIRE(idx.size() == 3);
-    policies::vqa_batch<small_cfg> xb;
+    recipes::vqa_batch<small_cfg> xb;
     xb.fill(set, idx);
     for (std::size_t b = 0; b < 3; ++b) {
         CHECK(xb.answer_token[b] == BB::layout().text.begin + set.samples[idx[b]].words - 1);
@@ -193,11 +193,11 @@ TEST_CASE("vqa: the loss is read at the last valid text token, and its gradients
     workspace ws;
     auto loss = [&] {
         ws.reset();
-        return double(policies::vqa_loss(bb, xb, ws, false));
+        return double(recipes::vqa_loss(bb, xb, ws, false));
     };
     auto backward = [&] {
         ws.reset();
-        policies::vqa_loss(bb, xb, ws, true);
+        recipes::vqa_loss(bb, xb, ws, true);
     };
     grad_check_options o;
     o.abs_floor = 2e-2;  // as the backbone's own check: float rounding through every block
@@ -218,19 +218,19 @@ TEST_CASE("vqa: a short training run beats the majority baseline", "[policies]")
     policies::backbone<small_cfg> bb(tok().size());
     rng r(test_seed(21));
     bb.init(r);
-    const auto before = policies::vqa_accuracy(bb, set);
-    policies::vqa_train_options o;
+    const auto before = recipes::vqa_accuracy(bb, set);
+    recipes::vqa_train_options o;
     o.steps = 500;
     o.batch = 16;
     o.warmup = 20;
     o.lr = 2e-3;
     o.seed = 5;
     float first = 0;
-    const double last = policies::train_vqa(bb, set, o, [&](const policies::vqa_step_log& l) {
+    const double last = recipes::train_vqa(bb, set, o, [&](const recipes::vqa_step_log& l) {
         if (l.step == 0) first = l.loss;
     });
-    const auto after = policies::vqa_accuracy(bb, set);
-    const auto m = policies::vqa_majority_baseline(set);
+    const auto after = recipes::vqa_accuracy(bb, set);
+    const auto m = recipes::vqa_majority_baseline(set);
     INFO("loss " << first << " -> " << last << ", accuracy " << before.accuracy() << " -> " << after.accuracy() << ", majority "
                  << m.overall << ", colour " << after.accuracy(vqa_type::colour));
     CHECK(last < 0.6 * first);
@@ -253,8 +253,8 @@ TEST_CASE("vqa: pretrained backbone checkpoint round trip with the vocabulary", 
     bb.visit_params([&](std::string_view, const auto& p) { va.insert(va.end(), p.value.span().begin(), p.value.span().end()); });
     back.model.visit_params([&](std::string_view, const auto& p) { vb.insert(vb.end(), p.value.span().begin(), p.value.span().end()); });
     CHECK(va == vb);
-    const auto a1 = policies::vqa_accuracy(bb, small_set(), 4);
-    const auto a2 = policies::vqa_accuracy(back.model, small_set(), 4);
+    const auto a1 = recipes::vqa_accuracy(bb, small_set(), 4);
+    const auto a2 = recipes::vqa_accuracy(back.model, small_set(), 4);
     CHECK(a1.total_correct == a2.total_correct);
     // Another config is refused, naming the field.
     using other_cfg = policies::backbone_config<32, 2, 64, 2, 16, 1, 1, true, false, gelu_erf, 64, 16, 8>;
@@ -264,22 +264,22 @@ TEST_CASE("vqa: pretrained backbone checkpoint round trip with the vocabulary", 
 }
 
 TEST_CASE("vqa: the tiny VLM pretrains above the baseline on held-out scenes", "[policies][slow]") {
-    policies::vqa_options o;
+    recipes::vqa_options o;
     o.init_count = 3;
     o.seed = 1;
-    const auto train_set = policies::make_vqa_set(tok(), o);
+    const auto train_set = recipes::make_vqa_set(tok(), o);
     o.init_begin = 0;
     o.init_count = 1;
-    const auto eval_set = policies::make_vqa_set(tok(), o);
+    const auto eval_set = recipes::make_vqa_set(tok(), o);
     policies::tiny_vlm bb(tok().size());
     rng r(test_seed(41));
     bb.init(r);
-    policies::vqa_train_options t;
+    recipes::vqa_train_options t;
     t.steps = 300;
     t.seed = 2;
-    policies::train_vqa(bb, train_set, t);
-    const auto acc = policies::vqa_accuracy(bb, eval_set);
-    const auto m = policies::vqa_majority_baseline(eval_set);
+    recipes::train_vqa(bb, train_set, t);
+    const auto acc = recipes::vqa_accuracy(bb, eval_set);
+    const auto m = recipes::vqa_majority_baseline(eval_set);
     INFO("held-out accuracy " << acc.accuracy() << ", majority " << m.overall);
     CHECK(acc.accuracy() > m.overall + 0.10);
 }

@@ -1,4 +1,4 @@
-// vlat/policies/anchor_align.hpp -- Anchor-and-Align: LoRA finetuning of a VQA-pretrained backbone
+// vlat/recipes/anchor_align.hpp -- Anchor-and-Align: LoRA finetuning of a VQA-pretrained backbone
 // into an L1-regression chunk policy, with layer-wise anchoring to the pretrained backbone and
 // language-action alignment through the frozen LM head.
 //
@@ -59,11 +59,20 @@
 #include "vlat/policies/backbone.hpp"
 #include "vlat/policies/policy.hpp"
 #include "vlat/policies/tokenizer.hpp"
-#include "vlat/policies/vocabulary.hpp"
-#include "vlat/policies/vqa.hpp"
+#include "vlat/sim/language.hpp"
+#include "vlat/recipes/vqa.hpp"
 #include "vlat/train/losses.hpp"
+#include "vlat/train/optim.hpp"
 
-namespace vlat::policies {
+namespace vlat::recipes {
+
+using policies::backbone;
+using policies::backbone_config;
+using policies::libero_action_dim;
+using policies::policy;
+using policies::token_layout;
+using policies::word_tokenizer;
+
 
 enum class anchor_align_mode : std::uint8_t { action_only, anchor, align, anchor_align, frozen, knowledge_insulation };
 
@@ -182,7 +191,7 @@ struct anchor_align {
             const bool adapter = n.find("lora_A") != std::string_view::npos || n.find("lora_B") != std::string_view::npos;
             p.frozen = !(adapter && cfg.adapters_train());
         });
-        policy.head.visit_params([](std::string_view, auto& p) { p.frozen = false; });
+        train::set_frozen(policy.head, "", false);
         w_proj.weight.frozen = !cfg.aligning();
     }
 
@@ -195,7 +204,7 @@ struct anchor_align {
     // Vocabulary ids of vocab::direction_words (the tokenizer must contain them).
     std::array<int, 6> direction_ids() const {
         std::array<int, 6> ids{};
-        for (std::size_t i = 0; i < 6; ++i) ids[i] = int(policy.tokenizer.id(vocab::direction_words[i], true));
+        for (std::size_t i = 0; i < 6; ++i) ids[i] = int(policy.tokenizer.id(sim::vocab::direction_words[i], true));
         return ids;
     }
     // Token index of sample i's last valid text token, or -1 when its text slot is empty.
@@ -392,4 +401,4 @@ private:
     }
 };
 
-}  // namespace vlat::policies
+}  // namespace vlat::recipes

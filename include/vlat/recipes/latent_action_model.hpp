@@ -1,7 +1,7 @@
-// vlat/policies/latent_action_model.hpp -- UniVLA's latent action model (LAM) over frozen frame
+// vlat/recipes/latent_action_model.hpp -- UniVLA's latent action model (LAM) over frozen frame
 // features, with its two training stages and the single-stage (Genie-style) variant.
 //
-// Frame features (policies/univla.hpp: frame_features concept): each frame is N tokens of width F
+// Frame features (recipes/univla.hpp: frame_features concept): each frame is N tokens of width F
 // from a frozen image encoder. A pair (o_t, o_{t+k}) gives f_t, f_k: (B*N, F).
 // Encoder (inverse dynamics), per sample, the tokens
 //   [ q_ti (Q) | q_tc (Q, stage 2 only) | proj(f_t) (N) | proj(f_k) (N) ]  + encoder.pos_embed
@@ -54,8 +54,9 @@
 #include "vlat/layers/linear.hpp"
 #include "vlat/layers/norm.hpp"
 #include "vlat/layers/transformer_block.hpp"
+#include "vlat/train/optim.hpp"
 
-namespace vlat::policies {
+namespace vlat::recipes {
 
 template <std::size_t FeatTokens, std::size_t FeatDim, std::size_t Dim, std::size_t Heads, std::size_t MlpDim,
           std::size_t EncBlocks, std::size_t DecBlocks, std::size_t LangDim, std::size_t Queries = 4,
@@ -151,7 +152,7 @@ struct latent_action_model {
         vq_tc.cfg = vq_ti.cfg;
         up_tc.init(r);
         vq_ti.embed.frozen = true;
-        lang_proj.visit_params([](std::string_view, auto& p) { p.frozen = true; });
+        train::set_frozen(lang_proj, "");
     }
 
     template <class F_>
@@ -510,4 +511,4 @@ private:
     }
 };
 
-}  // namespace vlat::policies
+}  // namespace vlat::recipes

@@ -1,4 +1,4 @@
-// vlat/policies/actalign.hpp -- ActAlign: action-aware representation alignment of the backbone's
+// vlat/recipes/actalign.hpp -- ActAlign: action-aware representation alignment of the backbone's
 // CLS states through the flow head's own action decoder.
 //
 // Model (per sample; B samples, C chunk steps, D backbone width, Dh flow-head width, A actions):
@@ -45,7 +45,12 @@
 #include "vlat/policies/policy.hpp"
 #include "vlat/policies/tokenizer.hpp"
 
-namespace vlat::policies {
+namespace vlat::recipes {
+
+using policies::backbone;
+using policies::policy;
+using policies::word_tokenizer;
+
 
 struct actalign_config {
     bool align = true;          // L_align on
@@ -157,4 +162,4 @@ private:
     }
 };
 
-}  // namespace vlat::policies
+}  // namespace vlat::recipes

@@ -1,7 +1,7 @@
-// vlat/policies/univla.hpp -- UniVLA: a backbone that predicts task-centric latent action tokens
+// vlat/recipes/univla.hpp -- UniVLA: a backbone that predicts task-centric latent action tokens
 // as new vocabulary entries, and a latent action decoder that turns them into the robot's chunk.
 //
-// Frame features (for the latent action model, policies/latent_action_model.hpp): any type
+// Frame features (for the latent action model, recipes/latent_action_model.hpp): any type
 // satisfying frame_features: `tokens`, `dim` and extract(frame, out (tokens*dim), ws) const. The
 // default, backbone_patch_features<Backbone, Pool>, runs a frozen backbone on the agentview frame
 // alone (wrist and proprio zero, the text slot all padding) and returns its final-normed outputs
@@ -29,7 +29,7 @@
 //   then the decoder. act() keeps the codes it predicted, so at step t the history is the
 //   prediction made at step t - k (the pair (o_{t-k}, o_t) of training), reset at step 0.
 // Closed loop: univla has the members policy_runner needs (C, session, act), so policy_runner
-// and policies::evaluate work unchanged, temporal ensembling (weights exp(-0.1 i)) included.
+// and recipes::evaluate work unchanged, temporal ensembling (weights exp(-0.1 i)) included.
 // Names: "backbone.*", "decoder.*".
 #pragma once
 
@@ -60,8 +60,19 @@
 #include "vlat/sim/control.hpp"
 #include "vlat/sim/eval.hpp"
 #include "vlat/sim/image.hpp"
+#include "vlat/train/optim.hpp"
 
-namespace vlat::policies {
+namespace vlat::recipes {
+
+using policies::backbone;
+using policies::encode_text_slot;
+using policies::fill_language_slot;
+using policies::libero_action_dim;
+using policies::libero_proprio_dim;
+using policies::normalizer;
+using policies::policy;
+using policies::word_tokenizer;
+
 
 // ---------------------------------------------------------------------------------------------
 // Frame features
@@ -210,10 +221,10 @@ struct univla {
         visit_prefixed("decoder", decoder, f);
     }
     void set_backbone_frozen(bool on) {
-        backbone.visit_params([&](std::string_view, auto& p) { p.frozen = on; });
+        train::set_frozen(backbone, "", on);
     }
     void set_decoder_frozen(bool on) {
-        decoder.visit_params([&](std::string_view, auto& p) { p.frozen = on; });
+        train::set_frozen(decoder, "", on);
     }
 
     struct batch {
@@ -589,4 +600,4 @@ private:
     normalizer anorm_;
 };
 
-}  // namespace vlat::policies
+}  // namespace vlat::recipes

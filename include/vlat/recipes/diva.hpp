@@ -1,4 +1,4 @@
-// vlat/policies/diva.hpp -- DIVA: a discrete diffusion VLA over learned action tokens that live in
+// vlat/recipes/diva.hpp -- DIVA: a discrete diffusion VLA over learned action tokens that live in
 // the backbone's vocabulary, with a continuous policy head on the action hidden states.
 //
 // Vocabulary (V_w words of the word tokenizer, K action codes of the tokenizer, one MASK):
@@ -36,7 +36,7 @@
 //   latent and plain mode one more forward of the fully unmasked sequence gives H'_A and the
 //   policy head turns it into the chunk (flow head: Euler from noise_scale * N(0, I)).
 // Closed loop: diva has the members policy_runner needs (C, session, act), so
-//   policy_runner<diva<...>> and policies::evaluate work unchanged, temporal ensembling included.
+//   policy_runner<diva<...>> and recipes::evaluate work unchanged, temporal ensembling included.
 // Names: "backbone.*", "action_tokenizer.*", "latent_proj.*", "head.*" ("head.conv.*",
 //   "head.out.*" or "head.flow.*").
 #pragma once
@@ -61,6 +61,7 @@
 #include "vlat/heads/action_tokenizer.hpp"
 #include "vlat/heads/bins.hpp"
 #include "vlat/heads/common.hpp"
+#include "vlat/heads/diva_heads.hpp"
 #include "vlat/heads/masked_decoding.hpp"
 #include "vlat/kernels/gemm.hpp"
 #include "vlat/layers/common.hpp"
@@ -72,214 +73,42 @@
 #include "vlat/policies/tokenizer.hpp"
 #include "vlat/sim/control.hpp"
 #include "vlat/train/optim.hpp"
+#include "vlat/train/tokenizer_training.hpp"
 
-namespace vlat::policies {
+namespace vlat::recipes {
 
-// ---------------------------------------------------------------------------------------------
-// Policy heads on the action hidden states h: (B*L, D), L action positions per sample.
+using policies::backbone;
+using policies::fill_language_slot;
+using policies::libero_action_dim;
+using policies::libero_proprio_dim;
+using policies::normalizer;
+using policies::policy;
+using policies::word_tokenizer;
 
-// Convolutional head: y = out(gelu(conv(h))) per sample, conv1d D -> H (kernel 3, padding 1) over
-// the L positions; out: linear H -> S*A, position l gives chunk steps l S .. l S + S - 1 (S = C / L).
-template <std::size_t D, std::size_t L, std::size_t C, std::size_t A, std::size_t H = 128>
-struct diva_conv_head {
-    static_assert(C % L == 0, "diva_conv_head: the chunk length must be a multiple of the action positions");
-    static constexpr std::size_t S = C / L;
-    static constexpr std::size_t cond_dim = D, num_positions = L, chunk_len = C, action_dim = A;
-    conv1d<D, H, 3, 1, 1> conv;
-    linear<H, S * A> out;
-
-    struct cache {
-        typename conv1d<D, H, 3, 1, 1>::cache cv;
-        typename linear<H, S * A>::cache lo;
-        matrix_view<const float, H> pre;  // (B*L, H) conv output
-        const float* dy = nullptr;        // (B*C*A) d loss / d y
-        std::size_t rows = 0;             // B*L
-    };
-    void init(rng& r) {
-        conv.init(r);
-        out.init(r);
-    }
-    template <class F>
-    void visit_params(F&& f) {
-        visit_prefixed("conv", conv, f);
-        visit_prefixed("out", out, f);
-    }
-    // h: (B*L, D) -> y: (B*C, A).
-    void forward(matrix_view<const float, D> h, matrix_view<float, A> y, cache& c, workspace& ws) const {
-        VLAT_CHECK(h.rows() % L == 0 && y.rows() == h.rows() / L * C,
-                   "diva_conv_head: h has " << h.rows() << " rows (need a multiple of L = " << L << "), y " << y.rows()
-                                            << " (need " << h.rows() / L * C << ")");
-        const std::size_t B = h.rows() / L;
-        auto pre = ws.alloc_matrix<float, H>(B * L);
-        conv.forward(h, B, pre, c.cv, ws);
-        auto act = ws.alloc_matrix<float, H>(B * L);
-        gelu_erf::forward(pre.data(), act.data(), pre.size());
-        out.forward(act, matrix_view<float, S * A>(y.data(), B * L), c.lo, ws);
-        c.pre = pre;
-        c.rows = B * L;
-    }
-    // L_reg = MSE(y, target) over (B, C, A).
-    float loss(matrix_view<const float, D> h, matrix_view<const float, A> target, cache& c, workspace& ws, rng&) const {
-        auto y = ws.alloc_matrix<float, A>(target.rows());
-        forward(h, y, c, ws);
-        float* d = ws.alloc<float>(y.size());
-        c.dy = d;
-        return heads::regression_loss(heads::regression_loss_kind::mse, {y.data(), y.size()},
-                                      {target.data(), target.rows() * A}, {d, y.size()});
-    }
-    // dh: (B*L, D) overwritten; params +=. scale multiplies the loss gradient.
-    void backward(const cache& c, matrix_view<float, D> dh, workspace& ws, float scale = 1.f) {
-        workspace_scope scope(ws);
-        auto dy = ws.alloc_matrix<float, S * A>(c.rows);
-        for (std::size_t i = 0; i < dy.size(); ++i) dy.data()[i] = scale * c.dy[i];
-        auto dact = ws.alloc_matrix<float, H>(c.rows);
-        out.backward(c.lo, dy, dact, ws);
-        gelu_erf::backward(c.pre.data(), dact.data(), dact.data(), dact.size());
-        conv.backward(c.cv, dact, dh, ws);
-    }
-    void predict(matrix_view<const float, D> h, matrix_view<float, A> chunk, workspace& ws, rng&, float) const {
-        workspace_scope scope(ws);
-        cache c;
-        forward(h, chunk, c, ws);
-    }
-};
-
-// Diffusion-policy head: a flow_matching_head whose cross-attention reads the L action hidden
-// states of its sample (cond = h, B*L rows). L_reg is its flow-matching loss.
-template <class Flow>
-struct diva_flow_head {
-    static constexpr std::size_t cond_dim = Flow::cond_dim, chunk_len = Flow::chunk_len, action_dim = Flow::action_dim;
-    static constexpr std::size_t D = cond_dim, A = action_dim;
-    Flow flow;
-    using cache = typename Flow::cache;
-    void init(rng& r) { flow.init(r); }
-    template <class F>
-    void visit_params(F&& f) {
-        visit_prefixed("flow", flow, f);
-    }
-    float loss(matrix_view<const float, D> h, matrix_view<const float, A> target, cache& c, workspace& ws, rng& r) const {
-        return flow.loss(h, target, c, ws, r);
-    }
-    void backward(const cache& c, matrix_view<float, D> dh, workspace& ws, float scale = 1.f) { flow.backward(c, dh, ws, scale); }
-    // Euler from noise_scale * N(0, I) (0: the deterministic path from the noise mean).
-    void predict(matrix_view<const float, D> h, matrix_view<float, A> chunk, workspace& ws, rng& r, float noise_scale) const {
-        thread_local std::array<typename Flow::kv_cache, Flow::num_blocks> kv;
-        workspace_scope scope(ws);
-        auto noise = ws.alloc_matrix<float, A>(chunk.rows());
-        r.fill_normal({noise.data(), noise.size()});
-        for (std::size_t i = 0; i < noise.size(); ++i) noise.data()[i] *= noise_scale;
-        flow.predict_from_noise(h, noise, chunk, kv, ws);
-    }
-};
 
 // ---------------------------------------------------------------------------------------------
-// Stage 1: the tokenizer's cold start.
+// Stage 1: the tokenizer's cold start (train::fit_action_tokenizer), reported beside 256 bins.
 
-struct tokenizer_training {
-    std::size_t batch = 32;           // chunks per step
-    std::size_t warmup = 100;         // autoencoder steps (quantizer bypassed) before k-means init
-    std::size_t min_steps = 400;      // VQ steps before convergence is tested
-    std::size_t max_steps = 3000;     // VQ steps at most
-    std::size_t check_every = 100;    // VQ steps between reconstruction checks
-    double tol = 0.02;                // converged when the MSE improves by less than this fraction
-    double lr = 1e-3;
-    std::size_t eval_chunks = 256;    // fixed subset for the checks
-    float dead_threshold = 0.1f;      // dead-code restart (vq_config)
-};
-struct tokenizer_report {
-    std::size_t steps = 0;            // warm-up + VQ steps run
-    bool converged = false;
-    double mse = 0;                   // decode(encode(x)) MSE on every chunk
+using train::tokenizer_training;
+struct tokenizer_report : train::tokenizer_report {
     double bins_mse = 0, bins_mean_abs = 0;  // 256-bin round trip of the same values
-    double used_fraction = 0;         // codes used over all chunks / K
-    std::vector<std::pair<std::size_t, double>> curve;  // (step, subset MSE)
 };
 
 // Trains tok on chunks (N*C, A) (normalized), reports its reconstruction beside 256 bins.
 template <class Tok>
 tokenizer_report train_action_tokenizer(Tok& tok, matrix_view<const float, Tok::action_dim> chunks, const tokenizer_training& o,
                                         rng& r) {
-    constexpr std::size_t C = Tok::chunk_len, A = Tok::action_dim, L = Tok::num_tokens, Dz = Tok::latent_dim;
-    VLAT_CHECK(chunks.rows() >= C && chunks.rows() % C == 0,
-               "train_action_tokenizer: chunks has " << chunks.rows() << " rows, not a positive multiple of C = " << C);
-    VLAT_CHECK(o.batch > 0 && o.check_every > 0, "train_action_tokenizer: batch and check_every must be > 0");
-    const std::size_t N = chunks.rows() / C;
-    tokenizer_report rep;
-    std::vector<float> xb(o.batch * C * A);
-    std::vector<std::int32_t> ids(o.batch * L);
-    std::vector<float> sub;
-    for (std::size_t i = 0; i < std::min(N, o.eval_chunks); ++i) {
-        const std::size_t k = i * N / std::min(N, o.eval_chunks);
-        sub.insert(sub.end(), chunks.row(k * C), chunks.row(k * C) + C * A);
-    }
-    const matrix_view<const float, A> subv(sub.data(), sub.size() / A);
-    train::adamw opt(tok, train::adamw_config{.lr = o.lr, .weight_decay = 0.0});
-    workspace ws;
-    auto draw = [&] {
-        for (std::size_t b = 0; b < o.batch; ++b) {
-            const std::size_t k = std::size_t(r.below(N));
-            std::memcpy(xb.data() + b * C * A, chunks.row(k * C), C * A * sizeof(float));
-        }
-    };
-    auto step = [&] {
-        draw();
-        zero_grad(tok);
-        ws.reset();
-        typename Tok::cache c;
-        tok.forward(matrix_view<const float, A>(xb.data(), o.batch * C), ids, c, ws);
-        tok.backward(c, ws);
-        opt.step(tok);
-        if (!tok.bypass_quantizer) tok.update(c, r);
-        ++rep.steps;
-    };
-    tok.bypass_quantizer = true;
-    for (std::size_t s = 0; s < o.warmup; ++s) step();
-    {
-        // k-means init of the codebook from the latents of (up to) 64 K rows of chunks.
-        const std::size_t n = std::min(N, std::max<std::size_t>(64, (8 * Tok::vocab_size + L - 1) / L));
-        ws.reset();
-        typename Tok::cache c;
-        std::vector<float> x(n * C * A);
-        for (std::size_t b = 0; b < n; ++b) std::memcpy(x.data() + b * C * A, chunks.row((b * N / n) * C), C * A * sizeof(float));
-        auto z = ws.alloc_matrix<float, Dz>(n * L);
-        tok.encode_latents(matrix_view<const float, A>(x.data(), n * C), n, z, c, ws);
-        if (n * L >= Tok::vocab_size) tok.vq.kmeans_init(z, r);
-    }
-    tok.bypass_quantizer = false;
-    tok.vq.cfg.dead_threshold = o.dead_threshold;
-    double prev = tok.reconstruction_error(subv, ws);
-    rep.curve.push_back({rep.steps, prev});
-    for (std::size_t s = 1; s <= o.max_steps; ++s) {
-        step();
-        if (s % o.check_every == 0) {
-            const double e = tok.reconstruction_error(subv, ws);
-            rep.curve.push_back({rep.steps, e});
-            if (s >= o.min_steps && e > (1.0 - o.tol) * prev) {
-                rep.converged = true;
-                break;
-            }
-            prev = std::min(prev, e);
-        }
-    }
-    rep.mse = tok.reconstruction_error(chunks, ws);
-    std::vector<char> used(Tok::vocab_size, 0);
-    std::vector<std::int32_t> one(L);
+    tokenizer_report rep{train::fit_action_tokenizer(tok, chunks, o, r)};
     double se = 0, ae = 0;
-    for (std::size_t k = 0; k < N; ++k) {
-        tok.encode(chunks.middle_rows(k * C, C), one, ws);
-        for (auto id : one) used[std::size_t(id)] = 1;
-        for (std::size_t i = 0; i < C * A; ++i) {
-            const float v = chunks.row(k * C)[i];
-            const double d = double(v) - double(heads::uniform_bins::decode(heads::uniform_bins::encode(v)));
-            se += d * d;
-            ae += std::fabs(d);
-        }
+    const std::size_t n = chunks.rows() * Tok::action_dim;
+    for (std::size_t i = 0; i < n; ++i) {
+        const float v = chunks.data()[i];
+        const double d = double(v) - double(heads::uniform_bins::decode(heads::uniform_bins::encode(v)));
+        se += d * d;
+        ae += std::fabs(d);
     }
-    rep.bins_mse = se / double(N * C * A);
-    rep.bins_mean_abs = ae / double(N * C * A);
-    std::size_t nu = 0;
-    for (char u : used) nu += u != 0;
-    rep.used_fraction = double(nu) / double(Tok::vocab_size);
+    rep.bins_mse = se / double(n);
+    rep.bins_mean_abs = ae / double(n);
     return rep;
 }
 
@@ -701,4 +530,4 @@ private:
     }
 };
 
-}  // namespace vlat::policies
+}  // namespace vlat::recipes

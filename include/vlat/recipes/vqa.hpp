@@ -1,6 +1,6 @@
-// vlat/policies/vqa.hpp -- visual question answering about tabletop scenes: data, training, scores.
+// vlat/recipes/vqa.hpp -- visual question answering about tabletop scenes: data, training, scores.
 //
-// Questions (templates and direction frame in policies/vocabulary.hpp) are generated from the world
+// Questions (templates and direction frame in sim/language.hpp) are generated from the world
 // state, and every answer is ONE word of the vocabulary:
 //   colour       colour name of a visible object or fixture (nearest reference colour of its RGB)
 //   relation     dominant planar direction of a's centre from b's (|d| >= 4 cm and >= 1.5x the
@@ -59,7 +59,7 @@
 #include "vlat/policies/backbone.hpp"
 #include "vlat/policies/presets.hpp"
 #include "vlat/policies/tokenizer.hpp"
-#include "vlat/policies/vocabulary.hpp"
+#include "vlat/sim/language.hpp"
 #include "vlat/sim/expert.hpp"
 #include "vlat/sim/image.hpp"
 #include "vlat/sim/observe.hpp"
@@ -69,7 +69,13 @@
 #include "vlat/train/optim.hpp"
 #include "vlat/train/schedule.hpp"
 
-namespace vlat::policies {
+namespace vlat::recipes {
+
+using policies::backbone;
+using policies::encode_text_slot;
+using policies::tiny_vlm_config;
+using policies::word_tokenizer;
+
 
 enum class vqa_type : std::uint8_t { colour, relation, relation_yn, object_at, drawer_open, gripper_dir, task_done };
 inline constexpr std::size_t n_vqa_types = 7;
@@ -106,7 +112,7 @@ inline bool vqa_hidden(const sim::world& w, int i) {
 
 // Every question the world state answers, with its answer (types in all_vqa_types order).
 inline std::vector<vqa_question> vqa_questions(const sim::world& w) {
-    namespace vc = vocab;
+    namespace vc = sim::vocab;
     std::vector<vqa_question> out;
     const int n = static_cast<int>(w.bodies().size());
     auto askable = [&](int i) { return vc::nameable(w[i]) && !vqa_hidden(w, i) && i != w.held(); };
@@ -611,4 +617,4 @@ vqa_scores vqa_accuracy(const backbone<Cfg>& bb, const vqa_set& set, std::size_t
     return vqa_score(set, pred);
 }
 
-}  // namespace vlat::policies
+}  // namespace vlat::recipes
