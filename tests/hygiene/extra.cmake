@@ -66,3 +66,22 @@ if(CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64)$")
       $<$<BOOL:${VLAT_WERROR}>:-Werror>)
   endforeach()
 endif()
+
+# The dependency rule of include/vlat/ (tests/hygiene/include_rules.cmake has the table): every
+# header's #include lines, checked in ctest. The second entry runs the same check on a small tree
+# written here with a layer that includes a policy and a kernel that includes Eigen, and passes
+# only when the check names both.
+add_test(NAME include_rules
+         COMMAND ${CMAKE_COMMAND} -DVLAT_INCLUDE_ROOT=${PROJECT_SOURCE_DIR}/include
+                 -P ${CMAKE_CURRENT_LIST_DIR}/include_rules.cmake)
+set_tests_properties(include_rules PROPERTIES LABELS hygiene)
+set(_bad_root ${CMAKE_CURRENT_BINARY_DIR}/include_rules_bad)
+file(CONFIGURE OUTPUT ${_bad_root}/vlat/layers/upward.hpp
+     CONTENT "#pragma once\n#include \"vlat/core/tensor.hpp\"\n#include \"vlat/policies/policy.hpp\"\n")
+file(CONFIGURE OUTPUT ${_bad_root}/vlat/kernels/eigen.hpp CONTENT "#pragma once\n#include <Eigen/Core>\n")
+file(CONFIGURE OUTPUT ${_bad_root}/vlat/sim/ok.hpp
+     CONTENT "#pragma once\n#include \"vlat/core/assert.hpp\"\n#include \"vlat/io/file.hpp\"\n#include <Eigen/Core>\n")
+add_test(NAME include_rules_rejects_violations
+         COMMAND ${CMAKE_COMMAND} -DVLAT_INCLUDE_ROOT=${_bad_root} -P ${CMAKE_CURRENT_LIST_DIR}/include_rules.cmake)
+set_tests_properties(include_rules_rejects_violations PROPERTIES LABELS hygiene
+  PASS_REGULAR_EXPRESSION "2 include\\(s\\) against the dependency rule:.*vlat/kernels/eigen.hpp:2: kernels must not include <Eigen/Core>.*vlat/layers/upward.hpp:3: layers must not include vlat/policies/policy.hpp")
