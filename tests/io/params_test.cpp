@@ -2,7 +2,9 @@
 // failed load changes nothing.
 #include <catch2/catch.hpp>
 
+#include <cmath>
 #include <cstdio>
+#include <limits>
 #include <fstream>
 #include <string>
 #include <string_view>
@@ -192,4 +194,40 @@ TEST_CASE("params: sharded checkpoints load through model.safetensors.index.json
     std::remove((dir + "/" + s1).c_str());
     std::remove((dir + "/" + s2).c_str());
     std::remove(index.c_str());
+}
+
+TEST_CASE("params: a NaN or Inf value is refused naming file, tensor and index, unless allowed", "[io]") {
+    const std::string path = "/tmp/vlat_io_params_nonfinite_" + std::to_string(::getpid()) + ".safetensors";
+    tiny_model src;
+    fill(src, 1.f);
+    src.bias.value[2] = std::numeric_limits<float>::quiet_NaN();
+    src.table.value[7] = -std::numeric_limits<float>::infinity();
+    vlat::io::save_params(path, src);
+
+    tiny_model dst;
+    fill(dst, 5.f);
+    const auto before = flat(dst);
+    REQUIRE_THROWS_WITH(vlat::io::load_params(path, dst),
+                        Contains(path + ": load: 2 problem(s), nothing was changed:\n"
+                                        "  '0.bias': element 2 of [3] is NaN (load_options::allow_non_finite loads it anyway)\n"
+                                        "  'emb.weight': element 7 of [2, 5] is -Inf (load_options::allow_non_finite loads it anyway)"));
+    CHECK(flat(dst) == before);
+    // The checkpoint reader shares the check.
+    REQUIRE_THROWS_WITH(vlat::io::load_params(vlat::io::safetensors_view::load(path), dst), Contains("'0.bias': element 2 of [3] is NaN"));
+
+    // Non-strict: the finite tensors load, the others are skipped and reported.
+    vlat::io::load_options lenient;
+    lenient.strict = false;
+    const auto r = vlat::io::load_params(path, dst, lenient);
+    CHECK(r.loaded == std::vector<std::string>{"0.weight"});
+    CHECK(r.skipped == std::vector<std::string>{"0.bias", "emb.weight"});
+    CHECK(dst.bias.value[2] == before[12 + 2]);
+
+    // Opt-out: loaded as they are.
+    vlat::io::load_options allow;
+    allow.allow_non_finite = true;
+    vlat::io::load_params(path, dst, allow);
+    CHECK(std::isnan(dst.bias.value[2]));
+    CHECK(std::isinf(dst.table.value[7]));
+    std::remove(path.c_str());
 }

@@ -12,7 +12,8 @@
 //             any extra string pairs the caller adds
 // Saving is atomic (io/file.hpp). Loading validates the whole file first -- header, every weight
 // and state tensor, and the JSON of config, normalization and steps -- and only then writes the
-// model and the optimizer, so a malformed checkpoint changes nothing.
+// model and the optimizer, so a malformed checkpoint changes nothing. A NaN or Inf in a weight or
+// state tensor is one of the problems (load_options::allow_non_finite, io/params.hpp).
 // An optimizer is anything with visit_state(f) calling f(name, shape, span<float>) and slots()
 // whose elements have .name and .step (vlat::train::adamw and sgd).
 #pragma once
@@ -105,17 +106,23 @@ void save_checkpoint(const std::string& path, const Model& m, const checkpoint_m
     w.write(path);
 }
 
-// Weights only (optimizer tensors in the file are ignored). Strict by default.
+// Weights only (optimizer tensors in the file are ignored). Strict by default. From an already
+// parsed file (errors do not name a path) or from a path (they start with it).
+template <class Model>
+checkpoint_meta load_checkpoint(const safetensors_view& f, Model& m, load_options opt = {}) {
+    checkpoint_meta meta = detail::read_meta(f);
+    opt.ignore_prefixes.emplace_back(optimizer_prefix);
+    const auto slots = detail::model_slots(m, opt.prefix);
+    const detail::staged_load st = detail::stage(f, slots, opt, "checkpoint");
+    detail::commit(slots, st);
+    return meta;
+}
+
 template <class Model>
 checkpoint_meta load_checkpoint(const std::string& path, Model& m, load_options opt = {}) {
     const safetensors_view f = safetensors_view::load(path);
     try {
-        checkpoint_meta meta = detail::read_meta(f);
-        opt.ignore_prefixes.emplace_back(optimizer_prefix);
-        const auto slots = detail::model_slots(m, opt.prefix);
-        const detail::staged_load st = detail::stage(f, slots, opt, "checkpoint");
-        detail::commit(slots, st);
-        return meta;
+        return load_checkpoint(f, m, std::move(opt));
     } catch (const vlat::error& e) {
         throw vlat::error(path + ": " + e.what());
     }
@@ -151,6 +158,7 @@ checkpoint_meta load_checkpoint(const std::string& path, Model& m, Optimizer& op
         });
         load_options state_opt;
         state_opt.strict = true;
+        state_opt.allow_non_finite = opt.allow_non_finite;
         state_opt.prefix = std::string(optimizer_prefix);
         const detail::staged_load sst = detail::stage(f, state_slots, state_opt, "checkpoint optimizer state");
 

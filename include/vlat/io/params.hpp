@@ -11,11 +11,16 @@
 //                     listing every problem with both shapes.
 //   strict = false:   loads what matches; the report lists loaded, missing (model names with no
 //                     tensor), unexpected (file tensors under the prefix that no parameter
-//                     claims) and skipped (present but mis-shaped or of an unconvertible dtype).
+//                     claims) and skipped (present but mis-shaped or of an unconvertible dtype,
+//                     or holding a NaN / Inf).
 // Values are stored as F32; F16/BF16/F64/integer files are converted on load (io/safetensors.hpp).
+// Every loaded value must be finite: a tensor holding NaN or +-Inf is a problem like a wrong shape
+// ("'w': element 5 of [2, 3] is NaN", the first bad flat index in row-major order), unless
+// load_options::allow_non_finite is set.
 #pragma once
 
 #include <algorithm>
+#include <cmath>
 #include <cstddef>
 #include <functional>
 #include <map>
@@ -41,6 +46,8 @@ struct load_options {
     std::string prefix;  // prepended to model names when looking up ("model." loads a sub-module)
     // File tensors under these prefixes are never reported as unexpected (e.g. "optimizer.").
     std::vector<std::string> ignore_prefixes;
+    // Load NaN / +-Inf values as they are (default: a tensor holding one is a problem).
+    bool allow_non_finite = false;
 };
 
 struct load_report {
@@ -76,6 +83,13 @@ struct staged_load {
 };
 
 inline bool starts_with(std::string_view s, std::string_view p) { return s.substr(0, p.size()) == p; }
+
+// Flat (row-major) index of the first NaN or +-Inf in v, or v.size() when all are finite.
+inline std::size_t first_non_finite(std::span<const float> v) noexcept {
+    for (std::size_t k = 0; k < v.size(); ++k)
+        if (!std::isfinite(v[k])) return k;
+    return v.size();
+}
 
 // Validates `slots` against `file` and converts every matching tensor; throws in strict mode on
 // any problem. Nothing is stored.
@@ -114,7 +128,17 @@ inline staged_load stage(std::span<const safetensors_view* const> files, const s
                                          (e.shape == s.shape ? " (dtype cannot be converted)" : ""));
             continue;
         }
-        st.values.emplace_back(i, file.to_f32(s.file_name));
+        std::vector<float> values = file.to_f32(s.file_name);
+        if (!opt.allow_non_finite) {
+            if (const std::size_t bad = first_non_finite(values); bad < values.size()) {
+                st.report.skipped.push_back(s.file_name);
+                st.report.problems.push_back("'" + s.file_name + "': element " + std::to_string(bad) + " of " + shape_string(e.shape) +
+                                             " is " + (std::isnan(values[bad]) ? "NaN" : values[bad] > 0 ? "+Inf" : "-Inf") +
+                                             " (load_options::allow_non_finite loads it anyway)");
+                continue;
+            }
+        }
+        st.values.emplace_back(i, std::move(values));
         st.report.loaded.push_back(s.file_name);
     }
     for (const safetensors_view* f : files) {
