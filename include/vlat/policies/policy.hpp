@@ -22,7 +22,9 @@
 // Checkpoint (save_policy / load_policy): one safetensors file: "backbone.*", "head.*" weights,
 // metadata "vlat.normalization" = {"action": {...}, "proprio": {...}} (normalizer JSON),
 // "vocabulary" = the tokenizer (one word per line), "vlat.config" = the caller's JSON.
-// load_policy validates everything into a copy and only then replaces the policy.
+// load_policy reads the file once, checks the vocabulary against the header before sizing anything
+// from it, validates everything (NaN / Inf weights included) into a copy and only then replaces
+// the policy.
 #pragma once
 
 #include <array>
@@ -500,20 +502,24 @@ void save_policy(const std::string& path, const Policy& p, io::json::value confi
     io::save_checkpoint(path, p, policy_meta(p, std::move(config)));
 }
 
-// Reads normalizers, vocabulary and weights; on any error p is unchanged. Returns the config JSON.
+// Reads normalizers, vocabulary and weights from one read of the file; on any error p is
+// unchanged. The vocabulary is checked against the header (presets.hpp, checked_vocabulary) before
+// the embedding is resized. Returns the config JSON.
 template <class Policy>
-io::json::value load_policy(const std::string& path, Policy& p) {
-    std::string vocab;
-    {
-        const io::safetensors_view f = io::safetensors_view::load(path);
-        const auto it = f.metadata().find("vocabulary");
-        VLAT_CHECK(it != f.metadata().end(), path << ": not a policy checkpoint (metadata 'vocabulary' missing)");
-        vocab = it->second;
-    }
+io::json::value load_policy(const std::string& path, Policy& p, const checkpoint_options& opt = {}) {
+    const io::safetensors_view f = io::safetensors_view::load(path);  // the only read of the file
+    VLAT_CHECK(f.metadata().count(std::string(vocabulary_key)),
+               path << ": not a policy checkpoint (metadata '" << vocabulary_key << "' missing)");
+    const std::string_view vocab = detail::checked_vocabulary<typename Policy::backbone_t>(f, path, "backbone.");
     Policy tmp = p;
-    tmp.tokenizer = word_tokenizer::from_string(vocab);
-    tmp.backbone.set_vocab(tmp.tokenizer.size());
-    io::checkpoint_meta meta = io::load_checkpoint(path, tmp);
+    io::checkpoint_meta meta;
+    try {
+        tmp.tokenizer = word_tokenizer::from_string(vocab);
+        tmp.backbone.set_vocab(tmp.tokenizer.size());
+        meta = io::load_checkpoint(f, tmp, detail::weight_load_options(opt));
+    } catch (const vlat::error& e) {
+        throw vlat::error(path + ": " + e.what());
+    }
     const auto* a = meta.normalization.find("action");
     const auto* pr = meta.normalization.find("proprio");
     VLAT_CHECK(a && pr, path << ": metadata 'vlat.normalization' needs 'action' and 'proprio'");

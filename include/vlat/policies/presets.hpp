@@ -12,9 +12,13 @@
 //
 // Checkpoint (save_pretrained_backbone / load_pretrained_backbone): io::save_checkpoint with the
 // model config as JSON (backbone_config_json) and the vocabulary as word_tokenizer::to_string in
-// metadata "vocabulary". Loading reads the vocabulary first, sizes the text embedding and LM head,
-// checks the config against Cfg (naming the first field that differs) and then loads every weight
-// strictly.
+// metadata "vocabulary". Loading reads the file once; before anything is sized from the
+// vocabulary it counts the words (at most max_vocabulary_words) and compares the count with the
+// header's shape of "text_embed.weight" (and "lm_head.weight" when untied), so a file whose word
+// list does not fit its tensors is rejected in bounded memory. Then it checks the config against
+// Cfg (naming the first field that differs), builds the tokenizer, sizes the text embedding and LM
+// head and loads every weight strictly, rejecting NaN / Inf values unless
+// checkpoint_options::allow_non_finite is set.
 #pragma once
 
 #include <array>
@@ -24,6 +28,7 @@
 #include <span>
 #include <string>
 #include <string_view>
+#include <vector>
 
 #include "vlat/core/assert.hpp"
 #include "vlat/io/checkpoint.hpp"
@@ -100,6 +105,45 @@ io::json::value backbone_config_json(std::size_t vocab_size) {
     return v;
 }
 
+// Options of load_pretrained_backbone and load_policy.
+struct checkpoint_options {
+    bool allow_non_finite = false;  // load NaN / +-Inf weights as they are (default: an error naming the tensor)
+};
+
+namespace detail {
+
+// The word list of checkpoint f, checked against the file's header before anything is built from
+// it: at most max_vocabulary_words words, and the tensors "<prefix>text_embed.weight" (and
+// "<prefix>lm_head.weight" for an untied head) of shape [words, D]. Errors start with `where`.
+template <class Backbone>
+std::string_view checked_vocabulary(const io::safetensors_view& f, const std::string& where, const std::string& prefix) {
+    const auto it = f.metadata().find(std::string(vocabulary_key));
+    VLAT_CHECK(it != f.metadata().end(), where << ": metadata '" << vocabulary_key << "' missing");
+    const std::string_view vocab = it->second;
+    const std::size_t n = word_tokenizer::count_words(vocab);
+    VLAT_CHECK(n <= max_vocabulary_words, where << ": vocabulary has " << n << " words, more than the limit of " << max_vocabulary_words
+                                                << " (max_vocabulary_words)");
+    const std::vector<std::size_t> want{n, Backbone::D};
+    auto check = [&](const std::string& name) {
+        VLAT_CHECK(f.contains(name), where << ": tensor '" << name << "' missing (the vocabulary of " << n << " words needs "
+                                           << io::shape_string(want) << ")");
+        const io::tensor_entry& e = f.entry(name);
+        VLAT_CHECK(e.shape == want, where << ": vocabulary has " << n << " words but tensor '" << name << "' is "
+                                          << io::shape_string(e.shape) << " (expected " << io::shape_string(want) << ")");
+    };
+    check(prefix + "text_embed.weight");
+    if constexpr (!Backbone::tied_lm_head) check(prefix + "lm_head.weight");
+    return vocab;
+}
+
+inline io::load_options weight_load_options(const checkpoint_options& opt) {
+    io::load_options o;
+    o.allow_non_finite = opt.allow_non_finite;
+    return o;
+}
+
+}  // namespace detail
+
 // extra: more metadata pairs (e.g. the training command and accuracy), stored verbatim.
 template <class Cfg>
 void save_pretrained_backbone(const std::string& path, const backbone<Cfg>& bb, const word_tokenizer& tok,
@@ -122,27 +166,29 @@ struct pretrained_backbone {
 
 // Reads a checkpoint written by save_pretrained_backbone into a backbone of config Cfg.
 template <class Cfg = tiny_vlm_config>
-pretrained_backbone<Cfg> load_pretrained_backbone(const std::string& path) {
-    pretrained_backbone<Cfg> out;
-    {
-        const io::safetensors_view f = io::safetensors_view::load(path);
-        const auto it = f.metadata().find(std::string(vocabulary_key));
-        VLAT_CHECK(it != f.metadata().end(), "load_pretrained_backbone: " << path << ": metadata '" << vocabulary_key << "' missing");
-        out.tokenizer = word_tokenizer::from_string(it->second);
-        const auto ct = f.metadata().find("vlat.config");
-        VLAT_CHECK(ct != f.metadata().end(), "load_pretrained_backbone: " << path << ": metadata 'vlat.config' missing");
-        const io::json::value config = io::json::parse(ct->second);
-        VLAT_CHECK(config.is_object(), "load_pretrained_backbone: " << path << ": config is not a JSON object");
-        const io::json::value want = backbone_config_json<Cfg>(out.tokenizer.size());
-        for (const auto& [key, v] : want.as_object()) {
-            const io::json::value* got = config.find(key);
-            VLAT_CHECK(got != nullptr && got->dump() == v.dump(), "load_pretrained_backbone: " << path << ": config '" << key << "' is "
+pretrained_backbone<Cfg> load_pretrained_backbone(const std::string& path, const checkpoint_options& opt = {}) {
+    const std::string where = "load_pretrained_backbone: " + path;
+    const io::safetensors_view f = io::safetensors_view::load(path);  // the only read of the file
+    const std::string_view vocab = detail::checked_vocabulary<backbone<Cfg>>(f, where, "");
+    const auto ct = f.metadata().find("vlat.config");
+    VLAT_CHECK(ct != f.metadata().end(), where << ": metadata 'vlat.config' missing");
+    const io::json::value config = io::json::parse(ct->second);
+    VLAT_CHECK(config.is_object(), where << ": config is not a JSON object");
+    const io::json::value want = backbone_config_json<Cfg>(word_tokenizer::count_words(vocab));
+    for (const auto& [key, v] : want.as_object()) {
+        const io::json::value* got = config.find(key);
+        VLAT_CHECK(got != nullptr && got->dump() == v.dump(), where << ": config '" << key << "' is "
                                                                     << (got ? got->dump() : std::string("missing"))
                                                                     << ", this build expects " << v.dump());
-        }
     }
-    out.model.set_vocab(out.tokenizer.size());
-    out.meta = io::load_checkpoint(path, out.model);
+    pretrained_backbone<Cfg> out;
+    try {
+        out.tokenizer = word_tokenizer::from_string(vocab);
+        out.model.set_vocab(out.tokenizer.size());
+        out.meta = io::load_checkpoint(f, out.model, detail::weight_load_options(opt));
+    } catch (const vlat::error& e) {
+        throw vlat::error(path + ": " + e.what());
+    }
     return out;
 }
 

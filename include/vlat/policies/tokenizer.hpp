@@ -9,7 +9,9 @@
 //   1 <unk>   any word outside the vocabulary (lenient encode)
 //   2..       the words in lexicographic order, so the ids do not depend on corpus order.
 // The vocabulary serialises to one word per line (to_string / from_string), which is how a
-// backbone checkpoint carries it (metadata key "vocabulary").
+// backbone checkpoint carries it (metadata key "vocabulary"). A vocabulary holds at most
+// max_vocabulary_words words (specials included): the embedding and LM head are sized from it, so
+// a file's word list must not decide how much memory a load takes.
 #pragma once
 
 #include <algorithm>
@@ -25,6 +27,10 @@
 #include "vlat/core/assert.hpp"
 
 namespace vlat::policies {
+
+// The tabletop vocabulary has a few hundred words; 65,536 leaves room for any corpus of the world
+// and bounds a text embedding of D = 128 floats to 32 MiB.
+inline constexpr std::size_t max_vocabulary_words = 65536;
 
 class word_tokenizer {
 public:
@@ -117,8 +123,19 @@ public:
         for (const auto& w : words_) s.append(w).push_back('\n');
         return s;
     }
-    // Inverse of to_string; checks the special tokens and rejects duplicates (naming the line).
+    // Number of words from_string(s) would read (one per line, a final newline optional), counted
+    // without building anything.
+    static std::size_t count_words(std::string_view s) noexcept {
+        if (s.empty()) return 0;
+        const auto lines = static_cast<std::size_t>(std::count(s.begin(), s.end(), '\n'));
+        return s.back() == '\n' ? lines : lines + 1;
+    }
+    // Inverse of to_string; checks the special tokens and the size cap, rejects duplicates (naming
+    // the line).
     static word_tokenizer from_string(std::string_view s) {
+        const std::size_t n = count_words(s);
+        VLAT_CHECK(n <= max_vocabulary_words, "word_tokenizer::from_string: vocabulary has " << n << " words, more than the limit of "
+                                                  << max_vocabulary_words << " (max_vocabulary_words)");
         word_tokenizer t;
         t.words_.clear();
         t.index_.clear();
