@@ -53,6 +53,7 @@ vlat::train::trainer_config tiny_config() {
     c.steps = 4;
     c.warmup_steps = 0;
     c.progress = false;
+    c.resume_accept_config = true;  // the reference checkpoint is written with 2 steps, loaded with 4
     return c;
 }
 

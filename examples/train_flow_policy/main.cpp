@@ -4,7 +4,8 @@
 //   train_flow_policy [--quick] [--suite spatial|object|goal|10]... [--full] [--seed N]
 //                     [--out DIR] [--json FILE] [--steps N] [--batch N] [--lr X] [--demos N]
 //                     [--eval-inits N] [--open-loop K] [--noise-scale S] [--ensemble-decay M]
-//                     [--flow-steps N] [--threads N] [--resume] [--load POLICY] [--min-success P]
+//                     [--flow-steps N] [--threads N] [--resume] [--resume-accept-config]
+//                     [--load POLICY] [--min-success P]
 //
 // Per suite (spatial by default; --suite adds one, --full takes all four): expert demonstrations
 // on the train pool (init ids 50 .. 50+demos), normalization statistics (q01/q99), a policy trained
@@ -59,6 +60,7 @@ double now() { return std::chrono::duration<double>(std::chrono::steady_clock::n
 
 struct options {
     bool quick = false, full = false, resume = false;
+    bool resume_accept_config = false;  // resume even when the checkpoint's training config differs
     std::vector<sim::suite> suites;
     std::uint64_t seed = 7;
     std::string out = "train_flow_policy_out", json;
@@ -79,8 +81,8 @@ struct options {
     std::fprintf(stderr,
                  "train_flow_policy: %s\nusage: train_flow_policy [--quick] [--suite spatial|object|goal|10]... [--full] [--seed N]\n"
                  "  [--out DIR] [--json FILE] [--steps N] [--batch N] [--lr X] [--demos N] [--eval-inits N] [--open-loop K]\n"
-                 "  [--noise-scale S] [--ensemble-decay M] [--flow-steps N] [--threads N] [--resume] [--load POLICY]\n"
-                 "  [--min-success P]\n",
+                 "  [--noise-scale S] [--ensemble-decay M] [--flow-steps N] [--threads N] [--resume] [--resume-accept-config]\n"
+                 "  [--load POLICY] [--min-success P]\n",
                  why.c_str());
     std::exit(2);
 }
@@ -91,6 +93,7 @@ options parse(int argc, char** argv) {
     examples::recipe_flags(flags, o);
     flags.toggle("--full", o.full)
         .toggle("--resume", o.resume)
+        .toggle("--resume-accept-config", o.resume_accept_config)
         .number("--seed", o.seed)
         .text("--load", o.load)
         .number("--noise-scale", o.noise_scale)
@@ -207,6 +210,7 @@ suite_result run_suite(sim::suite s, const options& o) {
     tc.eval_every = o.steps / 4;
     tc.out_dir = dir;
     tc.resume = o.resume;
+    tc.resume_accept_config = o.resume_accept_config;
     tc.seed = o.seed;
     tc.metrics = {"success_init0"};
     tc.maximize = {"success_init0"};
@@ -233,6 +237,7 @@ suite_result run_suite(sim::suite s, const options& o) {
         },
         [&](const policy_t& p) { return policies::policy_meta(p, cfg_json); });
     res.train_seconds = now() - t1;
+    for (const auto& c : res.summary.config_changes) std::fprintf(stderr, "train_flow_policy: resumed with a changed config: %s\n", c.c_str());
     kernels::set_default_threads(1);
     policies::save_policy(dir + "/policy.safetensors", *pol, cfg_json);
     }

@@ -29,6 +29,8 @@
 //   loss.svg                 the loss curve, rewritten with every checkpoint
 //   eval.svg                 the eval metrics over steps (when metrics are declared), likewise
 //   checkpoint.safetensors   rewritten atomically every checkpoint_every steps and at the end
+//   run.lock                 an exclusive flock held for the whole run() (io/lock.hpp): a second
+//                            run on the same out_dir is refused, naming the holder's pid
 // Checkpoint layout (io/checkpoint.hpp's, plus the trainer's state):
 //   tensors   "<param>"                          live weights, F32
 //             "optimizer.exp_avg.<param>", "optimizer.exp_avg_sq.<param>"   AdamW moments
@@ -36,13 +38,18 @@
 //   metadata  "vlat.checkpoint", "vlat.config", "vlat.normalization", "vlat.optimizer.steps"
 //             (as io::save_checkpoint), the meta_fn's extra pairs, and
 //             "vlat.trainer": {"step": completed steps, "rng": [4 xoshiro256** words],
-//                              "steps": configured steps, "ema_decay": d, "best": {metric: value}}
+//                              "steps": configured steps, "seed": s, "ema_decay": d,
+//                              "best": {metric: value}, "config": config_json(cfg)}
 // io::load_checkpoint(path, m, {.ignore_prefixes = {"ema."}}) reads the live weights;
 // load_trained_weights(path, m) below reads the EMA weights when present.
 // Resume (resume = true and the checkpoint exists): the file is validated completely before
-// anything changes; weights, moments, per-parameter AdamW steps, EMA shadow, generator and step
-// are restored; loss.csv keeps its rows up to that step and continues. A resumed run is bitwise
-// identical to an uninterrupted one. (The generator's cached second normal is dropped after every
+// anything changes (NaN / Inf in any weight, moment or shadow tensor is an error naming the file,
+// tensor and element), and the saved training config must equal the current one key by key
+// (config_json; display-only fields and out_dir excluded), else the resume is refused listing
+// every differing key as "key: saved vs now" -- unless resume_accept_config is set, which resumes
+// with the new values and lists the changes in trainer_summary::config_changes. Then weights,
+// moments, per-parameter AdamW steps, EMA shadow, generator and step are restored; loss.csv keeps
+// its rows up to that step and continues. A resumed run is bitwise identical to an uninterrupted one. (The generator's cached second normal is dropped after every
 // step, in every run, so its four state words describe it completely at each checkpoint.)
 // After run() the model holds the EMA weights when EMA is on and ema_into_model is set (the live
 // weights stay in the final checkpoint); otherwise the live weights.
@@ -84,6 +91,7 @@
 #include "vlat/core/rng.hpp"
 #include "vlat/io/checkpoint.hpp"
 #include "vlat/io/json.hpp"
+#include "vlat/io/lock.hpp"
 #include "vlat/io/params.hpp"
 #include "vlat/io/safetensors.hpp"
 #include "vlat/train/comm.hpp"
@@ -110,6 +118,7 @@ struct trainer_config {
     std::uint64_t checkpoint_every = 0;          // 0 = only at the end
     std::string out_dir;                         // loss.csv, loss.svg, checkpoint.safetensors; "" = none
     bool resume = false;                         // continue from out_dir/checkpoint.safetensors if present
+    bool resume_accept_config = false;           // resume even when the saved config differs (see the file comment)
     bool progress = true;                        // progress bar on progress_style.stream
     std::uint64_t seed = 0;                      // of the generator handed to step_fn
     std::vector<std::string> metrics;            // eval metric names, in CSV column order
@@ -129,7 +138,42 @@ struct trainer_summary {
     std::map<std::string, double> last_metrics;  // of the last eval
     std::map<std::string, double> best_metrics;  // best over all evals (also across a resume)
     std::string checkpoint;                      // last checkpoint written ("" = none)
+    std::vector<std::string> config_changes;     // "key: saved vs now", of a resume with resume_accept_config
 };
+
+// The training config as stored in a checkpoint: every field that shapes the run. out_dir,
+// resume, resume_accept_config, progress and progress_style are not stored (where and how a run
+// is shown does not change it).
+inline io::json::value config_json(const trainer_config& c) {
+    using io::json::value;
+    value v = value::make_object();
+    auto u = [](std::uint64_t x) { return value::make_number(x); };
+    auto d = [](double x) { return value::make_number(x); };
+    auto names = [](const std::vector<std::string>& xs) {
+        value a = value::make_array();
+        for (const auto& x : xs) a.push_back(value::make_string(x));
+        return a;
+    };
+    v.set("steps", u(c.steps));
+    v.set("lr", d(c.lr));
+    v.set("warmup_frac", d(c.warmup_frac));
+    v.set("warmup_steps", c.warmup_steps ? u(*c.warmup_steps) : value::make_null());
+    v.set("final_lr_frac", d(c.final_lr_frac));
+    v.set("beta1", d(c.beta1));
+    v.set("beta2", d(c.beta2));
+    v.set("eps", d(c.eps));
+    v.set("weight_decay", d(c.weight_decay));
+    v.set("clip_norm", d(c.clip_norm));
+    v.set("ema_decay", d(c.ema_decay));
+    v.set("log_every", u(c.log_every));
+    v.set("eval_every", u(c.eval_every));
+    v.set("checkpoint_every", u(c.checkpoint_every));
+    v.set("seed", u(c.seed));
+    v.set("metrics", names(c.metrics));
+    v.set("maximize", names(c.maximize));
+    v.set("ema_into_model", value::make_bool(c.ema_into_model));
+    return v;
+}
 
 namespace detail {
 template <class F>
@@ -188,13 +232,16 @@ public:
         const bool has_out = !cfg_.out_dir.empty();
         const bool root = comm_->is_root();
         const bool writes = has_out && root;  // only rank 0 writes files
+        io::dir_lock lock;                      // held until run() returns
         if (writes) {
             std::error_code ec;
             std::filesystem::create_directories(cfg_.out_dir, ec);
             VLAT_CHECK(!ec, "trainer: cannot create out_dir " << cfg_.out_dir << ": " << ec.message());
+            lock = io::dir_lock(cfg_.out_dir, "trainer: out_dir");
             if (cfg_.resume && detail::file_exists(checkpoint_path())) {
                 load(checkpoint_path());
                 sum.resumed = true;
+                sum.config_changes = config_changes_;
             }
         }
         if (comm_->distributed()) sync_from_root(sum.resumed);
@@ -364,6 +411,30 @@ public:
                 est = io::detail::stage(f, eslots, eopt, "checkpoint EMA shadow");
             }
 
+            // The saved training config against this one (old checkpoints stored only steps,
+            // seed and ema_decay, at the top level of "vlat.trainer").
+            std::vector<std::string> changes;
+            {
+                const io::json::value now = config_json(cfg_);
+                const io::json::value* saved = ts.find("config");
+                VLAT_CHECK(!saved || saved->is_object(), "checkpoint: 'vlat.trainer' \"config\" must be an object");
+                for (const auto& [key, v] : now.as_object()) {
+                    const io::json::value* got = saved ? saved->find(key) : ts.find(key);
+                    if (!got) {
+                        if (saved) changes.push_back(key + ": missing vs " + v.dump());
+                        continue;
+                    }
+                    if (got->dump() != v.dump()) changes.push_back(key + ": " + got->dump() + " vs " + v.dump());
+                }
+            }
+            if (!changes.empty() && !cfg_.resume_accept_config) {
+                std::ostringstream os;
+                os << "checkpoint: the training config differs from the saved one (key: saved vs now):";
+                for (const auto& c : changes) os << "\n  " << c;
+                os << "\nset trainer_config::resume_accept_config to resume with the new values";
+                throw vlat::error(os.str());
+            }
+
             // Everything validated: commit. The shadow goes in through the model (ema copies it).
             if (ema_) {
                 io::detail::commit(eslots, *est);
@@ -378,6 +449,7 @@ public:
             step_ = step;
             last_ckpt_step_ = step;
             best_ = std::move(best);
+            config_changes_ = std::move(changes);
             return meta;
         } catch (const vlat::error& e) {
             throw vlat::error(path + ": " + e.what());
@@ -565,6 +637,7 @@ private:
         value b = value::make_object();
         for (const auto& [k, x] : best_) b.set(k, value::make_number(x));
         v.set("best", std::move(b));
+        v.set("config", config_json(cfg_));
         return v;
     }
 
@@ -612,6 +685,7 @@ private:
     std::vector<std::vector<std::size_t>> shapes_;
     std::uint64_t step_ = 0, last_ckpt_step_ = 0;
     std::map<std::string, double> best_;
+    std::vector<std::string> config_changes_;  // of the last load()
     std::vector<float> flat_;  // data parallel: gradients + loss of one step
 };
 
