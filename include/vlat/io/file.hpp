@@ -5,6 +5,11 @@
 // systems), which is fsync'ed and renamed over `path` (atomic replacement on POSIX); then the
 // directory is fsync'ed so the new name itself survives a power loss. A process killed at any
 // point leaves either the old file or the new one at `path`, at worst plus a stale temporary.
+// The temporary is created with O_CREAT | O_EXCL | O_NOFOLLOW: a name that already exists (a
+// planted symlink, another writer's file) is never opened, the next n is tried instead. The new
+// file gets the permission bits of the file it replaces (0644 minus the umask for a new path).
+// Each save first removes the stale temporaries of `path` left by dead processes: names
+// "<path>.tmp.<pid>.<n>" whose pid no longer exists (kill(pid, 0) fails with ESRCH).
 #pragma once
 
 #include <algorithm>
@@ -15,9 +20,12 @@
 #include <functional>
 #include <span>
 #include <string>
+#include <string_view>
 #include <vector>
 
+#include <dirent.h>
 #include <fcntl.h>
+#include <signal.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -64,23 +72,68 @@ inline std::string parent_directory(const std::string& path) {
     if (slash == 0) return "/";
     return path.substr(0, slash);
 }
+
+inline std::string file_name_of(const std::string& path) {
+    const auto slash = path.find_last_of('/');
+    return slash == std::string::npos ? path : path.substr(slash + 1);
+}
+
+// The pid of a temporary "<name>.tmp.<pid>.<n>" of `name`, or 0 when `entry` is not one.
+inline pid_t temporary_pid(std::string_view entry, std::string_view name) noexcept {
+    const std::string_view mark = ".tmp.";
+    if (entry.size() <= name.size() + mark.size() || entry.substr(0, name.size()) != name ||
+        entry.substr(name.size(), mark.size()) != mark)
+        return 0;
+    std::string_view rest = entry.substr(name.size() + mark.size());
+    const auto dot = rest.find('.');
+    if (dot == 0 || dot == std::string_view::npos || dot + 1 == rest.size() || dot > 9) return 0;
+    long pid = 0;
+    for (std::size_t i = 0; i < rest.size(); ++i) {
+        if (i == dot) continue;
+        if (rest[i] < '0' || rest[i] > '9') return 0;
+        if (i < dot) pid = pid * 10 + (rest[i] - '0');
+    }
+    return static_cast<pid_t>(pid);
+}
+
+// Unlinks the temporaries of `path` whose writer process no longer exists. Best effort: an entry
+// that cannot be removed is left alone.
+inline void remove_stale_temporaries(const std::string& path) {
+    const std::string dir = parent_directory(path), name = file_name_of(path);
+    DIR* d = ::opendir(dir.c_str());
+    if (!d) return;
+    while (const dirent* e = ::readdir(d)) {
+        const pid_t pid = temporary_pid(e->d_name, name);
+        if (pid <= 0 || pid == ::getpid()) continue;
+        if (::kill(pid, 0) != 0 && errno == ESRCH) (void)::unlinkat(::dirfd(d), e->d_name, 0);
+    }
+    ::closedir(d);
+}
 }  // namespace detail
 
 inline void atomic_write_file(const std::string& path, std::span<const std::byte> bytes, const atomic_write_options& opt = {}) {
     VLAT_CHECK(!path.empty(), "atomic_write_file: empty path");
     VLAT_CHECK(opt.chunk_bytes > 0, "atomic_write_file: chunk_bytes must be > 0");
+    detail::remove_stale_temporaries(path);
+    struct stat old {};
+    const bool replaces = ::stat(path.c_str(), &old) == 0 && S_ISREG(old.st_mode);
     // pid + a per-process counter: concurrent saves from several threads or processes to the
-    // same path never share a temporary.
+    // same path never share a temporary; O_EXCL skips a name that exists already.
     static std::atomic<unsigned long> counter{0};
-    const std::string tmp = path + ".tmp." + std::to_string(::getpid()) + "." + std::to_string(counter.fetch_add(1));
-    const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
-    VLAT_CHECK(fd >= 0, tmp << ": cannot create temporary file: " << std::strerror(errno));
+    std::string tmp;
+    int fd = -1;
+    for (int attempt = 0; fd < 0; ++attempt) {
+        tmp = path + ".tmp." + std::to_string(::getpid()) + "." + std::to_string(counter.fetch_add(1));
+        fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_NOFOLLOW | O_CLOEXEC, 0644);
+        VLAT_CHECK(fd >= 0 || (errno == EEXIST && attempt < 100000), tmp << ": cannot create temporary file: " << std::strerror(errno));
+    }
     auto fail = [&](const char* what, std::size_t at) {
         const int e = errno;
         ::close(fd);
         ::unlink(tmp.c_str());
         VLAT_CHECK(false, tmp << ": " << what << " at byte " << at << " of " << bytes.size() << ": " << std::strerror(e));
     };
+    if (replaces && ::fchmod(fd, old.st_mode & 07777) != 0) fail("fchmod failed", 0);
     std::size_t done = 0;
     while (done < bytes.size()) {
         const std::size_t want = std::min(opt.chunk_bytes, bytes.size() - done);

@@ -28,6 +28,7 @@
 #include <vector>
 
 #include "vlat/core/assert.hpp"
+#include "vlat/io/file.hpp"
 #include "vlat/sim/image.hpp"
 
 namespace vlat::sim {
@@ -132,25 +133,14 @@ inline std::vector<std::uint8_t> encode_png(const rgb_image& img) {
     return png;
 }
 
-// Writes `bytes` to `path` atomically: into "<path>.<n>.tmp" first (n unique per thread and call,
-// so concurrent writers do not share a temporary), then renamed over `path`, so a reader never sees
-// a partial file. Throws vlat::error naming the path on any failure.
+// Writes `bytes` to `path` atomically through io::atomic_write_file (a unique O_EXCL temporary,
+// fsync, rename, directory fsync), so a reader never sees a partial file and a crash leaves the
+// old one. Throws vlat::error naming the path on any failure.
 inline void write_file_atomic(const std::string& path, std::span<const std::uint8_t> bytes) {
-    static std::atomic<std::uint64_t> counter{0};
-    const std::uint64_t n = counter.fetch_add(1) ^ (std::uint64_t(std::hash<std::thread::id>{}(std::this_thread::get_id())) << 20);
-    const std::string tmp = path + "." + std::to_string(n) + ".tmp";
-    std::FILE* f = std::fopen(tmp.c_str(), "wb");
-    VLAT_CHECK(f != nullptr, "write_png: cannot open '" << tmp << "' for writing (while writing '" << path << "')");
-    const bool wrote = std::fwrite(bytes.data(), 1, bytes.size(), f) == bytes.size();
-    const bool flushed = std::fflush(f) == 0;
-    const bool closed = std::fclose(f) == 0;
-    if (!(wrote && flushed && closed)) {
-        std::remove(tmp.c_str());
-        VLAT_CHECK(false, "write_png: writing " << bytes.size() << " bytes to '" << tmp << "' failed (while writing '" << path << "')");
-    }
-    if (std::rename(tmp.c_str(), path.c_str()) != 0) {
-        std::remove(tmp.c_str());
-        VLAT_CHECK(false, "write_png: cannot rename '" << tmp << "' to '" << path << "'");
+    try {
+        io::atomic_write_file(path, std::as_bytes(bytes));
+    } catch (const vlat::error& e) {
+        throw vlat::error("write_png: " + path + ": " + e.what());
     }
 }
 
