@@ -200,3 +200,54 @@ TEST_CASE("trainer: a second run on an out_dir another run holds is refused with
     vlat::train::trainer<quad> tc(c, cfg);
     CHECK_NOTHROW(tc.run([](quad& m2, std::uint64_t, vlat::rng& r2) { return quad_step(m2, r2); }));
 }
+
+TEST_CASE("trainer: a damaged latest checkpoint falls back to the previous one kept beside it", "[train][trainer]") {
+    temp_dir dir;
+    auto cfg = config(dir.path);
+    cfg.steps = 15;
+    const std::string latest = dir.path + "/checkpoint.safetensors", prev = latest + ".prev";
+    quad a;
+    {
+        vlat::train::trainer<quad> t(a, cfg);
+        REQUIRE_THROWS_AS(t.run([](quad& mm, std::uint64_t s, vlat::rng& r) {
+                              if (s == 12) throw interrupted("killed");
+                              return quad_step(mm, r);
+                          }),
+                          interrupted);
+    }
+    // Checkpoints of steps 5 and 10: the latest and, beside it, the one it replaced.
+    REQUIRE(vlat::io::safetensors_view::load(prev).metadata().at("vlat.trainer").find("\"step\":5") != std::string::npos);
+    REQUIRE(vlat::io::safetensors_view::load(latest).metadata().at("vlat.trainer").find("\"step\":10") != std::string::npos);
+    {
+        const auto bytes = vlat::io::read_file(latest);
+        vlat::io::atomic_write_file(latest, std::span<const std::byte>(bytes.data(), bytes.size() - 8));  // damaged: the data section ends early
+    }
+    cfg.resume = true;
+    quad b;
+    vlat::train::trainer<quad> t(b, cfg);
+    const auto sum = t.run([](quad& mm, std::uint64_t, vlat::rng& r) { return quad_step(mm, r); });
+    CHECK(sum.resumed);
+    CHECK(sum.start_step == 5);
+    CHECK(sum.resumed_from == prev);
+    CHECK(sum.steps == 15);
+
+    // The same run uninterrupted ends with the same weights.
+    temp_dir straight;
+    auto cs = config(straight.path);
+    cs.steps = 15;
+    quad c;
+    vlat::train::trainer<quad> tc(c, cs);
+    tc.run([](quad& mm, std::uint64_t, vlat::rng& r) { return quad_step(mm, r); });
+    CHECK(std::memcmp(b.w.value.data(), c.w.value.data(), b.w.size() * sizeof(float)) == 0);
+
+    // Without the previous file the damage is an error naming the latest.
+    quad d;
+    {
+        const auto bytes = vlat::io::read_file(latest);
+        vlat::io::atomic_write_file(latest, std::span<const std::byte>(bytes.data(), bytes.size() - 8));
+    }
+    std::filesystem::remove(prev);
+    vlat::train::trainer<quad> td(d, cfg);
+    REQUIRE_THROWS_WITH(td.run([](quad& mm, std::uint64_t, vlat::rng& r) { return quad_step(mm, r); }),
+                        Contains(latest + ": safetensors: file truncated"));
+}

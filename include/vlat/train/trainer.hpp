@@ -29,6 +29,7 @@
 //   loss.svg                 the loss curve, rewritten with every checkpoint
 //   eval.svg                 the eval metrics over steps (when metrics are declared), likewise
 //   checkpoint.safetensors   rewritten atomically every checkpoint_every steps and at the end
+//   checkpoint.safetensors.prev   the checkpoint it replaced (a hard link made before each save)
 //   run.lock                 an exclusive flock held for the whole run() (io/lock.hpp): a second
 //                            run on the same out_dir is refused, naming the holder's pid
 // Checkpoint layout (io/checkpoint.hpp's, plus the trainer's state):
@@ -49,7 +50,9 @@
 // every differing key as "key: saved vs now" -- unless resume_accept_config is set, which resumes
 // with the new values and lists the changes in trainer_summary::config_changes. Then weights,
 // moments, per-parameter AdamW steps, EMA shadow, generator and step are restored; loss.csv keeps
-// its rows up to that step and continues. A resumed run is bitwise identical to an uninterrupted one. (The generator's cached second normal is dropped after every
+// its rows up to that step and continues. A resumed run is bitwise identical to an uninterrupted one.
+// A latest checkpoint that does not parse (truncated or damaged on disk) falls back to
+// checkpoint.safetensors.prev, with a line on stderr and trainer_summary::resumed_from naming it. (The generator's cached second normal is dropped after every
 // step, in every run, so its four state words describe it completely at each checkpoint.)
 // After run() the model holds the EMA weights when EMA is on and ema_into_model is set (the live
 // weights stay in the final checkpoint); otherwise the live weights.
@@ -72,6 +75,7 @@
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
+#include <cstdio>
 #include <filesystem>
 #include <functional>
 #include <limits>
@@ -85,6 +89,8 @@
 #include <type_traits>
 #include <utility>
 #include <vector>
+
+#include <unistd.h>
 
 #include "vlat/core/assert.hpp"
 #include "vlat/core/concepts.hpp"
@@ -139,6 +145,7 @@ struct trainer_summary {
     std::map<std::string, double> best_metrics;  // best over all evals (also across a resume)
     std::string checkpoint;                      // last checkpoint written ("" = none)
     std::vector<std::string> config_changes;     // "key: saved vs now", of a resume with resume_accept_config
+    std::string resumed_from;                    // the checkpoint a resumed run loaded ("" = none)
 };
 
 // The training config as stored in a checkpoint: every field that shapes the run. out_dir,
@@ -239,7 +246,7 @@ public:
             VLAT_CHECK(!ec, "trainer: cannot create out_dir " << cfg_.out_dir << ": " << ec.message());
             lock = io::dir_lock(cfg_.out_dir, "trainer: out_dir");
             if (cfg_.resume && detail::file_exists(checkpoint_path())) {
-                load(checkpoint_path());
+                sum.resumed_from = resume_from_latest_or_previous();
                 sum.resumed = true;
                 sum.config_changes = config_changes_;
             }
@@ -332,6 +339,7 @@ public:
     }
 
     // Writes the complete training state to `path` (atomic; layout in the file comment).
+    // The file it replaces stays beside it as "<path>.prev".
     void save(const std::string& path, const io::checkpoint_meta& meta = {}) {
         io::safetensors_writer w;
         io::detail::add_params(w, m_);
@@ -345,13 +353,16 @@ public:
         if (ema_)
             for (std::size_t i = 0; i < names_.size(); ++i) w.add(std::string(ema_prefix) + names_[i], shapes_[i], ema_->shadow(i).data());
         w.set_metadata("vlat.trainer", trainer_state_json().dump());
-        w.write(path);
+        const std::vector<std::byte> bytes = w.serialize();
+        keep_previous(path);
+        io::atomic_write_file(path, bytes);
     }
 
     // Restores a state written by save(): validates the whole file (weights, moments, steps, EMA
     // shadow, trainer state) first, then changes the model and the trainer. Returns its meta.
-    io::checkpoint_meta load(const std::string& path) {
-        const io::safetensors_view f = io::safetensors_view::load(path);
+    io::checkpoint_meta load(const std::string& path) { return load(io::safetensors_view::load(path), path); }
+    // The same from an already parsed file; `path` names it in errors.
+    io::checkpoint_meta load(const io::safetensors_view& f, const std::string& path) {
         try {
             io::checkpoint_meta meta = io::detail::read_meta(f);
             const io::json::value ts = io::detail::parse_meta_json(f, "vlat.trainer", true);
@@ -465,6 +476,7 @@ public:
     communicator& comm() const noexcept { return *comm_; }
     const std::map<std::string, double>& best_metrics() const noexcept { return best_; }
     std::string checkpoint_path() const { return cfg_.out_dir + "/checkpoint.safetensors"; }
+    std::string previous_checkpoint_path() const { return checkpoint_path() + ".prev"; }
     std::string csv_path() const { return cfg_.out_dir + "/loss.csv"; }
     std::string plot_path() const { return cfg_.out_dir + "/loss.svg"; }
     std::string eval_plot_path() const { return cfg_.out_dir + "/eval.svg"; }
@@ -479,6 +491,40 @@ private:
         const std::uint64_t warmup = c.warmup_steps ? *c.warmup_steps : static_cast<std::uint64_t>(std::llround(c.warmup_frac * double(c.steps)));
         VLAT_CHECK(warmup < c.steps, "trainer: warmup_steps (" << warmup << ") must be below steps (" << c.steps << ")");
         return warmup_cosine_schedule(c.lr, warmup, c.steps, c.lr * c.final_lr_frac);
+    }
+
+    // "<path>.prev" := the current "<path>", through a hard link renamed into place, so that at
+    // every moment both names hold complete files. Best effort: without a previous file (or on a
+    // file system without hard links) there is simply no fallback.
+    static void keep_previous(const std::string& path) {
+        const std::string prev = path + ".prev", tmp = prev + ".tmp." + std::to_string(::getpid()) + ".0";
+        io::detail::remove_stale_temporaries(prev);
+        (void)::unlink(tmp.c_str());
+        if (::link(path.c_str(), tmp.c_str()) != 0) return;
+        if (::rename(tmp.c_str(), prev.c_str()) != 0) (void)::unlink(tmp.c_str());
+    }
+
+    // Resume: the latest checkpoint, or the previous one when the latest does not parse.
+    // Returns the path loaded.
+    std::string resume_from_latest_or_previous() {
+        const std::string latest = checkpoint_path(), prev = previous_checkpoint_path();
+        std::optional<io::safetensors_view> f;
+        try {
+            f.emplace(io::safetensors_view::load(latest));
+        } catch (const vlat::error& e) {
+            if (!detail::file_exists(prev)) throw;
+            std::optional<io::safetensors_view> p;
+            try {
+                p.emplace(io::safetensors_view::load(prev));
+            } catch (const vlat::error& e2) {
+                throw vlat::error(std::string(e.what()) + "; the previous checkpoint is unreadable too: " + e2.what());
+            }
+            std::fprintf(stderr, "trainer: %s\ntrainer: resuming from the previous checkpoint %s\n", e.what(), prev.c_str());
+            load(*p, prev);
+            return prev;
+        }
+        load(*f, latest);
+        return latest;
     }
 
     std::string last_checkpoint_note() const {
