@@ -218,3 +218,19 @@ TEST_CASE("safetensors: a header with 20,000 tensors parses (duplicate detection
     h.insert(h.size() - 1, ",\"t17\":{\"dtype\":\"F32\",\"shape\":[0],\"data_offsets\":[0,0]}");
     CHECK_THROWS_WITH(safetensors_view::parse(make_file(h)), Contains("duplicate key 't17'"));
 }
+
+TEST_CASE("safetensors_writer: duplicate names among many tensors; a refused tensor does not reserve its name", "[io]") {
+    vlat::io::safetensors_writer w;
+    const float x = 1.f;
+    constexpr int n = 20000;
+    for (int i = 0; i < n; ++i) w.add("blocks." + std::to_string(i) + ".w", {1}, &x);
+    CHECK_THROWS_WITH(w.add("blocks.0.w", {1}, &x), Contains("safetensors_writer: duplicate tensor 'blocks.0.w'"));
+    CHECK_THROWS_WITH(w.add_raw("blocks.19999.w", dtype::F32, {1}, &x, 4), Contains("safetensors_writer: duplicate tensor 'blocks.19999.w'"));
+    CHECK_THROWS_WITH(w.add_raw("late", dtype::F32, {2}, &x, 4), Contains("needs 8 bytes, got 4"));
+    CHECK_NOTHROW(w.add("late", {1}, &x));  // refused above, so the name is still free
+    CHECK_THROWS_WITH(w.add("late", {1}, &x), Contains("duplicate tensor 'late'"));
+    vlat::io::safetensors_writer copy = w;  // the copy keeps the index
+    CHECK_THROWS_WITH(copy.add("blocks.7.w", {1}, &x), Contains("duplicate tensor 'blocks.7.w'"));
+    CHECK(copy.size() == std::size_t(n) + 1);
+    CHECK(safetensors_view::parse(w.serialize()).entries().size() == std::size_t(n) + 1);
+}

@@ -24,6 +24,7 @@
 #include <cstdint>
 #include <cstring>
 #include <map>
+#include <set>
 #include <span>
 #include <sstream>
 #include <string>
@@ -344,7 +345,7 @@ public:
         VLAT_CHECK(name != "__metadata__", "safetensors_writer: '__metadata__' is reserved and cannot name a tensor");
         VLAT_CHECK(json::find_invalid_utf8(name) == std::string_view::npos, "safetensors_writer: tensor name '" << name << "' is not valid UTF-8");
         VLAT_CHECK(name.find('\0') == std::string::npos, "safetensors_writer: tensor name contains a NUL byte");
-        for (const auto& t : tensors_) VLAT_CHECK(t.name != name, "safetensors_writer: duplicate tensor '" << name << "'");
+        VLAT_CHECK(!names_.contains(name), "safetensors_writer: duplicate tensor '" << name << "'");
         std::size_t n = 0, bits = 0;
         VLAT_CHECK(checked_numel(shape, n) && !__builtin_mul_overflow(n, std::size_t(dtype_bits(dt)), &bits) && bits % 8 == 0,
                    "safetensors_writer: tensor '" << name << "': shape " << shape_string(shape) << " x " << dtype_name(dt)
@@ -352,9 +353,10 @@ public:
         VLAT_CHECK(bits / 8 == nbytes, "safetensors_writer: tensor '" << name << "': shape " << shape_string(shape) << " "
                                                                       << dtype_name(dt) << " needs " << bits / 8 << " bytes, got " << nbytes);
         VLAT_CHECK(data != nullptr || nbytes == 0, "safetensors_writer: tensor '" << name << "': null data");
-        pending t{std::move(name), dt, std::move(shape), std::vector<std::byte>(nbytes)};
+        pending t{name, dt, std::move(shape), std::vector<std::byte>(nbytes)};
         if (nbytes) std::memcpy(t.bytes.data(), data, nbytes);
         tensors_.push_back(std::move(t));
+        names_.insert(std::move(name));  // after every check: a refused tensor does not reserve its name
     }
     void set_metadata(std::string key, std::string value) {
         VLAT_CHECK(json::find_invalid_utf8(key) == std::string_view::npos && json::find_invalid_utf8(value) == std::string_view::npos,
@@ -433,6 +435,7 @@ private:
         std::vector<std::byte> bytes;
     };
     std::vector<pending> tensors_;
+    std::set<std::string, std::less<>> names_;  // of tensors_: the duplicate check is O(log n) per add
     std::map<std::string, std::string> metadata_;
 };
 
