@@ -1,6 +1,7 @@
 // vlat/io.hpp -- safetensors read/write, model load/save by parameter names, checkpoints.
 #pragma once
 #include "vlat/io/file.hpp"
+#include "vlat/io/lock.hpp"
 #include "vlat/io/float16.hpp"
 #include "vlat/io/json.hpp"
 #include "vlat/io/safetensors.hpp"
