@@ -19,6 +19,7 @@
 
 #include "vlat/core/param.hpp"
 #include "vlat/core/rng.hpp"
+#include "vlat/io/json.hpp"
 #include "vlat/io/safetensors.hpp"
 #include "vlat/train/trainer.hpp"
 
@@ -85,6 +86,19 @@ void run_interrupted(const vlat::train::trainer_config& cfg) {
                           return quad_step(mm, r);
                       }),
                       interrupted);
+}
+
+// Rewrites metadata `key` of a checkpoint through edit(value) (tensors kept byte for byte).
+template <class Edit>
+void edit_metadata(const std::string& path, const std::string& key, Edit&& edit) {
+    const vlat::io::safetensors_view f = vlat::io::safetensors_view::load(path);
+    vlat::io::safetensors_writer w;
+    for (const auto& e : f.entries()) {
+        const auto d = f.data(e.name);
+        w.add_raw(e.name, e.dt, e.shape, d.data(), d.size());
+    }
+    for (const auto& [k, v] : f.metadata()) w.set_metadata(k, k == key ? edit(v) : v);
+    w.write(path);
 }
 
 // Rewrites tensor `name` of a checkpoint with element `at` set to `bad` (everything else kept).
@@ -250,4 +264,31 @@ TEST_CASE("trainer: a damaged latest checkpoint falls back to the previous one k
     vlat::train::trainer<quad> td(d, cfg);
     REQUIRE_THROWS_WITH(td.run([](quad& mm, std::uint64_t, vlat::rng& r) { return quad_step(mm, r); }),
                         Contains(latest + ": safetensors: file truncated"));
+}
+
+TEST_CASE("trainer: a checkpoint without a stored config is compared on steps, seed and ema_decay", "[train][trainer]") {
+    temp_dir dir;
+    auto cfg = config(dir.path);
+    run_interrupted(cfg);
+    const std::string ckpt = dir.path + "/checkpoint.safetensors";
+    // The trainer state as written before the config was stored: no "config" key.
+    edit_metadata(ckpt, "vlat.trainer", [](const std::string& text) {
+        vlat::io::json::value v = vlat::io::json::parse(text);
+        vlat::io::json::value out = vlat::io::json::value::make_object();
+        for (const auto& [k, x] : v.as_object())
+            if (k != "config") out.set(k, x);
+        return out.dump();
+    });
+    auto changed = cfg;
+    changed.resume = true;
+    changed.seed = 10;
+    changed.lr = 5e-2;  // not in an old checkpoint: not compared
+    quad m;
+    vlat::train::trainer<quad> t(m, changed);
+    REQUIRE_THROWS_WITH(t.load(ckpt), Contains("(key: saved vs now):\n  seed: 9 vs 10\nset trainer_config"));
+    auto same = cfg;
+    same.lr = 5e-2;
+    vlat::train::trainer<quad> t2(m, same);
+    CHECK(t2.load(ckpt).config.is_object());
+    CHECK(t2.step() == 5);
 }
