@@ -17,6 +17,7 @@
 
 #include "vlat/kernels/thread_pool.hpp"
 #include "vlat/policies.hpp"
+#include "vlat/recipes/vqa.hpp"
 
 namespace {
 

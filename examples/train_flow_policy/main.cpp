@@ -39,9 +39,11 @@
 #include "vlat/io/json.hpp"
 #include "vlat/kernels/thread_pool.hpp"
 #include "vlat/policies/backbone.hpp"
+#include "vlat/policies/demo_set.hpp"
 #include "vlat/policies/policy.hpp"
-#include "vlat/recipes/harness.hpp"
+#include "vlat/policies/runner.hpp"
 #include "vlat/policies/vocabulary.hpp"
+#include "vlat/recipes/harness.hpp"
 #include "vlat/sim.hpp"
 #include "vlat/train/trainer.hpp"
 

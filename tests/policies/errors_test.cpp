@@ -11,7 +11,9 @@
 #include "vlat/heads/regression.hpp"
 #include "vlat/io/params.hpp"
 #include "vlat/policies/backbone.hpp"
+#include "vlat/policies/demo_set.hpp"
 #include "vlat/policies/policy.hpp"
+#include "vlat/policies/runner.hpp"
 #include "vlat/sim.hpp"
 
 using namespace vlat;

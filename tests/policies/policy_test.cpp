@@ -16,7 +16,9 @@
 #include "vlat/heads/flow_matching.hpp"
 #include "vlat/heads/regression.hpp"
 #include "vlat/policies/backbone.hpp"
+#include "vlat/policies/demo_set.hpp"
 #include "vlat/policies/policy.hpp"
+#include "vlat/policies/runner.hpp"
 #include "vlat/sim.hpp"
 #include "vlat/train/optim.hpp"
 

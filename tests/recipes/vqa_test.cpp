@@ -10,6 +10,7 @@
 
 #include "support/test_util.hpp"
 #include "vlat/policies/presets.hpp"
+#include "vlat/policies/vocabulary.hpp"
 #include "vlat/recipes/vqa.hpp"
 #include "vlat/sim/tasks.hpp"
 #include "vlat/sim/world.hpp"
