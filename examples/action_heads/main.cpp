@@ -1,9 +1,9 @@
-// action_heads -- the action-head study (paper 003): one backbone, eight heads swapped at compile
-// time, equal compute, closed-loop success with Wilson intervals pooled over seeds, smoothness,
+// action_heads -- the action-head study (paper 003): one backbone and one action trunk, nine
+// output parameterizations swapped at compile time, equal compute, closed-loop success with Wilson intervals pooled over seeds, smoothness,
 // reconstruction error and latency; two ablations (normalization, history conditioning).
 //
 //   action_heads [--quick] [--seeds N] [--steps N] [--batch N] [--lr X] [--tasks N] [--demos N]
-//                [--eval-inits N] [--heldout N] [--heads LIST] [--ablation-heads LIST]
+//                [--eval-inits N] [--eval-first N] [--heldout N] [--heads LIST] [--ablation-heads LIST]
 //                [--no-ablations] [--history K] [--latency-repeats N] [--threads N] [--jobs N]
 //                [--out DIR] [--json FILE] [--help]
 //
@@ -11,16 +11,19 @@
 // `demos` expert demonstrations per task (init ids 50 ..), q01/q99 normalization, sine-cosine
 // patch positions, the flagship's trainer settings (AdamW, warmup, cosine, clip 1, EMA 0.999),
 // 64x64 agentview + wrist in 16x16 patches, chunk 16, ACT temporal ensembling, no noise.
-// Backbone: D = 128, 4 heads, MLP 512, 2 blocks (the flagship has 3). Every head trains the same
-// steps x batch with the same slot width (64). Evaluation: init ids 0 .. eval-inits-1 of each task
-// (held out from training); reconstruction errors on `heldout` further demonstrations per task
+// Backbone: D = 128, 4 heads, MLP 512, 3 blocks (the flagship's). Every head reads the backbone
+// tokens through the same trunk (learned queries, 2 blocks of self-attention, cross-attention over
+// all 54 tokens and MLP, width 128, 4 heads: the flagship flow head's network) and trains the same
+// steps x batch (the flagship's --quick budget, 3000 x 16). Evaluation: init ids
+// eval-first .. eval-first + eval-inits - 1 of each task (held out from training; default 10..19:
+// ids 0..9 are the tuning ids on which the budget was chosen, the reported numbers use others); reconstruction errors on `heldout` further demonstrations per task
 // (init ids after the training ones); latency of act() at batch 1 on one kernel thread.
 // --jobs N (default 2) trains N (configuration, seed) runs at once, each on one kernel thread and
 // one evaluation thread (latency is then timed while the other runs train on the other cores).
 // Ablations (on --ablation-heads, default l1 and bins): mean/std instead of q01/q99
 // normalization, and the last K executed actions (K = 4) as extra conditioning tokens.
 // Output: Markdown tables on stdout; DIR/trajectory_<head>.svg (end-effector x/y/z of the first
-// seed on task 0, init 0, against the expert's demonstration of that init); --json FILE: all runs.
+// seed on task 0, the first evaluation init, against the expert's demonstration of that init); --json FILE: all runs.
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -53,16 +56,17 @@ using recipes::head_variant;
 using policies::norm_mode;
 
 // 64x64 agentview + wrist in 16x16 patches (16 tokens each), proprio, 20 words, 1 CLS: T = 54,
-// D = 128, 4 heads, MLP 512, 2 pre-LN blocks. Heads: chunk 16 x 7, slot width 64, 32 anchors.
-constexpr std::size_t D = 128, C = 16, patch = 16, width = 64, anchors = 32, history_k = 4;
-using bb_cfg = policies::backbone_config<D, 4, 4 * D, 2, 20, 1, 1, true, false, gelu_erf, 64, patch, 8>;
+// D = 128, 4 heads, MLP 512, 3 pre-LN blocks (the flagship's backbone). Heads: chunk 16 x 7, trunk
+// width 128 (4 heads, MLP 512, 2 blocks), 32 anchors.
+constexpr std::size_t D = 128, C = 16, patch = 16, width = 128, anchors = 32, history_k = 4;
+using bb_cfg = policies::backbone_config<D, 4, 4 * D, 3, 20, 1, 1, true, false, gelu_erf, 64, patch, 8>;
 using study = recipes::head_study<bb_cfg, C, 7, width, anchors>;
 
 double now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
 
 struct options {
     bool quick = false, ablations = true;
-    int seeds = 0, tasks = 0, demos = 0, eval_inits = 0, heldout = 0, threads = 2, jobs = 2, latency_repeats = 0;
+    int seeds = 0, tasks = 0, demos = 0, eval_inits = 0, eval_first = 10, heldout = 0, threads = 2, jobs = 2, latency_repeats = 0;
     std::uint64_t steps = 0;
     std::size_t batch = 0;
     double lr = 1e-3;
@@ -78,13 +82,15 @@ const char* usage_text =
     "  --quick              CI-sized run: 1 task, 8 demos, 200 steps x batch 8, 1 seed, 3 eval inits,\n"
     "                       ablations on l1 only\n"
     "  --seeds N            seeds 1..N (default 3; quick 1)\n"
-    "  --steps N, --batch N training steps and batch of every head (default 800 x 16; quick 200 x 8)\n"
+    "  --steps N, --batch N training steps and batch of every head (default 3000 x 16; quick 200 x 8)\n"
     "  --lr X               peak learning rate (default 1e-3)\n"
     "  --tasks N            first N libero_spatial tasks (default 2; quick 1)\n"
     "  --demos N            expert demonstrations per task, init ids 50.. (default 20; quick 8)\n"
-    "  --eval-inits N       closed-loop init ids 0..N-1 per task (default 10; quick 3)\n"
+    "  --eval-inits N       closed-loop episodes per task (default 10; quick 3)\n"
+    "  --eval-first N       first closed-loop init id (default 10: ids 0..9 are for tuning)\n"
     "  --heldout N          held-out demonstrations per task for the chunk errors (default 3; quick 1)\n"
-    "  --heads LIST         comma-separated heads (default all): bins,mse,rmse,l1,huber,expectation,xval,fone\n"
+    "  --heads LIST         comma-separated heads (default all):\n"
+    "                       flow,bins,mse,rmse,l1,huber,expectation,xval,fone\n"
     "  --ablation-heads L   heads of the two ablations, among bins,mse,rmse,l1,huber (default l1,bins)\n"
     "  --no-ablations       skip the normalization and history ablations\n"
     "  --latency-repeats N  act() calls timed per head (median; default 50; quick 20)\n"
@@ -108,7 +114,7 @@ std::vector<head_variant> parse_heads(const std::string& flag, const std::string
     while (std::getline(ss, item, ',')) {
         head_variant h{};
         if (!recipes::parse_head_variant(item, h))
-            usage(flag + ": unknown head '" + item + "' (bins, mse, rmse, l1, huber, expectation, xval, fone)");
+            usage(flag + ": unknown head '" + item + "' (flow, bins, mse, rmse, l1, huber, expectation, xval, fone)");
         if (std::find(v.begin(), v.end(), h) == v.end()) v.push_back(h);
     }
     if (v.empty()) usage(flag + " needs at least one head");
@@ -142,6 +148,15 @@ options parse(int argc, char** argv) {
     count("--tasks", o.tasks);
     count("--demos", o.demos);
     count("--eval-inits", o.eval_inits);
+    flags.with_value("--eval-first", [&o](const std::string& f, const std::string& v) {
+        try {
+            std::size_t used = 0;
+            o.eval_first = std::stoi(v, &used);
+            if (used != v.size() || o.eval_first < 0) throw std::invalid_argument(v);
+        } catch (const std::exception&) {
+            usage(f + ": '" + v + "' is not an integer >= 0");
+        }
+    });
     count("--heldout", o.heldout);
     count("--latency-repeats", o.latency_repeats);
     count("--threads", o.threads);
@@ -165,7 +180,7 @@ options parse(int argc, char** argv) {
         .help([] { usage("", 0); })
         .parse(argc, argv);
     if (o.seeds == 0) o.seeds = o.quick ? 1 : 3;
-    if (o.steps == 0) o.steps = o.quick ? 200 : 800;
+    if (o.steps == 0) o.steps = o.quick ? 200 : 3000;
     if (o.batch == 0) o.batch = o.quick ? 8 : 16;
     if (o.tasks == 0) o.tasks = o.quick ? 1 : 2;
     if (o.demos == 0) o.demos = o.quick ? 8 : 20;
@@ -180,8 +195,9 @@ options parse(int argc, char** argv) {
     if (o.demos + o.heldout > pool)
         usage("--demos " + std::to_string(o.demos) + " + --heldout " + std::to_string(o.heldout) + " exceed the demonstration pool of " +
               std::to_string(pool) + " init ids");
-    if (o.eval_inits > sim::demo_pool_begin)
-        usage("--eval-inits " + std::to_string(o.eval_inits) + " exceeds the " + std::to_string(sim::demo_pool_begin) + " evaluation init ids");
+    if (o.eval_first + o.eval_inits > sim::demo_pool_begin)
+        usage("--eval-first " + std::to_string(o.eval_first) + " + --eval-inits " + std::to_string(o.eval_inits) + " exceed the " +
+              std::to_string(sim::demo_pool_begin) + " evaluation init ids");
     for (auto h : o.ablation_heads)
         if (h != head_variant::bins && !recipes::is_regression_variant(h))
             usage(std::string("--ablation-heads: '") + recipes::head_variant_name(h) + "' is not one of bins, mse, rmse, l1, huber");
@@ -208,8 +224,8 @@ setup make_setup(const options& o) {
     s.demos = recipes::task_demos(sim::suite::spatial, o.tasks, o.demos);
     const int hb = sim::demo_pool_begin + o.demos;
     s.heldout = first_tasks(sim::record_demos({sim::suite::spatial}, hb, hb + o.heldout, true), o.tasks);
-    s.plot_demo = first_tasks(sim::record_demos({sim::suite::spatial}, 0, 1, false), 1);
-    s.specs = recipes::task_specs(sim::suite::spatial, o.tasks, 0, o.eval_inits);
+    s.plot_demo = first_tasks(sim::record_demos({sim::suite::spatial}, o.eval_first, o.eval_first + 1, false), 1);
+    s.specs = recipes::task_specs(sim::suite::spatial, o.tasks, o.eval_first, o.eval_first + o.eval_inits);
     const auto& e = s.heldout.episodes.front();
     s.latency_obs.agentview = e.agentview.front();
     s.latency_obs.wrist = e.wrist.front();
@@ -229,7 +245,7 @@ struct run_result {
     recipes::executed_smoothness smooth;
     recipes::chunk_error err, bins;
     double latency_ms = 0, train_s = 0, eval_s = 0, final_loss = 0;
-    recipes::executed_trajectory plot_traj;  // task 0, init 0
+    recipes::executed_trajectory plot_traj;  // task 0, the first evaluation init
 };
 
 template <class P>
@@ -290,6 +306,7 @@ run_result run_variant(const setup& su, const options& o, head_variant v, norm_m
         return run_one<recipes::history_policy<study::regression_policy, history_k>>(su, o, v, m, seed);
     }
     switch (v) {
+        case head_variant::flow: return run_one<study::flow_policy>(su, o, v, m, seed);
         case head_variant::bins: return run_one<study::bin_policy>(su, o, v, m, seed);
         case head_variant::expectation: return run_one<study::expectation_policy>(su, o, v, m, seed);
         case head_variant::xval: return run_one<study::xval_policy>(su, o, v, m, seed);
@@ -406,7 +423,7 @@ io::json::value config_result_json(const config_result& c) {
     return o;
 }
 
-// End-effector x/y/z of the policy (first seed, task 0 init 0) against the expert's demonstration.
+// End-effector x/y/z of the policy (first seed, task 0, the first evaluation init) against the expert's demonstration.
 void write_trajectory_plot(const options& o, const setup& su, const config_result& c) {
     const auto& t = c.runs.front().plot_traj;
     const auto& demo = su.plot_demo.episodes.front();
@@ -428,7 +445,8 @@ void write_trajectory_plot(const options& o, const setup& su, const config_resul
         series.push_back(std::move(dem));
     }
     train::plot_options po;
-    po.title = std::string(recipes::head_variant_label(c.head)) + ": end effector, task 0 init 0 (seed 1; demo = markers)";
+    po.title = std::string(recipes::head_variant_label(c.head)) + ": end effector, task 0 init " + std::to_string(o.eval_first) +
+               " (seed 1; demo = markers)";
     po.y_label = "position (m)";
     const std::string path = o.out + "/trajectory_" + recipes::head_variant_name(c.head) + ".svg";
     train::write_svg_plot(path, series, po);
@@ -470,10 +488,11 @@ int main(int argc, char** argv) {
         const int episodes = o.tasks * o.eval_inits;
         std::printf("## action_heads%s: libero_spatial tasks 0..%d, %d demos/task, %llu steps x batch %zu per head, seeds %s\n\n",
                     o.quick ? " --quick" : "", o.tasks - 1, o.demos, (unsigned long long)o.steps, o.batch, seeds_list(o.seeds).c_str());
-        std::printf("Backbone D=%zu, 2 blocks, 16x16 patches, wrist camera; chunk %zu, slot width %zu; ACT temporal "
-                    "ensembling; %d episodes per seed (init ids 0..%d of each task), pooled over %d seed(s). "
+        std::printf("Backbone D=%zu, 3 blocks, 16x16 patches, wrist camera; chunk %zu; every head on the attention trunk "
+                    "(learned queries, 2 blocks cross-attending over the 54 tokens, width %zu); ACT temporal "
+                    "ensembling; %d episodes per seed (init ids %d..%d of each task), pooled over %d seed(s). "
                     "Chunk errors on %zu held-out demonstration steps per run (all %zu x 7 values).\n\n",
-                    D, C, width, episodes, o.eval_inits - 1, o.seeds, su.heldout.steps(), C);
+                    D, C, width, episodes, o.eval_first, o.eval_first + o.eval_inits - 1, o.seeds, su.heldout.steps(), C);
 
         {
             std::vector<std::vector<std::string>> rows;
@@ -541,6 +560,7 @@ int main(int argc, char** argv) {
             cfg.set("demos_per_task", value::make_number(std::uint64_t(o.demos)));
             cfg.set("heldout_per_task", value::make_number(std::uint64_t(o.heldout)));
             cfg.set("eval_inits", value::make_number(std::uint64_t(o.eval_inits)));
+            cfg.set("eval_first_init", value::make_number(std::uint64_t(o.eval_first)));
             cfg.set("seeds", value::make_number(std::uint64_t(o.seeds)));
             cfg.set("steps", value::make_number(o.steps));
             cfg.set("batch", value::make_number(std::uint64_t(o.batch)));
@@ -548,7 +568,8 @@ int main(int argc, char** argv) {
             cfg.set("width", value::make_number(std::uint64_t(D)));
             cfg.set("backbone_blocks", value::make_number(std::uint64_t(bb_cfg::n_blocks)));
             cfg.set("chunk", value::make_number(std::uint64_t(C)));
-            cfg.set("slot_width", value::make_number(std::uint64_t(width)));
+            cfg.set("trunk_width", value::make_number(std::uint64_t(width)));
+            cfg.set("trunk", value::make_string("attention: learned queries, 2 blocks, cross-attention over all backbone tokens"));
             cfg.set("expectation_anchors", value::make_number(std::uint64_t(anchors)));
             cfg.set("history_k", value::make_number(std::uint64_t(history_k)));
             cfg.set("temporal_ensemble", value::make_bool(true));

@@ -23,7 +23,7 @@
 namespace vlat::heads {
 
 template <std::size_t CondDim, std::size_t C, std::size_t A, std::size_t Width = 64,
-          class Decoder = mlp<Width, 2 * Width, uniform_bins::num_classes, gelu_erf>>
+          class Decoder = mlp<Width, 2 * Width, uniform_bins::num_classes, gelu_erf>, class Trunk = pooled_trunk>
 struct bin_token_head {
     static constexpr std::size_t num_bins = uniform_bins::num_classes;
     static_assert(Decoder::in_dim == Width && Decoder::out_dim == num_bins,
@@ -32,7 +32,7 @@ struct bin_token_head {
     static constexpr std::size_t chunk_len = C;
     static constexpr std::size_t action_dim = A;
     static constexpr std::size_t cond_dim = CondDim;
-    using network = slot_network<CondDim, C * A, Width, Decoder>;
+    using network = slot_network<CondDim, C * A, Width, Decoder, Trunk>;
 
     network net;
 

@@ -3,6 +3,10 @@
 //   head_batch:      B and N_cond from row counts (cond rows = B * N_cond, chunk rows = B * C)
 //   pooled_queries:  learned per-slot queries plus a projection of the mean-pooled conditioning,
 //                    h[b, s] = q_s + W mean_n(cond[b, n]) + b_W     (B * Slots, Width)
+//   pooled_trunk:    the tag of pooled_queries for a slot head's Trunk parameter (the default);
+//                    heads/action_trunk.hpp has attention_trunk_of, queries that cross-attend
+//                    over every conditioning token
+//   slot_network:    a trunk followed by a row-wise decoder applied to every slot
 //   mlp_resnet:      OpenVLA-OFT's MLPResNet (prismatic/models/action_heads.py):
 //                    LN -> fc1 -> ReLU -> Blocks x (x + ReLU(Linear(LN(x)))) -> LN -> fc2
 //   regression_loss: MSE, RMSE, L1, Huber(delta) over all elements, with their gradients
@@ -129,6 +133,14 @@ struct pooled_queries {
     }
 };
 
+// A Trunk tag names a trunk template `type<CondDim, Slots, Width>` with the interface of
+// pooled_queries: init(r), forward(cond, batch_dims, h, cache, ws), backward(cache, dh, dcond, ws),
+// visit_params(f).
+struct pooled_trunk {
+    template <std::size_t CondDim, std::size_t Slots, std::size_t Width>
+    using type = pooled_queries<CondDim, Slots, Width>;
+};
+
 // ------------------------------------------------------------------------------------------------
 // OFT MLPResNet; parameter names follow the PyTorch module: "layer_norm1.*", "fc1.*",
 // "mlp_resnet_blocks.<i>.ffn.0.*" (LayerNorm), "mlp_resnet_blocks.<i>.ffn.1.*" (Linear),
@@ -237,20 +249,23 @@ struct mlp_resnet {
 };
 
 // ------------------------------------------------------------------------------------------------
-// pooled_queries followed by a row-wise decoder applied to every slot:
-//   out[b, s] = decoder(q_s + W mean_n cond[b, n])     (B * Slots, Decoder::out_dim)
-// Names: "cond_proj.*", "queries", "decoder.*".
-template <std::size_t CondDim, std::size_t Slots, std::size_t Width, class Decoder>
+// A trunk followed by a row-wise decoder applied to every slot:
+//   out[b, s] = decoder(trunk(cond)[b, s])     (B * Slots, Decoder::out_dim)
+// With pooled_trunk: trunk(cond)[b, s] = q_s + W mean_n cond[b, n] (names "cond_proj.*",
+// "queries"); with attention_trunk_of (heads/action_trunk.hpp): "queries", "blocks.<i>.*",
+// "final_norm.*". The decoder's names are "decoder.*".
+template <std::size_t CondDim, std::size_t Slots, std::size_t Width, class Decoder, class Trunk = pooled_trunk>
 struct slot_network {
     static_assert(Decoder::in_dim == Width, "slot_network: decoder in_dim must equal the query width");
     using scalar = float;
+    using trunk_t = typename Trunk::template type<CondDim, Slots, Width>;
     static constexpr std::size_t out_dim = Decoder::out_dim;
 
-    pooled_queries<CondDim, Slots, Width> trunk;
+    trunk_t trunk;
     Decoder decoder;
 
     struct cache {
-        typename pooled_queries<CondDim, Slots, Width>::cache trunk;
+        typename trunk_t::cache trunk;
         typename Decoder::cache decoder;
     };
 

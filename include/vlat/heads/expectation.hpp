@@ -26,7 +26,7 @@
 namespace vlat::heads {
 
 template <std::size_t CondDim, std::size_t C, std::size_t A, std::size_t K = 32, std::size_t Width = 64,
-          class Decoder = mlp<Width, 2 * Width, A * K, gelu_erf>>
+          class Decoder = mlp<Width, 2 * Width, A * K, gelu_erf>, class Trunk = pooled_trunk>
 struct expectation_head {
     static_assert(K >= 2, "expectation_head: needs at least 2 anchors");
     static_assert(Decoder::in_dim == Width && Decoder::out_dim == A * K,
@@ -36,7 +36,7 @@ struct expectation_head {
     static constexpr std::size_t action_dim = A;
     static constexpr std::size_t cond_dim = CondDim;
     static constexpr std::size_t num_anchors = K;
-    using network = slot_network<CondDim, C, Width, Decoder>;
+    using network = slot_network<CondDim, C, Width, Decoder, Trunk>;
 
     network net;
     std::array<float, A * K> anchors = uniform_anchors();  // (A, K) fixed values, not trained

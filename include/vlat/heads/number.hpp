@@ -35,14 +35,14 @@
 namespace vlat::heads {
 
 template <std::size_t CondDim, std::size_t C, std::size_t A, std::size_t Width = 64,
-          class Decoder = mlp<Width, 2 * Width, 1, gelu_erf>>
+          class Decoder = mlp<Width, 2 * Width, 1, gelu_erf>, class Trunk = pooled_trunk>
 struct xval_head {
     static_assert(Decoder::in_dim == Width && Decoder::out_dim == 1, "xval_head: the number head maps width -> 1");
     using scalar = float;
     static constexpr std::size_t chunk_len = C;
     static constexpr std::size_t action_dim = A;
     static constexpr std::size_t cond_dim = CondDim;
-    using network = slot_network<CondDim, C * A, Width, Decoder>;
+    using network = slot_network<CondDim, C * A, Width, Decoder, Trunk>;
 
     network net;
 
@@ -124,7 +124,7 @@ struct fone_digits {
 };
 
 template <std::size_t CondDim, std::size_t C, std::size_t A, class Digits = fone_digits<1, 3, 10>, std::size_t Width = 64,
-          class Decoder = mlp<Width, 2 * Width, Digits::features, gelu_erf>>
+          class Decoder = mlp<Width, 2 * Width, Digits::features, gelu_erf>, class Trunk = pooled_trunk>
 struct fone_head {
     static_assert(Decoder::in_dim == Width && Decoder::out_dim == Digits::features,
                   "fone_head: the decoder must map the query width to num_digits * 2 * bases features");
@@ -133,7 +133,7 @@ struct fone_head {
     static constexpr std::size_t action_dim = A;
     static constexpr std::size_t cond_dim = CondDim;
     static constexpr std::size_t F = Digits::features, FD = Digits::features_per_digit, ND = Digits::num_digits;
-    using network = slot_network<CondDim, C * A, Width, Decoder>;
+    using network = slot_network<CondDim, C * A, Width, Decoder, Trunk>;
 
     network net;
 

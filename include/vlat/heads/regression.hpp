@@ -22,7 +22,7 @@
 namespace vlat::heads {
 
 template <std::size_t CondDim, std::size_t C, std::size_t A, std::size_t Width = 64,
-          class Decoder = mlp<Width, 2 * Width, A, gelu_erf>>
+          class Decoder = mlp<Width, 2 * Width, A, gelu_erf>, class Trunk = pooled_trunk>
 struct regression_head {
     static_assert(Decoder::in_dim == Width && Decoder::out_dim == A,
                   "regression_head: the decoder must map the query width to the action dim");
@@ -31,12 +31,14 @@ struct regression_head {
     static constexpr std::size_t action_dim = A;
     static constexpr std::size_t cond_dim = CondDim;
 
-    slot_network<CondDim, C, Width, Decoder> net;
+    using network = slot_network<CondDim, C, Width, Decoder, Trunk>;
+
+    network net;
     regression_loss_kind loss_kind = regression_loss_kind::l1;
     float huber_delta = 1.f;
 
     struct cache {
-        typename slot_network<CondDim, C, Width, Decoder>::cache net;
+        typename network::cache net;
         const float* dpred = nullptr;  // (B * C * A), workspace: dL/dprediction
         std::size_t rows = 0;
     };
@@ -73,7 +75,7 @@ struct regression_head {
     void predict(matrix_view<const float, CondDim> cond, matrix_view<float, A> chunk, workspace& ws, rng&) const {
         const auto bd = head_batch(cond.rows(), chunk.rows(), C, "regression_head::predict");
         workspace_scope scope(ws);
-        typename slot_network<CondDim, C, Width, Decoder>::cache nc;
+        typename network::cache nc;
         net.forward(cond, bd, chunk, nc, ws);
     }
 };

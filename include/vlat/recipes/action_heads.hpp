@@ -1,14 +1,24 @@
 // vlat/recipes/action_heads.hpp -- the action-head study (paper 003, "regression alternatives
-// for VLA action heads"): one backbone, the head swapped at compile time, equal compute.
+// for VLA action heads"): one backbone, one action trunk, the output parameterization swapped at
+// compile time, equal compute.
 //
-//   head_study<Cfg>      policy<backbone<Cfg>, Head> for every head of the study, all with the same
-//                        backbone, chunk C and slot width (Width = 64 by default):
+//   head_study<Cfg, C, A, Width, K, Trunk>
+//                        policy<backbone<Cfg>, Head> for every head of the study, all with the same
+//                        backbone, chunk C and trunk. The trunk (Trunk, default
+//                        heads::attention_trunk_of<4, 4 Width, 2>: learned queries, two blocks of
+//                        self-attention, cross-attention over every backbone token and MLP, width
+//                        Width) is the flow head's velocity network without the noisy actions and
+//                        the time, so the heads differ only in what the slots output and the loss:
+//                          flow         flow_matching_head   width Width, 4 heads, MLP 4 Width, 2
+//                                                            blocks (the flagship's head), MSE of
+//                                                            the velocity, 10 Euler steps
 //                          bins         bin_token_head       256 classes per (step, dim), CE (OpenVLA)
 //                          mse/rmse/l1/huber  regression_head  loss_kind = mse, rmse, l1, huber (delta 1)
 //                          expectation  expectation_head     K = 32 anchors, MSE + 1e-3 * entropy
 //                          xval         xval_head            MSE of one number per (step, dim)
 //                          fone         fone_head            per-digit CE over 1 + 3 digits of a + 1
-//   head_variant         the eight variants above; set_head_variant() writes the runtime part
+//                        heads::pooled_trunk as Trunk gives the mean-pooled reading instead
+//   head_variant         the nine variants above; set_head_variant() writes the runtime part
 //                        (regression loss kind)
 //   history_policy<P, K> P with the last K executed actions as K extra conditioning tokens
 //                        (history_tokens: a linear A -> D projection plus learned positions),
@@ -62,16 +72,19 @@
 #include "vlat/core/rng.hpp"
 #include "vlat/core/tensor.hpp"
 #include "vlat/core/workspace.hpp"
+#include "vlat/heads/action_trunk.hpp"
 #include "vlat/heads/bin_token.hpp"
 #include "vlat/heads/bins.hpp"
 #include "vlat/heads/common.hpp"
 #include "vlat/heads/expectation.hpp"
+#include "vlat/heads/flow_matching.hpp"
 #include "vlat/heads/number.hpp"
 #include "vlat/heads/regression.hpp"
 #include "vlat/kernels/thread_pool.hpp"
 #include "vlat/layers/common.hpp"
 #include "vlat/layers/history_tokens.hpp"
 #include "vlat/layers/linear.hpp"
+#include "vlat/layers/mlp.hpp"
 #include "vlat/analysis/smoothness.hpp"
 #include "vlat/policies/backbone.hpp"
 #include "vlat/policies/normalizer.hpp"
@@ -97,16 +110,21 @@ using policies::word_tokenizer;
 // ---------------------------------------------------------------------------------------------
 // The heads of the study on one backbone
 
-template <class Cfg, std::size_t C = 16, std::size_t A = libero_action_dim, std::size_t Width = 64, std::size_t K = 32>
+template <class Cfg, std::size_t C = 16, std::size_t A = libero_action_dim, std::size_t Width = 64, std::size_t K = 32,
+          class Trunk = heads::attention_trunk_of<4, 4 * Width, 2>>
 struct head_study {
     static constexpr std::size_t D = Cfg::dim;
     static constexpr std::size_t chunk_len = C, action_dim = A, width = Width, anchors = K;
+    using trunk_tag = Trunk;
     using backbone_t = backbone<Cfg>;
-    using bin_head = heads::bin_token_head<D, C, A, Width>;
-    using regression_head = heads::regression_head<D, C, A, Width>;
-    using expectation_head = heads::expectation_head<D, C, A, K, Width>;
-    using xval_head = heads::xval_head<D, C, A, Width>;
-    using fone_head = heads::fone_head<D, C, A, heads::fone_digits<1, 3, 10>, Width>;
+    using flow_head = heads::flow_matching_head<D, C, A, Width, 4, 4 * Width, 2>;
+    using bin_head = heads::bin_token_head<D, C, A, Width, mlp<Width, 2 * Width, heads::uniform_bins::num_classes, gelu_erf>, Trunk>;
+    using regression_head = heads::regression_head<D, C, A, Width, mlp<Width, 2 * Width, A, gelu_erf>, Trunk>;
+    using expectation_head = heads::expectation_head<D, C, A, K, Width, mlp<Width, 2 * Width, A * K, gelu_erf>, Trunk>;
+    using xval_head = heads::xval_head<D, C, A, Width, mlp<Width, 2 * Width, 1, gelu_erf>, Trunk>;
+    using fone_digits = heads::fone_digits<1, 3, 10>;
+    using fone_head = heads::fone_head<D, C, A, fone_digits, Width, mlp<Width, 2 * Width, fone_digits::features, gelu_erf>, Trunk>;
+    using flow_policy = policy<backbone_t, flow_head>;
     using bin_policy = policy<backbone_t, bin_head>;
     using regression_policy = policy<backbone_t, regression_head>;  // MSE, RMSE, L1, Huber at run time
     using expectation_policy = policy<backbone_t, expectation_head>;
@@ -114,13 +132,14 @@ struct head_study {
     using fone_policy = policy<backbone_t, fone_head>;
 };
 
-enum class head_variant : std::uint8_t { bins, mse, rmse, l1, huber, expectation, xval, fone };
-inline constexpr std::array<head_variant, 8> all_head_variants{head_variant::bins, head_variant::mse, head_variant::rmse,
+enum class head_variant : std::uint8_t { flow, bins, mse, rmse, l1, huber, expectation, xval, fone };
+inline constexpr std::array<head_variant, 9> all_head_variants{head_variant::flow, head_variant::bins, head_variant::mse, head_variant::rmse,
                                                                head_variant::l1, head_variant::huber, head_variant::expectation,
                                                                head_variant::xval, head_variant::fone};
 
 inline const char* head_variant_name(head_variant v) {
     switch (v) {
+        case head_variant::flow: return "flow";
         case head_variant::bins: return "bins";
         case head_variant::mse: return "mse";
         case head_variant::rmse: return "rmse";
@@ -135,6 +154,7 @@ inline const char* head_variant_name(head_variant v) {
 // The table label: "256 bins (CE)", "regression L1", ...
 inline const char* head_variant_label(head_variant v) {
     switch (v) {
+        case head_variant::flow: return "flow matching";
         case head_variant::bins: return "256 bins (CE)";
         case head_variant::mse: return "regression MSE";
         case head_variant::rmse: return "regression RMSE";
