@@ -21,7 +21,8 @@
 // --jobs N (default 2) trains N (configuration, seed) runs at once, each on one kernel thread and
 // one evaluation thread (latency is then timed while the other runs train on the other cores).
 // Ablations (on --ablation-heads, default l1 and bins): mean/std instead of q01/q99
-// normalization, and the last K executed actions (K = 4) as extra conditioning tokens.
+// normalization, the last K executed actions (K = 4) as extra conditioning tokens, and the
+// mean-pooled trunk (heads::pooled_trunk) in place of the attention trunk.
 // Output: Markdown tables on stdout; DIR/trajectory_<head>.svg (end-effector x/y/z of the first
 // seed on task 0, the first evaluation init, against the expert's demonstration of that init); --json FILE: all runs.
 #include <algorithm>
@@ -61,11 +62,16 @@ using policies::norm_mode;
 constexpr std::size_t D = 128, C = 16, patch = 16, width = 128, anchors = 32, history_k = 4;
 using bb_cfg = policies::backbone_config<D, 4, 4 * D, 3, 20, 1, 1, true, false, gelu_erf, 64, patch, 8>;
 using study = recipes::head_study<bb_cfg, C, 7, width, anchors>;
+// The trunk ablation: the same heads reading a mean-pooled summary of the tokens (pooled_trunk).
+using pooled_study = recipes::head_study<bb_cfg, C, 7, width, anchors, heads::pooled_trunk>;
+// Bump when a change of the code changes what a run computes: stored runs of another version are
+// not resumed.
+constexpr const char* study_version = "action_heads/2";
 
 double now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
 
 struct options {
-    bool quick = false, ablations = true;
+    bool quick = false, ablations = true, fresh = false;
     int seeds = 0, tasks = 0, demos = 0, eval_inits = 0, eval_first = 10, heldout = 0, threads = 2, jobs = 2, latency_repeats = 0;
     std::uint64_t steps = 0;
     std::size_t batch = 0;
@@ -92,13 +98,16 @@ const char* usage_text =
     "  --heads LIST         comma-separated heads (default all):\n"
     "                       flow,bins,mse,rmse,l1,huber,expectation,xval,fone\n"
     "  --ablation-heads L   heads of the two ablations, among bins,mse,rmse,l1,huber (default l1,bins)\n"
-    "  --no-ablations       skip the normalization and history ablations\n"
+    "  --no-ablations       skip the normalization, history and trunk ablations\n"
     "  --latency-repeats N  act() calls timed per head (median; default 50; quick 20)\n"
     "  --threads N          kernel threads in training, harness threads in evaluation, with --jobs 1\n"
     "                       (default 2)\n"
     "  --jobs N             (configuration, seed) runs trained at once, each on one thread (default 2);\n"
     "                       the numbers do not depend on it, only the times\n"
-    "  --out DIR            SVG trajectory plots (default action_heads_out)\n"
+    "  --out DIR            SVG trajectory plots and DIR/runs/<run>.json, one file per finished\n"
+    "                       (configuration, seed) run (default action_heads_out); a re-run with the\n"
+    "                       same settings resumes from them and trains only what is missing\n"
+    "  --fresh              ignore stored runs (they are overwritten)\n"
     "  --json FILE          every run's numbers and the configuration\n";
 
 [[noreturn]] void usage(const std::string& why, int code = 2) {
@@ -163,6 +172,7 @@ options parse(int argc, char** argv) {
     count("--jobs", o.jobs);
     flags.toggle("--quick", o.quick)
         .toggle("--no-ablations", o.ablations, false)
+        .toggle("--fresh", o.fresh)
         .with_value("--lr",
                     [&o](const std::string&, const std::string& v) {
                         try {
@@ -240,6 +250,7 @@ struct run_result {
     head_variant head{};
     norm_mode norm = norm_mode::q01_q99;
     std::size_t history = 0;
+    bool pooled = false;  // the mean-pooled trunk (trunk ablation)
     std::uint64_t seed = 0;
     sim::rate rate;
     recipes::executed_smoothness smooth;
@@ -249,11 +260,12 @@ struct run_result {
 };
 
 template <class P>
-run_result run_one(const setup& su, const options& o, head_variant v, norm_mode m, std::uint64_t seed) {
+run_result run_one(const setup& su, const options& o, head_variant v, norm_mode m, std::uint64_t seed, bool pooled = false) {
     run_result res;
     res.head = v;
     res.norm = m;
     res.seed = seed;
+    res.pooled = pooled;
     if constexpr (recipes::is_history_policy<P>) res.history = P::history_len;
     auto p = std::make_unique<P>(policies::world_tokenizer());
     rng init_rng(seed);
@@ -292,14 +304,19 @@ run_result run_one(const setup& su, const options& o, head_variant v, norm_mode 
     const recipes::study_data_t<P> held(su.heldout, *p, {.shift = 0});
     std::tie(res.err, res.bins) = recipes::chunk_errors(*p, held, 1);
     res.latency_ms = recipes::chunk_latency_ms(*p, su.latency_obs, 5, o.latency_repeats, std::size_t(o.threads));
-    std::fprintf(stderr, "[%s%s%s seed %llu] train %.1f s (loss %.4f), %d/%d successes, chunk MAE %.4f, %.2f ms/chunk, eval %.1f s\n",
+    std::fprintf(stderr, "[%s%s%s%s seed %llu] train %.1f s (loss %.4f), %d/%d successes, chunk MAE %.4f, %.2f ms/chunk, eval %.1f s\n",
                  recipes::head_variant_name(v), m == norm_mode::mean_std ? " mean/std" : "",
-                 res.history ? " +history" : "", (unsigned long long)seed, res.train_s, res.final_loss, res.rate.successes,
+                 res.history ? " +history" : "", pooled ? " pooled" : "", (unsigned long long)seed, res.train_s, res.final_loss, res.rate.successes,
                  res.rate.n, res.err.mae_norm, res.latency_ms, res.eval_s);
     return res;
 }
 
-run_result run_variant(const setup& su, const options& o, head_variant v, norm_mode m, bool history, std::uint64_t seed) {
+run_result run_variant(const setup& su, const options& o, head_variant v, norm_mode m, bool history, bool pooled,
+                       std::uint64_t seed) {
+    if (pooled) {
+        if (v == head_variant::bins) return run_one<pooled_study::bin_policy>(su, o, v, m, seed, true);
+        return run_one<pooled_study::regression_policy>(su, o, v, m, seed, true);
+    }
     if (history) {
         if (v == head_variant::bins)
             return run_one<recipes::history_policy<study::bin_policy, history_k>>(su, o, v, m, seed);
@@ -320,13 +337,23 @@ struct config_result {
     head_variant head{};
     norm_mode norm = norm_mode::q01_q99;
     std::size_t history = 0;
+    bool pooled_trunk = false;
     std::vector<run_result> runs;
     recipes::pooled_rate pooled;
     double mae_norm = 0, mae_action = 0, bins_mae_action = 0, delta_var = 0, jerk = 0, eef_jerk_mm = 0, latency_ms = 0,
-           final_loss = 0, train_s = 0;
+           final_loss = 0, train_s = 0, bin_exact = 0, bin_near = 0;
+    std::vector<double> dim_mae_norm, dim_bin_near;  // per action dim, averaged over seeds
     void finish() {
         const double inv = 1.0 / double(runs.size());
         for (const auto& r : runs) {
+            bin_exact += inv * r.err.bin_exact;
+            bin_near += inv * r.err.bin_near;
+            dim_mae_norm.resize(r.err.dim_mae_norm.size(), 0.0);
+            dim_bin_near.resize(r.err.dim_bin_near.size(), 0.0);
+            for (std::size_t k = 0; k < r.err.dim_mae_norm.size(); ++k) {
+                dim_mae_norm[k] += inv * r.err.dim_mae_norm[k];
+                dim_bin_near[k] += inv * r.err.dim_bin_near[k];
+            }
             pooled.add(r.rate);
             mae_norm += inv * r.err.mae_norm;
             mae_action += inv * r.err.mae_action;
@@ -342,29 +369,144 @@ struct config_result {
 };
 
 // One configuration (head, normalization, history) before its runs are known.
-config_result make_config(head_variant v, norm_mode m, bool history) {
+config_result make_config(head_variant v, norm_mode m, bool history, bool pooled = false) {
     config_result c;
     c.head = v;
     c.norm = m;
     c.history = history ? history_k : 0;
+    c.pooled_trunk = pooled;
     return c;
 }
 
-// Every (configuration, seed) run, spread over o.jobs threads by run_jobs (each on one kernel
-// thread and one evaluation thread when o.jobs > 1), then pooled per configuration in seed order,
-// so the numbers do not depend on o.jobs.
+// ---- one run as JSON (the stored form of a finished run; doubles round-trip exactly) ----
+io::json::value error_json(const recipes::chunk_error& e);
+
+std::vector<double> doubles_of(const io::json::value& a) {
+    std::vector<double> v;
+    for (const auto& x : a.as_array()) v.push_back(x.as_double());
+    return v;
+}
+
+recipes::chunk_error error_from_json(const io::json::value& o) {
+    recipes::chunk_error e;
+    e.mae_norm = o.at("mae_normalized").as_double();
+    e.mae_action = o.at("mae_action").as_double();
+    e.max_action = o.at("max_action").as_double();
+    e.values = std::size_t(o.at("values").as_u64());
+    e.bin_exact = o.at("bin_exact").as_double();
+    e.bin_near = o.at("bin_near").as_double();
+    e.dim_mae_norm = doubles_of(o.at("dim_mae_normalized"));
+    e.dim_bin_exact = doubles_of(o.at("dim_bin_exact"));
+    e.dim_bin_near = doubles_of(o.at("dim_bin_near"));
+    return e;
+}
+
+io::json::value run_json(const run_result& r) {
+    using io::json::value;
+    value x = value::make_object();
+    x.set("head", value::make_string(recipes::head_variant_name(r.head)));
+    x.set("normalization", value::make_string(policies::norm_mode_name(r.norm)));
+    x.set("history", value::make_number(std::uint64_t(r.history)));
+    x.set("trunk", value::make_string(r.pooled ? "pooled" : "attention"));
+    x.set("seed", value::make_number(r.seed));
+    x.set("successes", value::make_number(std::uint64_t(r.rate.successes)));
+    x.set("episodes", value::make_number(std::uint64_t(r.rate.n)));
+    x.set("mean_steps", value::make_number(r.rate.mean_steps));
+    x.set("chunk_error", error_json(r.err));
+    x.set("bin_roundtrip_error", error_json(r.bins));
+    x.set("action_delta_variance", value::make_number(r.smooth.action.delta_var));
+    x.set("action_rms_jerk", value::make_number(r.smooth.action.rms_jerk));
+    x.set("eef_delta_variance", value::make_number(r.smooth.eef.delta_var));
+    x.set("eef_rms_jerk", value::make_number(r.smooth.eef.rms_jerk));
+    x.set("smoothness_episodes", value::make_number(std::uint64_t(r.smooth.episodes)));
+    x.set("latency_ms_per_chunk", value::make_number(r.latency_ms));
+    x.set("final_loss", value::make_number(r.final_loss));
+    x.set("train_seconds", value::make_number(r.train_s));
+    x.set("eval_seconds", value::make_number(r.eval_s));
+    value eef = value::make_array();
+    for (const auto& p : r.plot_traj.eef)
+        for (float c : p) eef.push_back(value::make_number(double(c)));
+    x.set("plot_eef", std::move(eef));
+    return x;
+}
+
+run_result run_from_json(const io::json::value& x) {
+    run_result r;
+    if (!recipes::parse_head_variant(x.at("head").as_string(), r.head))
+        throw std::runtime_error("stored run: unknown head '" + x.at("head").as_string() + "'");
+    r.norm = x.at("normalization").as_string() == policies::norm_mode_name(norm_mode::mean_std) ? norm_mode::mean_std
+                                                                                                : norm_mode::q01_q99;
+    r.history = std::size_t(x.at("history").as_u64());
+    r.pooled = x.at("trunk").as_string() == "pooled";
+    r.seed = x.at("seed").as_u64();
+    r.rate.successes = int(x.at("successes").as_u64());
+    r.rate.n = int(x.at("episodes").as_u64());
+    r.rate.mean_steps = x.at("mean_steps").as_double();
+    r.err = error_from_json(x.at("chunk_error"));
+    r.bins = error_from_json(x.at("bin_roundtrip_error"));
+    r.smooth.action.delta_var = x.at("action_delta_variance").as_double();
+    r.smooth.action.rms_jerk = x.at("action_rms_jerk").as_double();
+    r.smooth.eef.delta_var = x.at("eef_delta_variance").as_double();
+    r.smooth.eef.rms_jerk = x.at("eef_rms_jerk").as_double();
+    r.smooth.episodes = std::size_t(x.at("smoothness_episodes").as_u64());
+    r.latency_ms = x.at("latency_ms_per_chunk").as_double();
+    r.final_loss = x.at("final_loss").as_double();
+    r.train_s = x.at("train_seconds").as_double();
+    r.eval_s = x.at("eval_seconds").as_double();
+    const auto eef = doubles_of(x.at("plot_eef"));
+    for (std::size_t i = 0; i + 2 < eef.size(); i += 3) r.plot_traj.eef.push_back({float(eef[i]), float(eef[i + 1]), float(eef[i + 2])});
+    return r;
+}
+
+// Everything a run's result depends on besides its key (head, normalization, history, trunk,
+// seed): a stored run made under another of these is not resumed.
+io::json::value run_config_json(const options& o) {
+    using io::json::value;
+    value c = value::make_object();
+    c.set("version", value::make_string(study_version));
+    c.set("suite", value::make_string("libero_spatial"));
+    c.set("tasks", value::make_number(std::uint64_t(o.tasks)));
+    c.set("demos_per_task", value::make_number(std::uint64_t(o.demos)));
+    c.set("heldout_per_task", value::make_number(std::uint64_t(o.heldout)));
+    c.set("eval_inits", value::make_number(std::uint64_t(o.eval_inits)));
+    c.set("eval_first_init", value::make_number(std::uint64_t(o.eval_first)));
+    c.set("steps", value::make_number(o.steps));
+    c.set("batch", value::make_number(std::uint64_t(o.batch)));
+    c.set("lr", value::make_number(o.lr));
+    c.set("latency_repeats", value::make_number(std::uint64_t(o.latency_repeats)));
+    return c;
+}
+
+std::string run_key(const config_result& c, std::uint64_t seed) {
+    std::string k = recipes::head_variant_name(c.head);
+    if (c.norm == norm_mode::mean_std) k += "_meanstd";
+    if (c.history) k += "_history" + std::to_string(c.history);
+    if (c.pooled_trunk) k += "_pooled";
+    return k + "_seed" + std::to_string(seed);
+}
+
+// Every (configuration, seed) run, spread over o.jobs threads (each on one kernel thread and one
+// evaluation thread when o.jobs > 1), each stored in DIR/runs/ as it finishes and resumed from
+// there on a re-run (recipes::run_jobs_resumable), then pooled per configuration in seed order,
+// so the numbers do not depend on o.jobs or on interruptions.
 void run_configs(const setup& su, const options& o, std::vector<config_result*> configs) {
     options oj = o;
     if (o.jobs > 1) oj.threads = 1;
     const std::size_t S = std::size_t(o.seeds);
-    std::vector<run_result> runs(configs.size() * S);
     kernels::set_default_threads(std::size_t(oj.threads));
-    recipes::run_jobs(runs.size(), std::size_t(o.jobs), [&](std::size_t j) {
-        const config_result& c = *configs[j / S];
-        runs[j] = run_variant(su, oj, c.head, c.norm, c.history > 0, std::uint64_t(j % S + 1));
-    });
+    const recipes::run_store store(o.out, run_config_json(o), [](const std::string& m) { std::fprintf(stderr, "%s\n", m.c_str()); });
+    recipes::resume_options ro;
+    ro.fresh = o.fresh;
+    ro.label = "action_heads";
+    const auto results = recipes::run_jobs_resumable(
+        configs.size() * S, std::size_t(o.jobs), [&](std::size_t j) { return run_key(*configs[j / S], j % S + 1); }, store,
+        [&](std::size_t j) {
+            const config_result& c = *configs[j / S];
+            return run_json(run_variant(su, oj, c.head, c.norm, c.history > 0, c.pooled_trunk, std::uint64_t(j % S + 1)));
+        },
+        ro);
     for (std::size_t i = 0; i < configs.size(); ++i) {
-        for (std::size_t k = 0; k < S; ++k) configs[i]->runs.push_back(std::move(runs[i * S + k]));
+        for (std::size_t k = 0; k < S; ++k) configs[i]->runs.push_back(run_from_json(results[i * S + k]));
         configs[i]->finish();
     }
 }
@@ -384,6 +526,16 @@ io::json::value error_json(const recipes::chunk_error& e) {
     o.set("mae_action", value::make_number(e.mae_action));
     o.set("max_action", value::make_number(e.max_action));
     o.set("values", value::make_number(std::uint64_t(e.values)));
+    o.set("bin_exact", value::make_number(e.bin_exact));
+    o.set("bin_near", value::make_number(e.bin_near));
+    auto arr = [](const std::vector<double>& v) {
+        value a = value::make_array();
+        for (double x : v) a.push_back(value::make_number(x));
+        return a;
+    };
+    o.set("dim_mae_normalized", arr(e.dim_mae_norm));
+    o.set("dim_bin_exact", arr(e.dim_bin_exact));
+    o.set("dim_bin_near", arr(e.dim_bin_near));
     return o;
 }
 
@@ -393,6 +545,7 @@ io::json::value config_result_json(const config_result& c) {
     o.set("head", value::make_string(recipes::head_variant_name(c.head)));
     o.set("normalization", value::make_string(policies::norm_mode_name(c.norm)));
     o.set("history", value::make_number(std::uint64_t(c.history)));
+    o.set("trunk", value::make_string(c.pooled_trunk ? "pooled" : "attention"));
     o.set("success", c.pooled.to_json());
     o.set("chunk_mae_normalized", value::make_number(c.mae_norm));
     o.set("chunk_mae_action", value::make_number(c.mae_action));
@@ -401,6 +554,11 @@ io::json::value config_result_json(const config_result& c) {
     o.set("action_rms_jerk", value::make_number(c.jerk));
     o.set("eef_rms_jerk_mm", value::make_number(c.eef_jerk_mm));
     o.set("latency_ms_per_chunk", value::make_number(c.latency_ms));
+    o.set("chunk_bin_exact", value::make_number(c.bin_exact));
+    o.set("chunk_bin_near", value::make_number(c.bin_near));
+    value dims = value::make_array();
+    for (double x : c.dim_mae_norm) dims.push_back(value::make_number(x));
+    o.set("chunk_dim_mae_normalized", std::move(dims));
     value runs = value::make_array();
     for (const auto& r : c.runs) {
         value x = value::make_object();
@@ -467,15 +625,16 @@ int main(int argc, char** argv) {
         std::filesystem::create_directories(o.out);
         const setup su = make_setup(o);
 
-        std::vector<config_result> main_runs, norm_runs, hist_runs;
+        std::vector<config_result> main_runs, norm_runs, hist_runs, trunk_runs;
         for (auto v : o.heads) main_runs.push_back(make_config(v, norm_mode::q01_q99, false));
         if (o.ablations)
             for (auto v : o.ablation_heads) {
                 norm_runs.push_back(make_config(v, norm_mode::mean_std, false));
                 hist_runs.push_back(make_config(v, norm_mode::q01_q99, true));
+                trunk_runs.push_back(make_config(v, norm_mode::q01_q99, false, true));
             }
         std::vector<config_result*> all;
-        for (auto* list : {&main_runs, &norm_runs, &hist_runs})
+        for (auto* list : {&main_runs, &norm_runs, &hist_runs, &trunk_runs})
             for (auto& c : *list) all.push_back(&c);
         run_configs(su, o, all);
         for (const auto& c : main_runs) write_trajectory_plot(o, su, c);
@@ -497,15 +656,37 @@ int main(int argc, char** argv) {
         {
             std::vector<std::vector<std::string>> rows;
             for (const auto& c : main_runs)
-                rows.push_back({recipes::head_variant_label(c.head), c.pooled.cell(), c.pooled.seeds_cell(), fixed(c.mae_norm, 4),
+                rows.push_back({recipes::head_variant_label(c.head), c.pooled.cell(), c.pooled.seed_cell(), c.pooled.seeds_cell(),
+                                fixed(c.mae_norm, 4),
                                 fixed(c.mae_action, 4), sci(c.delta_var), sci(c.jerk), fixed(c.eef_jerk_mm, 3),
                                 fixed(c.latency_ms, 2), fixed(c.final_loss, 4)});
             std::printf("### Heads (q01/q99 normalization)\n\n%s\n",
-                        recipes::markdown_table({"head", "success (Wilson 95%)", "per seed %", "chunk MAE (norm)",
+                        recipes::markdown_table({"head", "success (pooled, Wilson 95%)", "mean over seeds (t 95%)", "per seed %",
+                                                  "chunk MAE (norm)",
                                                   "chunk MAE (action)", "action delta var", "action RMS jerk",
                                                   "eef RMS jerk (mm)", "latency (ms/chunk)", "final loss"},
                                                  rows)
                             .c_str());
+        }
+        {
+            // Per action dim: where each head's chunk error sits (dims 0..2 translation, 3..5
+            // rotation, 6 gripper), and how often its values land near the target's bin.
+            std::vector<std::vector<std::string>> rows;
+            for (const auto& c : main_runs) {
+                std::vector<std::string> row{recipes::head_variant_label(c.head)};
+                for (double x : c.dim_mae_norm) row.push_back(fixed(x, 3));
+                row.push_back(fixed(100 * c.bin_exact, 1));
+                row.push_back(fixed(100 * c.bin_near, 1));
+                rows.push_back(std::move(row));
+            }
+            std::vector<std::string> header{"head"};
+            const char* dims[7] = {"x", "y", "z", "roll", "pitch", "yaw", "gripper"};
+            for (std::size_t k = 0; k < main_runs.front().dim_mae_norm.size() && k < 7; ++k)
+                header.push_back(std::string("MAE ") + dims[k]);
+            header.push_back("same bin %");
+            header.push_back("within 4 bins %");
+            std::printf("### Chunk error per action dim (normalized MAE, held-out demonstrations, mean over seeds)\n\n%s\n",
+                        recipes::markdown_table(header, rows).c_str());
         }
         {
             // The bin quantization floor: encode-decode of the held-out demonstration chunks.
@@ -546,6 +727,21 @@ int main(int argc, char** argv) {
                                                   "action delta var", "action RMS jerk", "latency (ms/chunk)"},
                                                  rows)
                             .c_str());
+            rows.clear();
+            for (const auto& c : trunk_runs) {
+                for (const config_result* x : {base_of(c.head), &c}) {
+                    if (!x) continue;
+                    rows.push_back({recipes::head_variant_label(x->head),
+                                    x->pooled_trunk ? "mean-pooled queries" : "attention (cross-attends over all tokens)",
+                                    x->pooled.cell(), x->pooled.seed_cell(), x->pooled.seeds_cell(), fixed(x->mae_norm, 4),
+                                    fixed(100 * x->bin_near, 1), fixed(x->latency_ms, 2)});
+                }
+            }
+            std::printf("### Ablation: how the head reads the backbone (heads %s only)\n\n%s\n", heads_used.c_str(),
+                        recipes::markdown_table({"head", "trunk", "success (pooled, Wilson 95%)", "mean over seeds (t 95%)",
+                                                  "per seed %", "chunk MAE (norm)", "within 4 bins %", "latency (ms/chunk)"},
+                                                 rows)
+                            .c_str());
         }
         const double total = now() - t0;
         std::printf("Total %.0f s. Trajectory plots: %s/trajectory_<head>.svg\n", total, o.out.c_str());
@@ -582,6 +778,7 @@ int main(int argc, char** argv) {
             root.set("heads", arr(main_runs));
             root.set("ablation_normalization", arr(norm_runs));
             root.set("ablation_history", arr(hist_runs));
+            root.set("ablation_trunk", arr(trunk_runs));
             root.set("total_seconds", value::make_number(total));
             const std::string text = root.dump() + "\n";
             io::atomic_write_file(o.json, std::as_bytes(std::span(text)));

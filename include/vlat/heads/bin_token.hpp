@@ -4,8 +4,9 @@
 // heads/bins.hpp: numpy digitize over linspace(-1, 1, 256), minus one). Training: mean CE over
 // the C * A tokens of every sample (OpenVLA trains CE on the action tokens only). Decoding:
 // argmax, then the bin center (class 255 decodes as center 254: 255 intervals). The slots read
-// the conditioning through learned queries (heads/common.hpp pooled_queries), like OFT's
-// placeholder action tokens read by a bidirectional backbone.
+// the conditioning through the Trunk (heads/common.hpp: pooled_trunk, the default, or
+// heads/action_trunk.hpp attention_trunk_of), like OFT's placeholder action tokens read by a
+// bidirectional backbone.
 #pragma once
 
 #include <cstddef>

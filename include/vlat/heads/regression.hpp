@@ -1,9 +1,11 @@
 // vlat/heads/regression.hpp -- direct regression of the whole chunk in one pass.
 //
 // Regression-head study (paper 003) and OpenVLA-OFT: learned action queries, one per chunk step,
-// read the conditioning (here its mean over tokens, projected) and a row-wise decoder maps each
-// query to the A action values:
-//   a[b, c] = decoder(q_c + W mean_n cond[b, n] + b_W)
+// read the conditioning through the Trunk and a row-wise decoder maps each query to the A action
+// values:
+//   a[b, c] = decoder(trunk(cond)[b, c])
+// pooled_trunk (the default): trunk(cond)[b, c] = q_c + W mean_n cond[b, n] + b_W;
+// attention_trunk_of (heads/action_trunk.hpp): the queries cross-attend over every token.
 // Decoder: a two-layer GELU mlp by default, or OFT's mlp_resnet (LN -> fc1 -> ReLU -> 2 residual
 // blocks -> LN -> fc2, prismatic/models/action_heads.py). Losses (regression_loss_kind): MSE,
 // RMSE, L1 (OFT's L1RegressionActionHead), Huber with delta = 1.0.

@@ -43,7 +43,9 @@
 //   metres, reported in mm) of every closed-loop episode, then averages over episodes.
 //   chunk error      predicted chunk vs demonstrated chunk (policy::predict, batch of held-out
 //                    samples, all C x A values): mean |pred - target| in normalized units, and in
-//                    action units after unnormalizing both (the LIBERO action scale, [-1, 1])
+//                    action units after unnormalizing both (the LIBERO action scale, [-1, 1]);
+//                    per dim: the normalized MAE and how often prediction and target fall in the
+//                    same 256-bin class (or within 4 classes), for every head
 //   bin round trip   the same errors for decode(encode(target)) of the demonstrated chunks: the
 //                    quantization floor of the 256-bin head (targets outside [-1, 1], possible
 //                    with mean/std normalization, are clipped by the bins)
@@ -57,6 +59,7 @@
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
+#include <cstdlib>
 #include <cstring>
 #include <map>
 #include <memory>
@@ -532,19 +535,39 @@ inline executed_smoothness executed_trajectory_smoothness(const std::vector<exec
     return out;
 }
 
-// Errors of chunks against the demonstrated chunks.
+// Errors of chunks against the demonstrated chunks, overall and per action dim. The bin columns
+// compare the 256-bin classes (heads/bins.hpp encode) of prediction and target for every head:
+// bin_exact = same class, bin_near = classes at most `near_bins` apart.
 struct chunk_error {
+    static constexpr int near_bins = 4;  // 4 bins = 8/255 of the normalized range [-1, 1]
     double mae_norm = 0;    // mean |pred - target|, normalized units
     double mae_action = 0;  // mean |unnormalize(pred) - unnormalize(target)|, action units
     double max_action = 0;  // max of the same
+    double bin_exact = 0, bin_near = 0;  // fractions of values
     std::size_t values = 0;
+    std::vector<double> dim_mae_norm, dim_bin_exact, dim_bin_near;  // per dim k
+    std::vector<std::size_t> dim_values;
 
     // Adds one (pred, target) pair of dim k.
     void add(float pred, float target, std::size_t k, const normalizer& n) {
-        mae_norm += std::fabs(double(pred) - double(target));
+        if (dim_values.size() <= k) {
+            dim_values.resize(k + 1, 0);
+            dim_mae_norm.resize(k + 1, 0.0);
+            dim_bin_exact.resize(k + 1, 0.0);
+            dim_bin_near.resize(k + 1, 0.0);
+        }
+        const double en = std::fabs(double(pred) - double(target));
+        mae_norm += en;
         const double e = std::fabs(double(n.unnormalize(pred, k)) - double(n.unnormalize(target, k)));
         mae_action += e;
         max_action = std::max(max_action, e);
+        const int db = std::abs(heads::uniform_bins::encode(pred) - heads::uniform_bins::encode(target));
+        bin_exact += db == 0;
+        bin_near += db <= near_bins;
+        dim_mae_norm[k] += en;
+        dim_bin_exact[k] += db == 0;
+        dim_bin_near[k] += db <= near_bins;
+        ++dim_values[k];
         ++values;
     }
     chunk_error finished() const {
@@ -552,7 +575,15 @@ struct chunk_error {
         if (values) {
             e.mae_norm /= double(values);
             e.mae_action /= double(values);
+            e.bin_exact /= double(values);
+            e.bin_near /= double(values);
         }
+        for (std::size_t k = 0; k < dim_values.size(); ++k)
+            if (dim_values[k]) {
+                e.dim_mae_norm[k] /= double(dim_values[k]);
+                e.dim_bin_exact[k] /= double(dim_values[k]);
+                e.dim_bin_near[k] /= double(dim_values[k]);
+            }
         return e;
     }
 };
