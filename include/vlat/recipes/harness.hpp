@@ -10,28 +10,46 @@
 //                        weight decay 1e-4, clip 1, EMA 0.999) for a step count
 //   evaluate:            closed-loop episodes of a policy through policy_runner (kernels on one
 //                        thread, episodes on `threads` harness threads)
-//   pooled_rate:         successes pooled over seeds (Wilson 95% on the pooled count) with the
-//                        per-seed rates kept for the spread
+//   pooled_rate:         successes pooled over seeds (Wilson 95% on the pooled count) and the
+//                        per-seed rates with their mean and Student-t 95% interval
+//   t975, mean_t95:      Student-t quantiles (published table) and the t interval of a mean
 //   markdown_table:      a plain Markdown table from a header and rows of cells
 //   run_jobs:            independent runs (one variant and seed each) spread over threads
-// Rates pool episodes over seeds: n = seeds x tasks x inits, so the interval reflects episode
-// noise at fixed seeds; the per-seed column shows the seed-to-seed spread separately.
+//   run_store:           one JSON file per finished run under DIR/runs/, valid only for the
+//                        configuration it was computed under
+//   run_jobs_resumable:  run_jobs over a run_store: loads the stored runs, computes and saves the
+//                        missing ones as each finishes, one progress line (with ETA) per run
+// Two intervals, two questions. The Wilson interval pools episodes over seeds (n = seeds x tasks
+// x inits), so it reflects episode noise at fixed seeds only: episodes of one seed share its
+// weights and are not independent trials. The seed-level interval treats each seed's rate as one
+// observation, mean +- t_{0.975, S-1} sd / sqrt(S), and is the one to read when comparing
+// training recipes; with one seed it is undefined ("n/a", null in JSON).
 #pragma once
 
 #include <algorithm>
 #include <atomic>
+#include <chrono>
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
 #include <cstdio>
 #include <exception>
+#include <filesystem>
+#include <functional>
+#include <limits>
 #include <mutex>
+#include <optional>
+#include <set>
+#include <span>
 #include <sstream>
 #include <string>
+#include <string_view>
 #include <thread>
+#include <utility>
 #include <vector>
 
 #include "vlat/core/assert.hpp"
+#include "vlat/io/file.hpp"
 #include "vlat/io/json.hpp"
 #include "vlat/kernels/thread_pool.hpp"
 #include "vlat/policies/normalizer.hpp"
@@ -144,6 +162,33 @@ inline std::vector<std::size_t> all_indices(std::size_t n) {
 
 inline sim::rate success_of(const std::vector<sim::episode_result>& r) { return sim::summarize(r, all_indices(r.size())); }
 
+// t_{0.975, df}, the two-sided 95% quantile of Student's t with df degrees of freedom. df 1..30:
+// NIST/SEMATECH e-Handbook of Statistical Methods, section 1.3.6.7.2, "Critical values of the
+// Student's t distribution", upper critical values, column 0.025 (published to 3 decimals); above
+// 30 the normal limit 1.96 (2-4% narrower than t up to df 60, so an approximation there).
+inline double t975(std::size_t df) {
+    static constexpr double table[30] = {12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228,
+                                         2.201,  2.179, 2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086,
+                                         2.080,  2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042};
+    VLAT_CHECK(df >= 1, "t975: degrees of freedom must be >= 1");
+    return df <= 30 ? table[df - 1] : 1.96;
+}
+
+// 95% Student-t interval of the mean of xs: mean +- t975(S - 1) sd / sqrt(S), sd the sample
+// standard deviation (divisor S - 1). Not clipped to the range of the data. With fewer than two
+// values the interval is undefined: both ends are NaN.
+inline std::pair<double, double> mean_t95(std::span<const double> xs) {
+    constexpr double nan = std::numeric_limits<double>::quiet_NaN();
+    const std::size_t S = xs.size();
+    if (S < 2) return {nan, nan};
+    double mean = 0;
+    for (double x : xs) mean += x / double(S);
+    double ss = 0;
+    for (double x : xs) ss += (x - mean) * (x - mean);
+    const double half = t975(S - 1) * std::sqrt(ss / double(S - 1)) / std::sqrt(double(S));
+    return {mean - half, mean + half};
+}
+
 // Successes pooled over seeds.
 struct pooled_rate {
     int successes = 0, n = 0;
@@ -157,6 +202,30 @@ struct pooled_rate {
     sim::rate as_rate() const { return {successes, n, 0}; }
     // "85.6% [82.3, 88.4] (n=500)"
     std::string cell() const { return sim::format_rate(as_rate()); }
+    // Mean of the per-seed rates (each seed weighs the same); NaN with no seeds.
+    double seed_mean() const {
+        if (per_seed.empty()) return std::numeric_limits<double>::quiet_NaN();
+        double m = 0;
+        for (double x : per_seed) m += x / double(per_seed.size());
+        return m;
+    }
+    // Student-t 95% interval of seed_mean() over the seeds; NaN ends with fewer than two seeds.
+    std::pair<double, double> seed_t95() const { return mean_t95(per_seed); }
+    // "85.0% ± 6.1 (t95, 3 seeds)"; "85.0% ± n/a (1 seed)".
+    std::string seed_cell() const {
+        if (per_seed.empty()) return "n/a";
+        std::ostringstream os;
+        os.setf(std::ios::fixed);
+        os.precision(1);
+        os << 100 * seed_mean() << "% \u00b1 ";
+        if (per_seed.size() < 2) {
+            os << "n/a (1 seed)";
+        } else {
+            const auto [lo, hi] = seed_t95();
+            os << 50 * (hi - lo) << " (t95, " << per_seed.size() << " seeds)";
+        }
+        return os.str();
+    }
     // "80 / 90 / 85"
     std::string seeds_cell() const {
         std::ostringstream os;
@@ -179,6 +248,18 @@ struct pooled_rate {
         value ps = value::make_array();
         for (double x : per_seed) ps.push_back(value::make_number(x));
         o.set("per_seed", std::move(ps));
+        // null where undefined (no seeds; one seed for the interval): JSON has no NaN.
+        const double m = seed_mean();
+        o.set("seed_mean", std::isnan(m) ? value::make_null() : value::make_number(m));
+        const auto [tlo, thi] = seed_t95();
+        if (std::isnan(tlo)) {
+            o.set("seed_t95", value::make_null());
+        } else {
+            value t = value::make_array();
+            t.push_back(value::make_number(tlo));
+            t.push_back(value::make_number(thi));
+            o.set("seed_t95", std::move(t));
+        }
         return o;
     }
 };
@@ -241,6 +322,216 @@ void run_jobs(std::size_t n, std::size_t jobs, F&& fn) {
     work();
     for (auto& t : ts) t.join();
     if (err) std::rethrow_exception(err);
+}
+
+// Structural equality of two JSON values: objects compare as sets of members (order aside; keys
+// are unique), arrays element by element, numbers by value (same lexeme, or both integers equal,
+// or equal as doubles, so 1 == 1.0 and 0.1 from to_chars equals its re-parse).
+inline bool json_equal(const io::json::value& a, const io::json::value& b) {
+    using io::json::kind;
+    if (a.type() != b.type()) return false;
+    switch (a.type()) {
+        case kind::null: return true;
+        case kind::boolean: return a.as_bool() == b.as_bool();
+        case kind::string: return a.as_string() == b.as_string();
+        case kind::number:
+            if (a.lexeme() == b.lexeme()) return true;
+            if (a.is_u64() && b.is_u64()) return a.as_u64() == b.as_u64();
+            return a.as_double() == b.as_double();
+        case kind::array: {
+            const auto &x = a.as_array(), &y = b.as_array();
+            if (x.size() != y.size()) return false;
+            for (std::size_t i = 0; i < x.size(); ++i)
+                if (!json_equal(x[i], y[i])) return false;
+            return true;
+        }
+        case kind::object: {
+            if (a.size() != b.size()) return false;
+            for (const auto& [k, v] : a.as_object()) {
+                const io::json::value* w = b.find(k);
+                if (!w || !json_equal(v, *w)) return false;
+            }
+            return true;
+        }
+    }
+    return false;
+}
+
+// "41 s", "2 min 3 s", "1 h 5 min".
+inline std::string format_duration(double seconds) {
+    const long s = std::lround(std::max(0.0, seconds));
+    std::ostringstream os;
+    if (s < 60) os << s << " s";
+    else if (s < 3600) os << s / 60 << " min " << s % 60 << " s";
+    else os << s / 3600 << " h " << (s % 3600) / 60 << " min";
+    return os.str();
+}
+
+// Finished runs as files: DIR/runs/<key>.json holds {"config": ..., "key": ..., "result": ...}.
+// `config` is the fingerprint of everything that determines a run's result except its key (step
+// counts, learning rates, data and evaluation settings, a format version); a stored run counts
+// only under a config json_equal to it. The code itself is not fingerprinted: after changing what
+// a run computes, bump a version member of the config or start fresh.
+//   load(key): the stored result, or nullopt when the file is absent, unreadable (truncated,
+//              garbage, wrong shape) or stored under another config; the last two are reported
+//              once per file through `note` (stderr by default), naming the file, and the run is
+//              simply computed again and its file overwritten.
+//   save(key, result): writes the file with io::atomic_write_file (temporary + fsync + rename),
+//              so a process killed mid-write leaves the old file or the new one, never half.
+// Keys become file names: empty keys, '/', ".." and control characters are refused. load and
+// save may be called from several threads (distinct keys).
+class run_store {
+public:
+    using note_fn = std::function<void(const std::string&)>;
+
+    run_store(const std::string& dir, io::json::value config, note_fn note = {})
+        : runs_dir_(dir + "/runs"), config_(std::move(config)), note_(std::move(note)) {
+        VLAT_CHECK(!dir.empty(), "run_store: empty output directory");
+        std::error_code ec;
+        std::filesystem::create_directories(runs_dir_, ec);
+        VLAT_CHECK(!ec, "run_store: cannot create " << runs_dir_ << ": " << ec.message());
+    }
+
+    const std::string& runs_dir() const noexcept { return runs_dir_; }
+    const io::json::value& config() const noexcept { return config_; }
+
+    static void check_key(const std::string& key) {
+        VLAT_CHECK(!key.empty(), "run_store: empty run key");
+        VLAT_CHECK(key.find('/') == std::string::npos, "run_store: run key '" << key << "' contains '/'");
+        VLAT_CHECK(key.find("..") == std::string::npos, "run_store: run key '" << key << "' contains '..'");
+        VLAT_CHECK(std::none_of(key.begin(), key.end(), [](char c) { return (unsigned char)c < 0x20 || c == 0x7f; }),
+                   "run_store: run key '" << key << "' contains a control character");
+    }
+    std::string path_of(const std::string& key) const {
+        check_key(key);
+        return runs_dir_ + "/" + key + ".json";
+    }
+
+    std::optional<io::json::value> load(const std::string& key) const {
+        const std::string path = path_of(key);
+        std::error_code ec;
+        if (!std::filesystem::exists(path, ec)) return std::nullopt;
+        io::json::value doc;
+        try {
+            const auto bytes = io::read_file(path);
+            doc = io::json::parse(std::string_view(reinterpret_cast<const char*>(bytes.data()), bytes.size()));
+            VLAT_CHECK(doc.is_object(), "not a JSON object");
+            VLAT_CHECK(doc.find("config") && doc.find("key") && doc.find("result"), "not a stored run (config, key, result)");
+            VLAT_CHECK(doc.at("key").is_string() && doc.at("key").as_string() == key,
+                       "stored under key " << doc.at("key").dump() << ", not '" << key << "'");
+        } catch (const std::exception& e) {
+            report(path, path + ": unreadable stored run (" + std::string(e.what()) + "); it will be run again");
+            return std::nullopt;
+        }
+        const io::json::value& stored = doc.at("config");
+        if (!json_equal(stored, config_)) {
+            report(path, path + ": stored under another configuration (differs in " + differing_keys(stored, config_) +
+                             "); it will be run again");
+            return std::nullopt;
+        }
+        return doc.at("result");
+    }
+
+    void save(const std::string& key, const io::json::value& result) const {
+        const std::string path = path_of(key);
+        io::json::value doc = io::json::value::make_object();
+        doc.set("config", config_);
+        doc.set("key", io::json::value::make_string(key));
+        doc.set("result", result);
+        const std::string text = doc.dump() + "\n";
+        io::atomic_write_file(path, std::as_bytes(std::span(text)));
+    }
+
+private:
+    // The top-level members of two configs that differ: "lr, steps"; "the whole value" when
+    // either is not an object.
+    static std::string differing_keys(const io::json::value& a, const io::json::value& b) {
+        if (!a.is_object() || !b.is_object()) return "the whole value";
+        std::set<std::string> keys;
+        for (const auto& [k, v] : a.as_object()) {
+            const io::json::value* w = b.find(k);
+            if (!w || !json_equal(v, *w)) keys.insert(k);
+        }
+        for (const auto& [k, v] : b.as_object())
+            if (!a.find(k)) keys.insert(k);
+        std::string out;
+        for (const auto& k : keys) out += (out.empty() ? "" : ", ") + k;
+        return out;
+    }
+    void report(const std::string& path, const std::string& message) const {
+        {
+            std::lock_guard<std::mutex> lk(m_);
+            if (!reported_.insert(path).second) return;
+        }
+        if (note_) note_(message);
+        else std::fprintf(stderr, "[harness] %s\n", message.c_str());
+    }
+
+    std::string runs_dir_;
+    io::json::value config_;
+    note_fn note_;
+    mutable std::mutex m_;
+    mutable std::set<std::string> reported_;
+};
+
+struct resume_options {
+    bool fresh = false;     // ignore stored runs: compute every index (and overwrite its file)
+    bool progress = true;   // one stderr line per finished run
+    std::string label = "harness";  // the progress lines' prefix, "[label] ..."
+};
+
+// results[i] for every i in [0, n): the stored run of key_of(i) when store.load finds one, else
+// compute(i) -> io::json::value, run through run_jobs on `jobs` threads (its rules apply) and
+// saved to the store as soon as it returns, so an interrupted call keeps every finished run and
+// the next call with the same store computes only the rest. Keys must be distinct. compute must
+// be deterministic in i for a resumed table to equal an uninterrupted one. Progress, per run:
+//   [harness] 3/12 runs done (2 resumed), 41 s elapsed, ETA 2 min 3 s
+// where the ETA is the mean time of the runs computed in this call x remaining / min(jobs, remaining).
+template <class KeyOf, class Compute>
+std::vector<io::json::value> run_jobs_resumable(std::size_t n, std::size_t jobs, KeyOf&& key_of, const run_store& store,
+                                                Compute&& compute, const resume_options& opt = {}) {
+    using clock = std::chrono::steady_clock;
+    const auto t0 = clock::now();
+    std::vector<std::string> keys(n);
+    std::set<std::string> seen;
+    for (std::size_t i = 0; i < n; ++i) {
+        keys[i] = std::string(key_of(i));
+        run_store::check_key(keys[i]);
+        VLAT_CHECK(seen.insert(keys[i]).second, "run_jobs_resumable: run key '" << keys[i] << "' given to two indices");
+    }
+    std::vector<io::json::value> results(n);
+    std::vector<std::size_t> missing;
+    for (std::size_t i = 0; i < n; ++i) {
+        std::optional<io::json::value> r;
+        if (!opt.fresh) r = store.load(keys[i]);
+        if (r) results[i] = std::move(*r);
+        else missing.push_back(i);
+    }
+    const std::size_t resumed = n - missing.size();
+    if (opt.progress && resumed)
+        std::fprintf(stderr, "[%s] %zu/%zu runs resumed from %s\n", opt.label.c_str(), resumed, n, store.runs_dir().c_str());
+    std::mutex m;
+    std::size_t done = 0;
+    double computed_seconds = 0;
+    run_jobs(missing.size(), jobs, [&](std::size_t j) {
+        const std::size_t i = missing[j];
+        const auto t1 = clock::now();
+        io::json::value r = compute(i);
+        const double secs = std::chrono::duration<double>(clock::now() - t1).count();
+        store.save(keys[i], r);
+        std::lock_guard<std::mutex> lk(m);
+        results[i] = std::move(r);
+        ++done;
+        computed_seconds += secs;
+        if (opt.progress) {
+            const std::size_t remaining = missing.size() - done;
+            const double eta = remaining ? computed_seconds / double(done) * double(remaining) / double(std::min(jobs, remaining)) : 0;
+            const double elapsed = std::chrono::duration<double>(clock::now() - t0).count();
+            std::fprintf(stderr, "[%s] %zu/%zu runs done (%zu resumed), %s elapsed, ETA %s\n", opt.label.c_str(), resumed + done, n,
+                         resumed, format_duration(elapsed).c_str(), format_duration(eta).c_str());
+        }
+    });
+    return results;
 }
 
 }  // namespace vlat::recipes
