@@ -486,7 +486,8 @@ struct resume_options {
 // the next call with the same store computes only the rest. Keys must be distinct. compute must
 // be deterministic in i for a resumed table to equal an uninterrupted one. Progress, per run:
 //   [harness] 3/12 runs done (2 resumed), 41 s elapsed, ETA 2 min 3 s
-// where the ETA is the mean time of the runs computed in this call x remaining / min(jobs, remaining).
+// where the ETA is the work left at the mean time m of the runs computed in this call (m for each
+// run not started, m minus its time so far for each run under way) / min(jobs, runs left).
 template <class KeyOf, class Compute>
 std::vector<io::json::value> run_jobs_resumable(std::size_t n, std::size_t jobs, KeyOf&& key_of, const run_store& store,
                                                 Compute&& compute, const resume_options& opt = {}) {
@@ -513,19 +514,29 @@ std::vector<io::json::value> run_jobs_resumable(std::size_t n, std::size_t jobs,
     std::mutex m;
     std::size_t done = 0;
     double computed_seconds = 0;
+    std::vector<std::optional<clock::time_point>> running(missing.size());  // start of each call under way
     run_jobs(missing.size(), jobs, [&](std::size_t j) {
         const std::size_t i = missing[j];
         const auto t1 = clock::now();
+        {
+            std::lock_guard<std::mutex> lk(m);
+            running[j] = t1;
+        }
         io::json::value r = compute(i);
-        const double secs = std::chrono::duration<double>(clock::now() - t1).count();
+        const auto t2 = clock::now();
         store.save(keys[i], r);
         std::lock_guard<std::mutex> lk(m);
+        running[j].reset();
         results[i] = std::move(r);
         ++done;
-        computed_seconds += secs;
+        computed_seconds += std::chrono::duration<double>(t2 - t1).count();
         if (opt.progress) {
             const std::size_t remaining = missing.size() - done;
-            const double eta = remaining ? computed_seconds / double(done) * double(remaining) / double(std::min(jobs, remaining)) : 0;
+            const double mean = computed_seconds / double(done);
+            double work = double(remaining) * mean;
+            for (const auto& start : running)
+                if (start) work -= std::min(mean, std::chrono::duration<double>(t2 - *start).count());
+            const double eta = remaining ? work / double(std::min(jobs, remaining)) : 0;
             const double elapsed = std::chrono::duration<double>(clock::now() - t0).count();
             std::fprintf(stderr, "[%s] %zu/%zu runs done (%zu resumed), %s elapsed, ETA %s\n", opt.label.c_str(), resumed + done, n,
                          resumed, format_duration(elapsed).c_str(), format_duration(eta).c_str());
