@@ -4,7 +4,7 @@
 //
 //   actalign [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N] [--demos N]
 //            [--steps N] [--batch N] [--lr X] [--eval-inits N] [--axis-inits N] [--level L]
-//            [--threads N] [--jobs N] [--only KEY[,KEY...]] [--out DIR] [--json FILE] [--min-success P]
+//            [--threads N] [--jobs N] [--only KEY[,KEY...]] [--out DIR] [--fresh] [--json FILE] [--min-success P]
 //
 // Training set: the first --tasks tasks of each --suite (task 0 of libero_spatial and of
 // libero_object by default), --demos expert demonstrations per task. Every variant trains the same
@@ -17,7 +17,9 @@
 // (--only runs a subset of these keys.)
 // Evaluation (EMA weights, temporal ensembling, noise-free Euler): in-domain episodes on init ids
 // 0 .. eval-inits-1 of every training task, and each of the eight LIBERO-Plus axes at level
-// --level on init ids 0 .. axis-inits-1. Rates are pooled over seeds with Wilson 95% intervals.
+// --level on init ids 0 .. axis-inits-1. Rates are pooled over seeds with Wilson 95% intervals
+// (episode noise) beside the mean over seeds with a Student-t 95% interval (seed-to-seed noise;
+// n/a with one seed).
 // --jobs N (default 2) trains N (variant, seed) runs at once, each on one kernel thread and one
 // evaluation thread; --jobs 1 runs them one after another on --threads threads (default 2).
 // Kernels give the same bits at any thread count, so only the times depend on --jobs/--threads.
@@ -25,8 +27,13 @@
 // principal components and plotted coloured by target object and by action pattern (the dominant
 // direction of the chunk's mean translation); the table reports, for each coloring, how often
 // the 5 nearest neighbours (in the full D-dim space) share a sample's label.
-// Files in DIR (default actalign_out): <variant>/seed<k>/{loss.csv,loss.svg,checkpoint.safetensors},
-// pca_<variant>_{object,action}.svg; --json FILE: every number of the tables.
+// Each finished (variant, seed) run is stored as DIR/runs/<variant>_seed<k>.json (recipes::run_store)
+// under a fingerprint of the settings that shape it, so running the same command again resumes:
+// only the runs that are missing, or were stored under other settings, are trained and evaluated
+// (an interrupted run restarts from step 0). --fresh ignores the stored runs and recomputes all.
+// Files in DIR (default actalign_out): runs/<variant>_seed<k>.json,
+// <variant>/seed<k>/{loss.csv,loss.svg,checkpoint.safetensors}, pca_<variant>_{object,action}.svg
+// (written by the runs computed, not by resumed ones); --json FILE: every number of the tables.
 #include <algorithm>
 #include <array>
 #include <cmath>
@@ -81,13 +88,14 @@ struct options {
     double lr = 1e-3, min_success = -1;
     std::string out = "actalign_out", json;
     std::vector<std::string> only;  // variant keys; empty = all
+    bool fresh = false;             // ignore the runs stored in out/runs/
 };
 
 [[noreturn]] void usage(const std::string& why) {
     std::fprintf(stderr,
                  "actalign: %s\nusage: actalign [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N] [--demos N]\n"
                  "  [--steps N] [--batch N] [--lr X] [--eval-inits N] [--axis-inits N] [--level 1..5] [--threads N] [--jobs N]\n"
-                 "  [--only KEY[,KEY...]] [--out DIR] [--json FILE] [--min-success P]\n"
+                 "  [--only KEY[,KEY...]] [--out DIR] [--fresh] [--json FILE] [--min-success P]\n"
                  "  variant keys: flow, separate, actalign, lambda0.3, lambda0.5\n",
                  why.c_str());
     std::exit(2);
@@ -97,6 +105,7 @@ options parse(int argc, char** argv) {
     options o;
     examples::flag_table flags(usage);
     examples::recipe_flags(flags, o);
+    flags.toggle("--fresh", o.fresh);
     flags.parse(argc, argv);
     examples::default_suites(o.suites, o.quick);
     if (o.tasks == 0) o.tasks = 1;
@@ -146,6 +155,87 @@ struct seed_result {
     double train_seconds = 0, eval_seconds = 0;
     double knn_object = 0, knn_action = 0;  // seed 0 only
 };
+
+value rate_to_json(const sim::rate& r) {
+    value o = value::make_object();
+    o.set("successes", value::make_number(std::uint64_t(r.successes)));
+    o.set("n", value::make_number(std::uint64_t(r.n)));
+    o.set("mean_steps", value::make_number(r.mean_steps));
+    return o;
+}
+
+sim::rate rate_from_json(const value& v) {
+    return {int(v.at("successes").as_u64()), int(v.at("n").as_u64()), v.at("mean_steps").as_double()};
+}
+
+// A run as stored in DIR/runs/ (doubles round-trip exactly through the shortest decimal text).
+value to_json(const seed_result& sr) {
+    value o = value::make_object();
+    o.set("in_domain", rate_to_json(sr.in_domain));
+    o.set("ood", sr.has_ood ? rate_to_json(sr.ood) : value::make_null());
+    value pa = value::make_object();
+    for (const auto& [ax, r] : sr.per_axis) pa.set(std::string(sim::axis_name(ax)), rate_to_json(r));
+    o.set("per_axis", std::move(pa));
+    o.set("flow_loss", value::make_number(sr.flow_loss));
+    o.set("align_loss", value::make_number(sr.align_loss));
+    o.set("train_seconds", value::make_number(sr.train_seconds));
+    o.set("eval_seconds", value::make_number(sr.eval_seconds));
+    o.set("knn_object", value::make_number(sr.knn_object));
+    o.set("knn_action", value::make_number(sr.knn_action));
+    return o;
+}
+
+seed_result seed_result_from_json(const value& v) {
+    seed_result sr;
+    sr.in_domain = rate_from_json(v.at("in_domain"));
+    sr.has_ood = !v.at("ood").is_null();
+    if (sr.has_ood) sr.ood = rate_from_json(v.at("ood"));
+    for (const auto& [name, r] : v.at("per_axis").as_object()) {
+        const auto it = std::find_if(sim::plus_axes.begin(), sim::plus_axes.end(), [&](sim::axis a) { return sim::axis_name(a) == name; });
+        VLAT_CHECK(it != sim::plus_axes.end(), "actalign: stored run names an unknown axis '" << name << "'");
+        sr.per_axis[*it] = rate_from_json(r);
+    }
+    sr.flow_loss = v.at("flow_loss").as_double();
+    sr.align_loss = v.at("align_loss").as_double();
+    sr.train_seconds = v.at("train_seconds").as_double();
+    sr.eval_seconds = v.at("eval_seconds").as_double();
+    sr.knn_object = v.at("knn_object").as_double();
+    sr.knn_action = v.at("knn_action").as_double();
+    return sr;
+}
+
+// Everything that shapes a (variant, seed) run's result except its key: the stored runs count
+// only under an equal fingerprint. --seeds, --only, --threads, --jobs and --json do not change a
+// run (kernels give the same bits at any thread count). Bump "format" when a run computes
+// something else or is stored differently.
+value run_fingerprint(const options& o) {
+    value c = value::make_object();
+    c.set("program", value::make_string("actalign"));
+    c.set("format", value::make_number(std::uint64_t(1)));
+    c.set("quick", value::make_bool(o.quick));
+    value sl = value::make_array();
+    for (auto s : o.suites) sl.push_back(value::make_string(std::string(sim::suite_name(s))));
+    c.set("suites", std::move(sl));
+    c.set("tasks_per_suite", value::make_number(std::uint64_t(o.tasks)));
+    c.set("demos_per_task", value::make_number(std::uint64_t(o.demos)));
+    c.set("steps", value::make_number(o.steps));
+    c.set("batch", value::make_number(std::uint64_t(o.batch)));
+    c.set("lr", value::make_number(o.lr));
+    c.set("eval_inits", value::make_number(std::uint64_t(o.eval_inits)));
+    c.set("axis_inits", value::make_number(std::uint64_t(o.axis_inits)));
+    c.set("level", value::make_number(std::uint64_t(o.level)));
+    value vs = value::make_object();
+    for (const auto& v : variants(o.quick, {})) {
+        value x = value::make_object();
+        x.set("align", value::make_bool(v.cfg.align));
+        x.set("share_decoder", value::make_bool(v.cfg.share_decoder));
+        x.set("lambda", value::make_number(double(v.cfg.lambda)));
+        x.set("in_ablation", value::make_bool(v.in_ablation));
+        vs.set(v.key, std::move(x));
+    }
+    c.set("variants", std::move(vs));
+    return c;
+}
 
 struct run_result {
     recipes::pooled_rate in_domain, ood;
@@ -336,15 +426,20 @@ int main(int argc, char** argv) {
 
         const auto vars = variants(o.quick, o.only);
         std::map<std::string, run_result> res;
-        // One (variant, seed) run per job; run_jobs spreads them over --jobs threads, and the
-        // results are pooled below in (variant, seed) order, so the tables do not depend on --jobs.
+        // One (variant, seed) run per job; run_jobs_resumable loads the runs stored under this
+        // fingerprint, spreads the others over --jobs threads and stores each as it finishes; the
+        // results are pooled below in (variant, seed) order, so the tables do not depend on --jobs
+        // or on which runs were resumed.
         const std::size_t kernel_threads = o.jobs > 1 ? 1 : std::size_t(o.threads);
         const int eval_threads = o.jobs > 1 ? 1 : o.threads;
-        std::vector<seed_result> runs(vars.size() * std::size_t(o.seeds));
+        const std::size_t n_runs = vars.size() * std::size_t(o.seeds);
+        auto run_key = [&](std::size_t job) {
+            return vars[job / std::size_t(o.seeds)].key + "_seed" + std::to_string(job % std::size_t(o.seeds) + 1);
+        };
         auto run_one = [&](std::size_t job) {
             const auto& v = vars[job / std::size_t(o.seeds)];
             const int seed = int(job % std::size_t(o.seeds));
-            seed_result& sr = runs[job];
+            seed_result sr;
             const std::uint64_t sd = std::uint64_t(seed + 1);
             auto m = std::make_unique<model_t>(policies::world_tokenizer(), v.cfg);
             rng init_rng(sd);
@@ -399,13 +494,16 @@ int main(int argc, char** argv) {
             }
             std::fprintf(stderr, "actalign: %s seed %llu: in-domain %s, train %.0f s\n", v.key.c_str(), (unsigned long long)sd,
                          sim::format_rate(sr.in_domain).c_str(), now() - t1);
+            return to_json(sr);
         };
         kernels::set_default_threads(kernel_threads);
-        recipes::run_jobs(runs.size(), std::size_t(o.jobs), run_one);
+        const recipes::run_store store(o.out, run_fingerprint(o));
+        const auto stored = recipes::run_jobs_resumable(n_runs, std::size_t(o.jobs), run_key, store, run_one,
+                                                        {.fresh = o.fresh, .progress = true, .label = "actalign"});
         for (std::size_t vi = 0; vi < vars.size(); ++vi) {
             run_result& rr = res[vars[vi].key];
             for (int seed = 0; seed < o.seeds; ++seed) {
-                const seed_result& sr = runs[vi * std::size_t(o.seeds) + std::size_t(seed)];
+                const seed_result sr = seed_result_from_json(stored[vi * std::size_t(o.seeds) + std::size_t(seed)]);
                 rr.in_domain.add(sr.in_domain);
                 if (sr.has_ood) rr.ood.add(sr.ood);
                 for (const auto& [ax, r] : sr.per_axis) rr.per_axis[ax].add(r);
@@ -433,11 +531,12 @@ int main(int argc, char** argv) {
                 if (!v.in_ablation) continue;
                 const auto& r = res[v.key];
                 rows.push_back({v.label, v.cfg.align ? "yes" : "no", v.cfg.align ? (v.cfg.share_decoder ? "yes" : "no") : "-",
-                                r.in_domain.cell(), r.in_domain.seeds_cell(), r.ood.cell(), r.ood.seeds_cell(),
-                                recipes::fixed(r.flow_loss, 4), v.cfg.align ? recipes::fixed(r.align_loss, 4) : "-"});
+                                r.in_domain.cell(), r.in_domain.seed_cell(), r.in_domain.seeds_cell(), r.ood.cell(), r.ood.seed_cell(),
+                                r.ood.seeds_cell(), recipes::fixed(r.flow_loss, 4), v.cfg.align ? recipes::fixed(r.align_loss, 4) : "-"});
             }
-            std::printf("%s\n", recipes::markdown_table({"variant", "L_align", "shared decoder", "in-domain SR [95% CI]", "per seed %",
-                                                          "out-of-domain SR [95% CI]", "per seed %", "L_flow", "L_align"},
+            std::printf("%s\n", recipes::markdown_table({"variant", "L_align", "shared decoder", "in-domain SR [95% CI]",
+                                                          "seed mean [t95]", "per seed %", "out-of-domain SR [95% CI]",
+                                                          "seed mean [t95]", "per seed %", "L_flow", "L_align"},
                                                          rows)
                                     .c_str());
         }
@@ -445,17 +544,26 @@ int main(int argc, char** argv) {
         {
             std::vector<std::string> header = {"axis"};
             for (const auto& v : vars)
-                if (v.in_ablation) header.push_back(v.label);
+                if (v.in_ablation) {
+                    header.push_back(v.label);
+                    header.push_back("seed mean [t95]");
+                }
             std::vector<std::vector<std::string>> rows;
             for (const auto& [ax, specs] : axis_specs) {
                 std::vector<std::string> row = {std::string(sim::axis_name(ax))};
                 for (const auto& v : vars)
-                    if (v.in_ablation) row.push_back(res[v.key].per_axis[ax].cell());
+                    if (v.in_ablation) {
+                        row.push_back(res[v.key].per_axis[ax].cell());
+                        row.push_back(res[v.key].per_axis[ax].seed_cell());
+                    }
                 rows.push_back(std::move(row));
             }
             std::vector<std::string> clean = {"clean (in-domain)"};
             for (const auto& v : vars)
-                if (v.in_ablation) clean.push_back(res[v.key].in_domain.cell());
+                if (v.in_ablation) {
+                    clean.push_back(res[v.key].in_domain.cell());
+                    clean.push_back(res[v.key].in_domain.seed_cell());
+                }
             rows.push_back(std::move(clean));
             std::printf("%s\n", recipes::markdown_table(header, rows).c_str());
         }
@@ -465,11 +573,11 @@ int main(int argc, char** argv) {
             for (const auto& v : vars) {
                 if (!v.cfg.align || !v.cfg.share_decoder) continue;
                 const auto& r = res[v.key];
-                rows.push_back({recipes::fixed(v.cfg.lambda, 1), r.in_domain.cell(), r.ood.cell(), r.ood.seeds_cell(),
-                                recipes::fixed(r.align_loss, 4)});
+                rows.push_back({recipes::fixed(v.cfg.lambda, 1), r.in_domain.cell(), r.in_domain.seed_cell(), r.ood.cell(),
+                                r.ood.seed_cell(), r.ood.seeds_cell(), recipes::fixed(r.align_loss, 4)});
             }
-            std::printf("%s\n", recipes::markdown_table({"lambda", "in-domain SR [95% CI]", "out-of-domain SR [95% CI]", "per seed %",
-                                                          "L_align"},
+            std::printf("%s\n", recipes::markdown_table({"lambda", "in-domain SR [95% CI]", "seed mean [t95]", "out-of-domain SR [95% CI]",
+                                                          "seed mean [t95]", "per seed %", "L_align"},
                                                          rows)
                                     .c_str());
         }

@@ -1,8 +1,16 @@
 # The ActAlign experiment on its CI-sized settings (1 spatial task, 10 demonstrations, 300 steps,
 # the flow / separate-decoder / ActAlign variants, one seed): the whole pipeline, tables and plots.
+# --fresh so that the test trains and evaluates every run whatever an earlier ctest left in the
+# directory; the resume test then runs the same command without it and must load all three runs
+# and reach the end (the last line of the tables; a pass expression overrides the exit code).
 if(VLAT_BUILD_EXAMPLES)
-  add_test(NAME example_actalign_quick
-           COMMAND actalign --quick --out ${CMAKE_CURRENT_BINARY_DIR}/actalign_quick
-                   --json ${CMAKE_CURRENT_BINARY_DIR}/actalign_quick/results.json)
-  set_tests_properties(example_actalign_quick PROPERTIES LABELS recipes TIMEOUT 600)
+  set(_actalign_quick --quick --out ${CMAKE_CURRENT_BINARY_DIR}/actalign_quick
+                      --json ${CMAKE_CURRENT_BINARY_DIR}/actalign_quick/results.json)
+  add_test(NAME example_actalign_quick COMMAND actalign ${_actalign_quick} --fresh)
+  set_tests_properties(example_actalign_quick PROPERTIES LABELS recipes TIMEOUT 600
+                       FIXTURES_SETUP actalign_quick_runs)
+  add_test(NAME example_actalign_quick_resume COMMAND actalign ${_actalign_quick})
+  set_tests_properties(example_actalign_quick_resume PROPERTIES LABELS recipes TIMEOUT 600
+                       FIXTURES_REQUIRED actalign_quick_runs
+                       PASS_REGULAR_EXPRESSION "\\[actalign\\] 3/3 runs resumed.*evaluation [0-9]+ s in all")
 endif()
