@@ -499,7 +499,8 @@ int main(int argc, char** argv) {
         kernels::set_default_threads(kernel_threads);
         const recipes::run_store store(o.out, run_fingerprint(o));
         const auto stored = recipes::run_jobs_resumable(n_runs, std::size_t(o.jobs), run_key, store, run_one,
-                                                        {.fresh = o.fresh, .progress = true, .label = "actalign"});
+                                                        {.fresh = o.fresh, .progress = true, .label = "actalign",
+                                                         .validate = [](const value& v) { (void)seed_result_from_json(v); }});
         for (std::size_t vi = 0; vi < vars.size(); ++vi) {
             run_result& rr = res[vars[vi].key];
             for (int seed = 0; seed < o.seeds; ++seed) {

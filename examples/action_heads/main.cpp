@@ -498,6 +498,7 @@ void run_configs(const setup& su, const options& o, std::vector<config_result*> 
     recipes::resume_options ro;
     ro.fresh = o.fresh;
     ro.label = "action_heads";
+    ro.validate = [](const io::json::value& v) { (void)run_from_json(v); };
     const auto results = recipes::run_jobs_resumable(
         configs.size() * S, std::size_t(o.jobs), [&](std::size_t j) { return run_key(*configs[j / S], j % S + 1); }, store,
         [&](std::size_t j) {

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <cstdint>
 #include <string>
+#include <type_traits>
 #include <vector>
 
 #include "support/test_util.hpp"
@@ -24,6 +25,11 @@ namespace {
 // T = 13 tokens of width 16, 1 block; chunk 4 x 7, slot width 16, 8 expectation anchors.
 using tiny_cfg = policies::backbone_config<16, 2, 32, 1, 3, 1, 1, true, false, gelu_erf, 8, 4, 8>;
 using study = recipes::head_study<tiny_cfg, 4, 7, 16, 8>;
+// Every slot head of the study reads the tokens through the same attention trunk (4 heads, MLP
+// 4 x 16, 2 blocks), the flow head's network; the slot count is the head's own.
+static_assert(std::is_same_v<study::regression_head::network::trunk_t, heads::attention_trunk<16, 4, 16, 4, 64, 2>>);
+static_assert(std::is_same_v<study::bin_head::network::trunk_t, heads::attention_trunk<16, 4 * 7, 16, 4, 64, 2>>);
+static_assert(std::is_same_v<study::flow_head, heads::flow_matching_head<16, 4, 7, 16, 4, 64, 2>>);
 
 policies::word_tokenizer tiny_tokenizer() {
     const std::vector<std::string> corpus{"pick up the bowl", "place it on the plate"};

@@ -317,3 +317,29 @@ TEST_CASE("harness: bad run keys are refused by name", "[recipes]") {
     // Nothing was written for the refused keys.
     CHECK(fs::is_empty(tmp.path / "runs"));
 }
+
+TEST_CASE("harness: a stored result the caller cannot use (validate throws) is computed again", "[recipes]") {
+    vlat::kernels::set_default_threads(1);
+    temp_dir tmp;
+    vlat::recipes::run_store store(tmp.str(), config(1e-3, 300), [](const std::string&) {});
+    const std::size_t n = 3;
+    for (std::size_t i = 0; i < n; ++i) store.save(key_of(i), result_of(i));
+    value broken = value::make_object();  // valid JSON under the right config, but no "sum"
+    broken.set("index", value::make_number(std::uint64_t(1)));
+    store.save(key_of(1), broken);
+    std::vector<int> calls(n, 0);
+    const auto got = vlat::recipes::run_jobs_resumable(
+        n, 1, key_of, store,
+        [&](std::size_t i) {
+            ++calls[i];
+            return result_of(i);
+        },
+        {.progress = false, .validate = [](const value& v) { (void)v.at("sum").as_double(); }});
+    CHECK(calls == std::vector<int>{0, 1, 0});
+    for (std::size_t i = 0; i < n; ++i) {
+        INFO("index " << i);
+        CHECK(got[i].dump() == result_of(i).dump());
+    }
+    REQUIRE(store.load(key_of(1)));
+    CHECK(store.load(key_of(1))->dump() == result_of(1).dump());
+}

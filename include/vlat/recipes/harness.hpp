@@ -478,6 +478,9 @@ struct resume_options {
     bool fresh = false;     // ignore stored runs: compute every index (and overwrite its file)
     bool progress = true;   // one stderr line per finished run
     std::string label = "harness";  // the progress lines' prefix, "[label] ..."
+    // Called on every stored result before it is used (e.g. the caller's from-JSON conversion);
+    // a throw reports the file and its error on stderr and the run is computed again.
+    std::function<void(const io::json::value&)> validate = {};
 };
 
 // results[i] for every i in [0, n): the stored run of key_of(i) when store.load finds one, else
@@ -505,6 +508,15 @@ std::vector<io::json::value> run_jobs_resumable(std::size_t n, std::size_t jobs,
     for (std::size_t i = 0; i < n; ++i) {
         std::optional<io::json::value> r;
         if (!opt.fresh) r = store.load(keys[i]);
+        if (r && opt.validate) {
+            try {
+                opt.validate(*r);
+            } catch (const std::exception& e) {
+                std::fprintf(stderr, "[%s] %s: unusable stored result (%s); it will be run again\n", opt.label.c_str(),
+                             store.path_of(keys[i]).c_str(), e.what());
+                r.reset();
+            }
+        }
         if (r) results[i] = std::move(*r);
         else missing.push_back(i);
     }
