@@ -2,6 +2,7 @@
 #pragma once
 #include "vlat/io/file.hpp"
 #include "vlat/io/lock.hpp"
+#include "vlat/io/deflate.hpp"
 #include "vlat/io/float16.hpp"
 #include "vlat/io/json.hpp"
 #include "vlat/io/safetensors.hpp"

@@ -1,18 +1,19 @@
-// vlat/sim/png.hpp -- a minimal PNG encoder for 8-bit RGB images (no dependencies).
+// vlat/sim/png.hpp -- a PNG encoder for 8-bit RGB images (no dependencies).
 //
 // Layout (PNG specification, ISO/IEC 15948, and RFC 1950/1951 for the zlib stream):
 //   signature 89 50 4E 47 0D 0A 1A 0A
 //   IHDR  width, height (big-endian u32), bit depth 8, colour type 2 (RGB), compression 0,
 //         filter 0, interlace 0
-//   IDAT  zlib stream: header 78 01, deflate "stored" blocks of <= 65535 bytes
-//         (BFINAL bit, BTYPE 00, LEN, ~LEN, raw bytes), Adler-32 of the raw data (big-endian)
-//         raw data = for each row: filter byte 0 (None) then W*3 bytes
+//   IDAT  the zlib stream of the filtered rows (io::zlib_compress: LZ77 and Huffman-coded
+//         deflate blocks, stored blocks where they are smaller)
 //   IEND
 // Every chunk is length (u32 BE), type, data, CRC-32 over type and data.
 // CRC-32: reflected polynomial 0xEDB88320, init and final xor 0xFFFFFFFF (check value of
-// "123456789" is 0xCBF43926). Adler-32: a = 1 + sum bytes, b = sum a, both mod 65521.
-// Stored blocks make files about W*H*3 bytes: 12 KB for a 64x64 frame, which is what a test or an
-// episode strip needs; a compressing encoder is not the point of this file.
+// "123456789" is 0xCBF43926).
+// Filtering (specification §9): each row is stored as its filter type byte and the residuals of
+// one of None, Sub, Up, Average or Paeth (3 bytes per pixel), the one with the smallest sum of
+// absolute residuals (as signed bytes), libpng's default heuristic. A rendered 64x64 frame is
+// then a few kB instead of 12 kB.
 #pragma once
 
 #include <algorithm>
@@ -21,6 +22,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <cstdio>
+#include <cstdlib>
 #include <span>
 #include <functional>
 #include <string>
@@ -28,6 +30,7 @@
 #include <vector>
 
 #include "vlat/core/assert.hpp"
+#include "vlat/io/deflate.hpp"
 #include "vlat/io/file.hpp"
 #include "vlat/sim/image.hpp"
 
@@ -52,23 +55,8 @@ constexpr std::uint32_t crc32(std::span<const std::uint8_t> data, std::uint32_t 
     return c ^ 0xFFFFFFFFu;
 }
 
-// Running Adler-32 (RFC 1950 §8.2); adler32({}) == 1.
-constexpr std::uint32_t adler32(std::span<const std::uint8_t> data, std::uint32_t adler = 1) noexcept {
-    constexpr std::uint32_t mod = 65521;
-    std::uint32_t a = adler & 0xFFFFu, b = adler >> 16;
-    // 5552 is the largest n with 255 n (n + 1) / 2 + (n + 1)(mod - 1) < 2^32: reduce once per block.
-    std::size_t i = 0;
-    while (i < data.size()) {
-        const std::size_t end = std::min(data.size(), i + 5552);
-        for (; i < end; ++i) {
-            a += data[i];
-            b += a;
-        }
-        a %= mod;
-        b %= mod;
-    }
-    return (b << 16) | a;
-}
+// Adler-32 (RFC 1950 §8.2) lives with the zlib compressor.
+using io::adler32;
 
 namespace detail {
 inline void put_u32_be(std::vector<std::uint8_t>& out, std::uint32_t v) {
@@ -88,6 +76,39 @@ inline void put_chunk(std::vector<std::uint8_t>& out, const char (&type)[5], std
 }
 }  // namespace detail
 
+namespace detail {
+inline std::uint8_t paeth(int a, int b, int c) {
+    const int p = a + b - c, pa = std::abs(p - a), pb = std::abs(p - b), pc = std::abs(p - c);
+    return std::uint8_t(pa <= pb && pa <= pc ? a : pb <= pc ? b : c);
+}
+
+// Appends the filter type byte and the residuals of the row at `cur` (`prior` = the row above,
+// zeros for the first row) under the filter with the smallest sum of absolute residuals.
+inline void filter_row(const std::uint8_t* cur, const std::uint8_t* prior, std::size_t len, std::vector<std::uint8_t>& out,
+                       std::vector<std::uint8_t>& scratch) {
+    constexpr std::size_t bpp = 3;
+    scratch.resize(5 * len);
+    std::size_t best = 0;
+    std::uint64_t best_cost = ~std::uint64_t(0);
+    for (std::size_t f = 0; f < 5; ++f) {
+        std::uint8_t* r = scratch.data() + f * len;
+        std::uint64_t cost = 0;
+        for (std::size_t i = 0; i < len; ++i) {
+            const int a = i >= bpp ? cur[i - bpp] : 0, b = prior[i], c = i >= bpp ? prior[i - bpp] : 0;
+            const int pred = f == 0 ? 0 : f == 1 ? a : f == 2 ? b : f == 3 ? (a + b) / 2 : paeth(a, b, c);
+            r[i] = std::uint8_t(cur[i] - pred);
+            cost += r[i] < 128 ? r[i] : 256 - r[i];
+        }
+        if (cost < best_cost) {
+            best_cost = cost;
+            best = f;
+        }
+    }
+    out.push_back(std::uint8_t(best));
+    out.insert(out.end(), scratch.begin() + std::ptrdiff_t(best * len), scratch.begin() + std::ptrdiff_t((best + 1) * len));
+}
+}  // namespace detail
+
 // The PNG file bytes of `img`.
 inline std::vector<std::uint8_t> encode_png(const rgb_image& img) {
     detail::check_image(img, "encode_png", 0);
@@ -95,31 +116,12 @@ inline std::vector<std::uint8_t> encode_png(const rgb_image& img) {
     const std::size_t row = std::size_t(img.width) * 3;
     const std::size_t raw_size = (row + 1) * std::size_t(img.height);
 
-    std::vector<std::uint8_t> raw;
+    std::vector<std::uint8_t> raw, scratch;
     raw.reserve(raw_size);
-    for (int y = 0; y < img.height; ++y) {
-        raw.push_back(0);  // filter type None
-        raw.insert(raw.end(), img.pixel(0, y), img.pixel(0, y) + row);
-    }
-
-    constexpr std::size_t max_block = 65535;
-    std::vector<std::uint8_t> z;
-    z.reserve(raw_size + 5 * (raw_size / max_block + 1) + 6);
-    z.push_back(0x78);  // CMF: deflate, 32 KiB window
-    z.push_back(0x01);  // FLG: no dictionary, fastest; (0x78 * 256 + 0x01) % 31 == 0
-    std::size_t at = 0;
-    do {
-        const std::size_t len = std::min(max_block, raw_size - at);
-        const bool final_block = at + len == raw_size;
-        z.push_back(final_block ? 1 : 0);  // BFINAL, BTYPE = 00 (stored)
-        z.push_back(std::uint8_t(len & 0xFF));
-        z.push_back(std::uint8_t(len >> 8));
-        z.push_back(std::uint8_t(~len & 0xFF));
-        z.push_back(std::uint8_t((~len >> 8) & 0xFF));
-        z.insert(z.end(), raw.begin() + std::ptrdiff_t(at), raw.begin() + std::ptrdiff_t(at + len));
-        at += len;
-    } while (at < raw_size);
-    detail::put_u32_be(z, adler32(raw));
+    const std::vector<std::uint8_t> zeros(row, 0);
+    for (int y = 0; y < img.height; ++y)
+        detail::filter_row(img.pixel(0, y), y ? img.pixel(0, y - 1) : zeros.data(), row, raw, scratch);
+    const std::vector<std::uint8_t> z = io::zlib_compress(raw);
 
     std::vector<std::uint8_t> png = {0x89, 'P', 'N', 'G', 0x0D, 0x0A, 0x1A, 0x0A};
     std::vector<std::uint8_t> ihdr;
