@@ -1,10 +1,11 @@
 // action_heads -- the action-head study (paper 003): one backbone and one action trunk, nine
 // output parameterizations swapped at compile time, equal compute, closed-loop success with Wilson intervals pooled over seeds, smoothness,
-// reconstruction error and latency; two ablations (normalization, history conditioning).
+// reconstruction error and latency; ablations of the normalization, history conditioning, the
+// trunk and the number of demonstrations.
 //
 //   action_heads [--quick] [--seeds N] [--steps N] [--batch N] [--lr X] [--tasks N] [--demos N]
 //                [--eval-inits N] [--eval-first N] [--heldout N] [--heads LIST] [--ablation-heads LIST]
-//                [--no-ablations] [--history K] [--latency-repeats N] [--threads N] [--jobs N]
+//                [--no-ablations] [--data-percents LIST] [--latency-repeats N] [--threads N] [--jobs N]
 //                [--out DIR] [--json FILE] [--help]
 //
 // Setup (the flagship's, recipes/harness.hpp): libero_spatial, the first `tasks` tasks,
@@ -22,7 +23,8 @@
 // one evaluation thread (latency is then timed while the other runs train on the other cores).
 // Ablations (on --ablation-heads, default l1 and bins): mean/std instead of q01/q99
 // normalization, the last K executed actions (K = 4) as extra conditioning tokens, and the
-// mean-pooled trunk (heads::pooled_trunk) in place of the attention trunk.
+// mean-pooled trunk (heads::pooled_trunk) in place of the attention trunk, and training on the
+// first 25% and 50% of each task's demonstrations (data efficiency; normalizers fit on them).
 // Output: Markdown tables on stdout; DIR/trajectory_<head>.svg (end-effector x/y/z of the first
 // seed on task 0, the first evaluation init, against the expert's demonstration of that init); --json FILE: all runs.
 #include <algorithm>
@@ -31,6 +33,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
+#include <map>
 #include <memory>
 #include <sstream>
 #include <string>
@@ -77,13 +80,14 @@ struct options {
     std::size_t batch = 0;
     double lr = 1e-3;
     std::vector<head_variant> heads, ablation_heads;
+    std::vector<int> data_percents;  // the data-efficiency ablation: percent of --demos per task
     std::string out = "action_heads_out", json;
 };
 
 const char* usage_text =
     "usage: action_heads [--quick] [--seeds N] [--steps N] [--batch N] [--lr X] [--tasks N] [--demos N]\n"
     "                    [--eval-inits N] [--heldout N] [--heads LIST] [--ablation-heads LIST] [--no-ablations]\n"
-    "                    [--latency-repeats N] [--threads N] [--jobs N] [--out DIR] [--json FILE]\n"
+    "                    [--data-percents LIST] [--latency-repeats N] [--threads N] [--jobs N] [--out DIR] [--json FILE]\n"
     "                    [--help]\n"
     "  --quick              CI-sized run: 1 task, 8 demos, 200 steps x batch 8, 1 seed, 3 eval inits,\n"
     "                       ablations on l1 only\n"
@@ -98,7 +102,9 @@ const char* usage_text =
     "  --heads LIST         comma-separated heads (default all):\n"
     "                       flow,bins,mse,rmse,l1,huber,expectation,xval,fone\n"
     "  --ablation-heads L   heads of the two ablations, among bins,mse,rmse,l1,huber (default l1,bins)\n"
-    "  --no-ablations       skip the normalization, history and trunk ablations\n"
+    "  --no-ablations       skip the normalization, history, trunk and data ablations\n"
+    "  --data-percents L    the data-efficiency ablation: comma-separated percents of --demos per task\n"
+    "                       (the first of each task's demonstrations; default 25,50; quick 50)\n"
     "  --latency-repeats N  act() calls timed per head (median; default 50; quick 20)\n"
     "  --threads N          kernel threads in training, harness threads in evaluation, with --jobs 1\n"
     "                       (default 2)\n"
@@ -127,6 +133,27 @@ std::vector<head_variant> parse_heads(const std::string& flag, const std::string
         if (std::find(v.begin(), v.end(), h) == v.end()) v.push_back(h);
     }
     if (v.empty()) usage(flag + " needs at least one head");
+    return v;
+}
+
+// "25,50": whole percents in 1..99, each once (100 is the main table's row).
+std::vector<int> parse_percents(const std::string& flag, const std::string& list) {
+    std::vector<int> v;
+    std::stringstream ss(list);
+    std::string item;
+    while (std::getline(ss, item, ',')) {
+        int p = 0;
+        try {
+            std::size_t used = 0;
+            p = std::stoi(item, &used);
+            if (used != item.size()) throw std::invalid_argument(item);
+        } catch (const std::exception&) {
+            usage(flag + ": '" + item + "' is not an integer");
+        }
+        if (p < 1 || p > 99) usage(flag + ": " + item + " is not a percent in 1..99");
+        if (std::find(v.begin(), v.end(), p) == v.end()) v.push_back(p);
+    }
+    if (v.empty()) usage(flag + " needs at least one percent");
     return v;
 }
 
@@ -185,6 +212,7 @@ options parse(int argc, char** argv) {
                     })
         .with_value("--heads", [&o](const std::string& f, const std::string& v) { o.heads = parse_heads(f, v); })
         .with_value("--ablation-heads", [&o](const std::string& f, const std::string& v) { o.ablation_heads = parse_heads(f, v); })
+        .with_value("--data-percents", [&o](const std::string& f, const std::string& v) { o.data_percents = parse_percents(f, v); })
         .text("--out", o.out)
         .text("--json", o.json)
         .help([] { usage("", 0); })
@@ -200,6 +228,7 @@ options parse(int argc, char** argv) {
     if (o.heads.empty()) o.heads.assign(recipes::all_head_variants.begin(), recipes::all_head_variants.end());
     if (o.ablation_heads.empty())
         o.ablation_heads = o.quick ? std::vector<head_variant>{head_variant::l1} : std::vector<head_variant>{head_variant::l1, head_variant::bins};
+    if (o.data_percents.empty()) o.data_percents = o.quick ? std::vector<int>{50} : std::vector<int>{25, 50};
     const int pool = sim::demo_pool_end - sim::demo_pool_begin;
     if (o.tasks > sim::tasks_per_suite) usage("--tasks " + std::to_string(o.tasks) + " exceeds the suite's " + std::to_string(sim::tasks_per_suite) + " tasks");
     if (o.demos + o.heldout > pool)
@@ -215,8 +244,13 @@ options parse(int argc, char** argv) {
 }
 
 // The data every run shares.
+// Demonstrations per task at `percent` of `demos`, rounded, at least 1.
+int demos_at(int demos, int percent) { return std::max(1, (demos * percent + 50) / 100); }
+
 struct setup {
     sim::dataset demos, heldout, plot_demo;
+    std::map<int, sim::dataset> demo_subsets;  // percent -> the first demos_at(...) demonstrations of each task
+    const sim::dataset& demos_for(int percent) const { return percent >= 100 ? demos : demo_subsets.at(percent); }
     std::vector<sim::episode_spec> specs;
     sim::observation latency_obs;
 };
@@ -236,6 +270,15 @@ setup make_setup(const options& o) {
     s.heldout = first_tasks(sim::record_demos({sim::suite::spatial}, hb, hb + o.heldout, true), o.tasks);
     s.plot_demo = first_tasks(sim::record_demos({sim::suite::spatial}, o.eval_first, o.eval_first + 1, false), 1);
     s.specs = recipes::task_specs(sim::suite::spatial, o.tasks, o.eval_first, o.eval_first + o.eval_inits);
+    if (o.ablations)
+        for (int pct : o.data_percents) {
+            // The demonstrations of a task are in init id order, so the subset holds init ids 50.. too.
+            sim::dataset sub;
+            std::map<int, int> kept;
+            for (const auto& e : s.demos.episodes)
+                if (kept[e.task]++ < demos_at(o.demos, pct)) sub.episodes.push_back(e);
+            s.demo_subsets.emplace(pct, std::move(sub));
+        }
     const auto& e = s.heldout.episodes.front();
     s.latency_obs.agentview = e.agentview.front();
     s.latency_obs.wrist = e.wrist.front();
@@ -251,6 +294,7 @@ struct run_result {
     norm_mode norm = norm_mode::q01_q99;
     std::size_t history = 0;
     bool pooled = false;  // the mean-pooled trunk (trunk ablation)
+    int data_pct = 100;   // percent of the demonstrations trained on (data ablation)
     std::uint64_t seed = 0;
     sim::rate rate;
     recipes::executed_smoothness smooth;
@@ -260,8 +304,11 @@ struct run_result {
 };
 
 template <class P>
-run_result run_one(const setup& su, const options& o, head_variant v, norm_mode m, std::uint64_t seed, bool pooled = false) {
+run_result run_one(const setup& su, const options& o, head_variant v, norm_mode m, std::uint64_t seed, bool pooled = false,
+                   int data_pct = 100) {
+    const sim::dataset& demos = su.demos_for(data_pct);
     run_result res;
+    res.data_pct = data_pct;
     res.head = v;
     res.norm = m;
     res.seed = seed;
@@ -273,8 +320,8 @@ run_result run_one(const setup& su, const options& o, head_variant v, norm_mode 
     auto& bp = recipes::base_policy(*p);
     recipes::set_head_variant(bp.head, v);
     recipes::sincos_patch_positions(bp);
-    recipes::fit_normalizers(bp, su.demos, m);
-    const recipes::study_data_t<P> data(su.demos, *p, {.shift = 0});
+    recipes::fit_normalizers(bp, demos, m);
+    const recipes::study_data_t<P> data(demos, *p, {.shift = 0});
 
     auto tc = recipes::recipe_trainer_config(o.steps, o.lr, seed);
     tc.progress = false;
@@ -304,15 +351,20 @@ run_result run_one(const setup& su, const options& o, head_variant v, norm_mode 
     const recipes::study_data_t<P> held(su.heldout, *p, {.shift = 0});
     std::tie(res.err, res.bins) = recipes::chunk_errors(*p, held, 1);
     res.latency_ms = recipes::chunk_latency_ms(*p, su.latency_obs, 5, o.latency_repeats, std::size_t(o.threads));
-    std::fprintf(stderr, "[%s%s%s%s seed %llu] train %.1f s (loss %.4f), %d/%d successes, chunk MAE %.4f, %.2f ms/chunk, eval %.1f s\n",
+    std::fprintf(stderr, "[%s%s%s%s%s seed %llu] train %.1f s (loss %.4f), %d/%d successes, chunk MAE %.4f, %.2f ms/chunk, eval %.1f s\n",
                  recipes::head_variant_name(v), m == norm_mode::mean_std ? " mean/std" : "",
-                 res.history ? " +history" : "", pooled ? " pooled" : "", (unsigned long long)seed, res.train_s, res.final_loss, res.rate.successes,
+                 res.history ? " +history" : "", pooled ? " pooled" : "",
+                 data_pct < 100 ? (" " + std::to_string(data_pct) + "% demos").c_str() : "", (unsigned long long)seed, res.train_s, res.final_loss, res.rate.successes,
                  res.rate.n, res.err.mae_norm, res.latency_ms, res.eval_s);
     return res;
 }
 
 run_result run_variant(const setup& su, const options& o, head_variant v, norm_mode m, bool history, bool pooled,
-                       std::uint64_t seed) {
+                       int data_pct, std::uint64_t seed) {
+    if (data_pct < 100) {
+        if (v == head_variant::bins) return run_one<study::bin_policy>(su, o, v, m, seed, false, data_pct);
+        return run_one<study::regression_policy>(su, o, v, m, seed, false, data_pct);
+    }
     if (pooled) {
         if (v == head_variant::bins) return run_one<pooled_study::bin_policy>(su, o, v, m, seed, true);
         return run_one<pooled_study::regression_policy>(su, o, v, m, seed, true);
@@ -338,6 +390,7 @@ struct config_result {
     norm_mode norm = norm_mode::q01_q99;
     std::size_t history = 0;
     bool pooled_trunk = false;
+    int data_pct = 100;
     std::vector<run_result> runs;
     recipes::pooled_rate pooled;
     double mae_norm = 0, mae_action = 0, bins_mae_action = 0, delta_var = 0, jerk = 0, eef_jerk_mm = 0, latency_ms = 0,
@@ -369,8 +422,9 @@ struct config_result {
 };
 
 // One configuration (head, normalization, history) before its runs are known.
-config_result make_config(head_variant v, norm_mode m, bool history, bool pooled = false) {
+config_result make_config(head_variant v, norm_mode m, bool history, bool pooled = false, int data_pct = 100) {
     config_result c;
+    c.data_pct = data_pct;
     c.head = v;
     c.norm = m;
     c.history = history ? history_k : 0;
@@ -408,6 +462,7 @@ io::json::value run_json(const run_result& r) {
     x.set("normalization", value::make_string(policies::norm_mode_name(r.norm)));
     x.set("history", value::make_number(std::uint64_t(r.history)));
     x.set("trunk", value::make_string(r.pooled ? "pooled" : "attention"));
+    x.set("demos_percent", value::make_number(std::uint64_t(r.data_pct)));
     x.set("seed", value::make_number(r.seed));
     x.set("successes", value::make_number(std::uint64_t(r.rate.successes)));
     x.set("episodes", value::make_number(std::uint64_t(r.rate.n)));
@@ -438,6 +493,7 @@ run_result run_from_json(const io::json::value& x) {
                                                                                                 : norm_mode::q01_q99;
     r.history = std::size_t(x.at("history").as_u64());
     r.pooled = x.at("trunk").as_string() == "pooled";
+    if (const auto* d = x.find("demos_percent")) r.data_pct = int(d->as_u64());  // absent: all demonstrations
     r.seed = x.at("seed").as_u64();
     r.rate.successes = int(x.at("successes").as_u64());
     r.rate.n = int(x.at("episodes").as_u64());
@@ -482,6 +538,7 @@ std::string run_key(const config_result& c, std::uint64_t seed) {
     if (c.norm == norm_mode::mean_std) k += "_meanstd";
     if (c.history) k += "_history" + std::to_string(c.history);
     if (c.pooled_trunk) k += "_pooled";
+    if (c.data_pct < 100) k += "_demos" + std::to_string(c.data_pct);
     return k + "_seed" + std::to_string(seed);
 }
 
@@ -503,7 +560,7 @@ void run_configs(const setup& su, const options& o, std::vector<config_result*> 
         configs.size() * S, std::size_t(o.jobs), [&](std::size_t j) { return run_key(*configs[j / S], j % S + 1); }, store,
         [&](std::size_t j) {
             const config_result& c = *configs[j / S];
-            return run_json(run_variant(su, oj, c.head, c.norm, c.history > 0, c.pooled_trunk, std::uint64_t(j % S + 1)));
+            return run_json(run_variant(su, oj, c.head, c.norm, c.history > 0, c.pooled_trunk, c.data_pct, std::uint64_t(j % S + 1)));
         },
         ro);
     for (std::size_t i = 0; i < configs.size(); ++i) {
@@ -547,6 +604,7 @@ io::json::value config_result_json(const config_result& c) {
     o.set("normalization", value::make_string(policies::norm_mode_name(c.norm)));
     o.set("history", value::make_number(std::uint64_t(c.history)));
     o.set("trunk", value::make_string(c.pooled_trunk ? "pooled" : "attention"));
+    o.set("demos_percent", value::make_number(std::uint64_t(c.data_pct)));
     o.set("success", c.pooled.to_json());
     o.set("chunk_mae_normalized", value::make_number(c.mae_norm));
     o.set("chunk_mae_action", value::make_number(c.mae_action));
@@ -626,7 +684,7 @@ int main(int argc, char** argv) {
         std::filesystem::create_directories(o.out);
         const setup su = make_setup(o);
 
-        std::vector<config_result> main_runs, norm_runs, hist_runs, trunk_runs;
+        std::vector<config_result> main_runs, norm_runs, hist_runs, trunk_runs, data_runs;
         for (auto v : o.heads) main_runs.push_back(make_config(v, norm_mode::q01_q99, false));
         if (o.ablations)
             for (auto v : o.ablation_heads) {
@@ -634,8 +692,11 @@ int main(int argc, char** argv) {
                 hist_runs.push_back(make_config(v, norm_mode::q01_q99, true));
                 trunk_runs.push_back(make_config(v, norm_mode::q01_q99, false, true));
             }
+        if (o.ablations)
+            for (auto v : o.ablation_heads)
+                for (int pct : o.data_percents) data_runs.push_back(make_config(v, norm_mode::q01_q99, false, false, pct));
         std::vector<config_result*> all;
-        for (auto* list : {&main_runs, &norm_runs, &hist_runs, &trunk_runs})
+        for (auto* list : {&main_runs, &norm_runs, &hist_runs, &trunk_runs, &data_runs})
             for (auto& c : *list) all.push_back(&c);
         run_configs(su, o, all);
         for (const auto& c : main_runs) write_trajectory_plot(o, su, c);
@@ -743,6 +804,25 @@ int main(int argc, char** argv) {
                                                   "per seed %", "chunk MAE (norm)", "within 4 bins %", "latency (ms/chunk)"},
                                                  rows)
                             .c_str());
+            rows.clear();
+            for (auto v : o.ablation_heads) {
+                std::vector<const config_result*> xs;
+                for (const auto& c : data_runs)
+                    if (c.head == v) xs.push_back(&c);
+                std::sort(xs.begin(), xs.end(), [](auto* a, auto* b) { return a->data_pct < b->data_pct; });
+                if (const auto* b = base_of(v)) xs.push_back(b);
+                for (const config_result* x : xs)
+                    rows.push_back({recipes::head_variant_label(x->head),
+                                    std::to_string(demos_at(o.demos, x->data_pct)) + " (" + std::to_string(x->data_pct) + "%)",
+                                    x->pooled.cell(), x->pooled.seed_cell(), x->pooled.seeds_cell(), fixed(x->mae_norm, 4),
+                                    fixed(x->mae_action, 4), fixed(x->final_loss, 4)});
+            }
+            std::printf("### Ablation: demonstrations per task, the first n of each task's %d (heads %s only)\n\n%s\n", o.demos,
+                        heads_used.c_str(),
+                        recipes::markdown_table({"head", "demos per task", "success (pooled, Wilson 95%)", "mean over seeds (t 95%)",
+                                                  "per seed %", "chunk MAE (norm)", "chunk MAE (action)", "final loss"},
+                                                 rows)
+                            .c_str());
         }
         const double total = now() - t0;
         std::printf("Total %.0f s. Trajectory plots: %s/trajectory_<head>.svg\n", total, o.out.c_str());
@@ -780,6 +860,7 @@ int main(int argc, char** argv) {
             root.set("ablation_normalization", arr(norm_runs));
             root.set("ablation_history", arr(hist_runs));
             root.set("ablation_trunk", arr(trunk_runs));
+            root.set("ablation_data", arr(data_runs));
             root.set("total_seconds", value::make_number(total));
             const std::string text = root.dump() + "\n";
             io::atomic_write_file(o.json, std::as_bytes(std::span(text)));

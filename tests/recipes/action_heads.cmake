@@ -1,10 +1,19 @@
 # The action-head study on its CI-sized settings (action_heads --quick: 1 task, few demonstrations,
-# about 200 steps per head, 1 seed): every head trains and is evaluated, tables, JSON and plots
-# are written. It checks that the study runs end to end, not a success rate.
+# 200 steps per head, 1 seed): every head trains and is evaluated, tables, JSON and plots are
+# written. At 200 steps no head succeeds, so it checks that the study runs end to end, not a rate.
+# --fresh so that the test trains every run whatever an earlier ctest left in the directory; the
+# resume test then runs the same command without it and must load all thirteen runs (nine
+# heads, four ablation rows of l1) and print the tables to the end. A pass expression overrides the
+# exit code, so the fail expression catches the example's error line.
 if(VLAT_BUILD_EXAMPLES)
-  add_test(NAME example_action_heads_quick
-           COMMAND action_heads --quick
-                   --out ${CMAKE_CURRENT_BINARY_DIR}/action_heads_quick
-                   --json ${CMAKE_CURRENT_BINARY_DIR}/action_heads_quick/results.json)
-  set_tests_properties(example_action_heads_quick PROPERTIES LABELS recipes TIMEOUT 600)
+  set(_action_heads_quick --quick --out ${CMAKE_CURRENT_BINARY_DIR}/action_heads_quick
+                          --json ${CMAKE_CURRENT_BINARY_DIR}/action_heads_quick/results.json)
+  add_test(NAME example_action_heads_quick COMMAND action_heads ${_action_heads_quick} --fresh)
+  set_tests_properties(example_action_heads_quick PROPERTIES LABELS recipes TIMEOUT 600
+                       FIXTURES_SETUP action_heads_quick_runs)
+  add_test(NAME example_action_heads_quick_resume COMMAND action_heads ${_action_heads_quick})
+  set_tests_properties(example_action_heads_quick_resume PROPERTIES LABELS recipes TIMEOUT 600
+                       FIXTURES_REQUIRED action_heads_quick_runs
+                       PASS_REGULAR_EXPRESSION "\\[action_heads\\] 13/13 runs resumed.*Total [0-9]+ s"
+                       FAIL_REGULAR_EXPRESSION "action_heads: |unusable stored result|it will be run again")
 endif()
