@@ -3,7 +3,10 @@
 
 #include <vlat/vlat.hpp>
 
-int main() {
+#include "common/cli.hpp"
+
+int main(int argc, char** argv) {
+    vlat::examples::positional_args(argc, argv, 0, "hello_vlat", "usage: hello_vlat  (no arguments: prints the SIMD ABI and a dot product)\n");
     vlat::rng r(7);
     vlat::tensor<float, 64> a(2), b(2);
     for (auto& x : a.span()) x = r.normal();

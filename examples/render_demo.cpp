@@ -10,14 +10,27 @@
 #include <string>
 #include <vector>
 
+#include "common/cli.hpp"
 #include <vlat/core/rng.hpp>
 #include <vlat/sim/render.hpp>
 #include <vlat/sim/render_scene.hpp>
 
+namespace {
+const char* usage_text =
+    "usage: render_demo [out_dir] [size]\n"
+    "  out_dir  where render_demo.png and render_variants.png are written (default .)\n"
+    "  size     side of the two views of render_demo.png in pixels, 8..2048 (default 224)\n";
+}  // namespace
+
 int main(int argc, char** argv) {
     using namespace vlat::sim;
+    vlat::examples::positional_args(argc, argv, 2, "render_demo", usage_text);
     const std::string dir = argc > 1 ? argv[1] : ".";
-    const int size = argc > 2 ? std::atoi(argv[2]) : 224;
+    const int size = argc > 2 ? vlat::examples::positional_count("render_demo", "size", argv[2], 8, usage_text) : 224;
+    if (size > 2048) {
+        std::fprintf(stderr, "render_demo: size: %d is above 2048\n%s", size, usage_text);
+        return vlat::examples::exit_usage;
+    }
     const std::vector<render_primitive> scene = sample_tabletop_scene(6, 7);
     const render_settings settings;
     rasterizer r;

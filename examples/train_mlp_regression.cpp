@@ -10,6 +10,7 @@
 
 #include <unistd.h>
 
+#include "common/cli.hpp"
 #include "vlat/core/rng.hpp"
 #include "vlat/core/tensor.hpp"
 #include "vlat/core/workspace.hpp"
@@ -78,11 +79,19 @@ float evaluate(const regressor& m, const dataset& d, vlat::workspace& ws) {
     return vlat::train::mse_loss(pred.view(), d.y.view());
 }
 
+const char* usage_text =
+    "usage: train_mlp_regression [steps] [seed]\n"
+    "  steps  AdamW steps of batch 64 (default 2000)\n"
+    "  seed   seed of the data and the initialisation (default 1)\n";
+
 }  // namespace
 
 int main(int argc, char** argv) {
-    const std::uint64_t steps = argc > 1 ? std::strtoull(argv[1], nullptr, 10) : 2000;
-    const std::uint64_t seed = argc > 2 ? std::strtoull(argv[2], nullptr, 10) : 1;
+    vlat::examples::positional_args(argc, argv, 2, "train_mlp_regression", usage_text);
+    const std::uint64_t steps =
+        argc > 1 ? vlat::examples::positional_count<std::uint64_t>("train_mlp_regression", "steps", argv[1], 1, usage_text) : 2000;
+    const std::uint64_t seed =
+        argc > 2 ? vlat::examples::positional_count<std::uint64_t>("train_mlp_regression", "seed", argv[2], 0, usage_text) : 1;
     constexpr std::size_t batch = 64;
     vlat::rng r(seed);
     const dataset train = make_data(4096, r), test = make_data(1024, r);

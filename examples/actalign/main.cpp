@@ -92,13 +92,15 @@ struct options {
 };
 
 [[noreturn]] void usage(const std::string& why) {
-    std::fprintf(stderr,
-                 "actalign: %s\nusage: actalign [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N] [--demos N]\n"
-                 "  [--steps N] [--batch N] [--lr X] [--eval-inits N] [--axis-inits N] [--level 1..5] [--threads N] [--jobs N]\n"
-                 "  [--only KEY[,KEY...]] [--out DIR] [--fresh] [--json FILE] [--min-success P]\n"
-                 "  variant keys: flow, separate, actalign, lambda0.3, lambda0.5\n",
-                 why.c_str());
-    std::exit(2);
+    // why == "": --help, on stdout with exit 0; else a usage error on stderr with exit 2.
+    if (!why.empty()) std::fprintf(stderr, "actalign: %s\n", why.c_str());
+    std::fputs("usage: actalign [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N] [--demos N]\n"
+               "  [--steps N] [--batch N] [--lr X] [--eval-inits N] [--axis-inits N] [--level 1..5] [--threads N] [--jobs N]\n"
+               "  [--only KEY[,KEY...]] [--out DIR] [--fresh] [--json FILE] [--min-success P]\n"
+               "  variant keys: flow, separate, actalign, lambda0.3, lambda0.5\n"
+               "  flags: docs/recipes/actalign.md\n",
+               why.empty() ? stdout : stderr);
+    std::exit(why.empty() ? examples::exit_ok : examples::exit_usage);
 }
 
 options parse(int argc, char** argv) {
@@ -644,7 +646,7 @@ int main(int argc, char** argv) {
                 if (v.cfg.align && v.cfg.share_decoder && res[v.key].in_domain.p() < o.min_success) {
                     std::fprintf(stderr, "actalign: %s in-domain success %.3f is below --min-success %.3f\n", v.key.c_str(),
                                  res[v.key].in_domain.p(), o.min_success);
-                    return 1;
+                    return examples::exit_below_min_success;
                 }
         return 0;
     } catch (const std::exception& e) {

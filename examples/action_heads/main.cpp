@@ -143,13 +143,7 @@ std::vector<int> parse_percents(const std::string& flag, const std::string& list
     std::string item;
     while (std::getline(ss, item, ',')) {
         int p = 0;
-        try {
-            std::size_t used = 0;
-            p = std::stoi(item, &used);
-            if (used != item.size()) throw std::invalid_argument(item);
-        } catch (const std::exception&) {
-            usage(flag + ": '" + item + "' is not an integer");
-        }
+        if (const std::string why = examples::parse_integer(item, p); !why.empty()) usage(flag + ": " + why);
         if (p < 1 || p > 99) usage(flag + ": " + item + " is not a percent in 1..99");
         if (std::find(v.begin(), v.end(), p) == v.end()) v.push_back(p);
     }
@@ -159,23 +153,16 @@ std::vector<int> parse_percents(const std::string& flag, const std::string& list
 
 options parse(int argc, char** argv) {
     options o;
-    // Counts are whole numbers >= 1 ("--steps: 'x' is not an integer", "--steps must be >= 1, got 0").
-    auto positive = [](const std::string& flag, const std::string& v) -> long long {
-        long long d = 0;
-        try {
-            std::size_t used = 0;
-            d = std::stoll(v, &used);
-            if (used != v.size()) throw std::invalid_argument(v);
-        } catch (const std::exception&) {
-            usage(flag + ": '" + v + "' is not an integer");
-        }
-        if (d < 1) usage(flag + " must be >= 1, got " + v);
-        return d;
-    };
-    examples::flag_table flags([](const std::string& why) { usage(why); });
+    // Counts are whole numbers >= 1 in their type's range ("--steps: 'x' is not an integer",
+    // "--steps must be >= 1, got 0").
+    const examples::usage_fn bad = [](const std::string& why) { usage(why); };
+    examples::flag_table flags(bad);
     auto count = [&](const char* flag, auto& dst) {
-        flags.with_value(flag, [&dst, positive](const std::string& f, const std::string& v) {
-            dst = std::remove_reference_t<decltype(dst)>(positive(f, v));
+        flags.with_value(flag, [&dst, bad](const std::string& f, const std::string& v) {
+            using T = std::remove_reference_t<decltype(dst)>;
+            const T x = examples::flag_integer<T>(f, v, bad);
+            if (x < 1) usage(f + " must be >= 1, got " + v);
+            dst = x;
         });
     };
     count("--seeds", o.seeds);
@@ -184,14 +171,9 @@ options parse(int argc, char** argv) {
     count("--tasks", o.tasks);
     count("--demos", o.demos);
     count("--eval-inits", o.eval_inits);
-    flags.with_value("--eval-first", [&o](const std::string& f, const std::string& v) {
-        try {
-            std::size_t used = 0;
-            o.eval_first = std::stoi(v, &used);
-            if (used != v.size() || o.eval_first < 0) throw std::invalid_argument(v);
-        } catch (const std::exception&) {
-            usage(f + ": '" + v + "' is not an integer >= 0");
-        }
+    flags.with_value("--eval-first", [&o, bad](const std::string& f, const std::string& v) {
+        o.eval_first = examples::flag_integer<int>(f, v, bad);
+        if (o.eval_first < 0) usage(f + ": '" + v + "' is not an integer >= 0");
     });
     count("--heldout", o.heldout);
     count("--latency-repeats", o.latency_repeats);
@@ -202,13 +184,7 @@ options parse(int argc, char** argv) {
         .toggle("--fresh", o.fresh)
         .with_value("--lr",
                     [&o](const std::string&, const std::string& v) {
-                        try {
-                            std::size_t used = 0;
-                            o.lr = std::stod(v, &used);
-                            if (used != v.size() || !(o.lr > 0)) throw std::invalid_argument(v);
-                        } catch (const std::exception&) {
-                            usage("--lr: '" + v + "' is not a positive number");
-                        }
+                        if (!examples::parse_real(v, o.lr).empty() || !(o.lr > 0)) usage("--lr: '" + v + "' is not a positive number");
                     })
         .with_value("--heads", [&o](const std::string& f, const std::string& v) { o.heads = parse_heads(f, v); })
         .with_value("--ablation-heads", [&o](const std::string& f, const std::string& v) { o.ablation_heads = parse_heads(f, v); })

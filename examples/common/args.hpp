@@ -1,9 +1,12 @@
 // examples/common/args.hpp -- command-line pieces the example binaries share.
 //
-// Every example has a [[noreturn]] usage(why) that prints its usage and exits with status 2;
-// these helpers call it on bad input, so a wrong flag names itself:
+// Every example has a [[noreturn]] usage(why) that prints its usage and exits: why == "" is
+// --help (the described flags on stdout, exit 0), anything else a usage error (why and the
+// usage on stderr, exit 2; cli.hpp has the exit codes). These helpers call it on bad input, so a
+// wrong flag names itself:
 //   flag_value(argc, argv, i, usage)   argv[i + 1] as the value of flag argv[i] (advances i)
-//   flag_number(flag, text, usage)     the whole text as a number ("--steps: 'x' is not a number")
+//   flag_number(flag, text, usage)     the whole text as a finite number ("--lr: 'x' is not a number")
+//   flag_integer<T>(flag, text, usage) the whole text as an integer in T's range
 //   suite_of(text, usage)              spatial | object | goal | 10, or the libero_* name
 //   split_list(text)                   "a,b,,c" -> {"a", "b", "c"}
 //   flag_table                         a binary's flags, parsed in one walk over argv
@@ -17,9 +20,11 @@
 #include <functional>
 #include <stdexcept>
 #include <string>
+#include <type_traits>
 #include <utility>
 #include <vector>
 
+#include "cli.hpp"
 #include "vlat/sim/tasks.hpp"
 
 namespace vlat::examples {
@@ -35,15 +40,24 @@ inline std::string flag_value(int argc, char** argv, int& i, usage_fn usage) {
 }
 
 inline double flag_number(const std::string& flag, const std::string& text, usage_fn usage) {
-    try {
-        std::size_t used = 0;
-        const double d = std::stod(text, &used);
-        if (used != text.size()) throw std::invalid_argument(text);
-        return d;
-    } catch (const std::exception&) {
-        usage(flag + ": '" + text + "' is not a number");
-        std::exit(2);
+    double d = 0;
+    const std::string why = parse_real(text, d);
+    if (!why.empty()) {
+        usage(flag + ": " + why);
+        std::exit(exit_usage);
     }
+    return d;
+}
+
+template <class T>
+T flag_integer(const std::string& flag, const std::string& text, usage_fn usage) {
+    T v{};
+    const std::string why = parse_integer(text, v);
+    if (!why.empty()) {
+        usage(flag + ": " + why);
+        std::exit(exit_usage);
+    }
+    return v;
 }
 
 inline sim::suite suite_of(const std::string& text, usage_fn usage) {
@@ -65,8 +79,9 @@ inline std::vector<std::string> split_list(const std::string& text) {
 }
 
 // The flags of one binary: each entry is a flag's exact spelling and what it does. parse() walks
-// argv once; a flag not in the table is usage("unknown option '--x'"), --help and -h call the
-// help action (usage("help") unless help() set another).
+// argv once; `--flag value` and `--flag=value` are the same; a flag not in the table is
+// usage("unknown option '--x'"), a value given to a toggle is usage("--x takes no value"), and
+// --help and -h call the help action (usage("") unless help() set another).
 //   examples::flag_table flags(usage);
 //   flags.toggle("--quick", o.quick).number("--level", o.level).text("--out", o.out);
 //   flags.parse(argc, argv);
@@ -76,7 +91,7 @@ public:
 
     // --name: on = value.
     flag_table& toggle(std::string name, bool& on, bool value = true) {
-        return add(std::move(name), [&on, value](const std::string&, int, char**, int&) { on = value; });
+        return add(std::move(name), [&on, value](const std::string&, int, char**, int&) { on = value; }, false);
     }
     // --name X: f(flag, X).
     flag_table& with_value(std::string name, std::function<void(const std::string& flag, const std::string& value)> f) {
@@ -84,10 +99,14 @@ public:
             f(flag, flag_value(argc, argv, i, u));
         });
     }
-    // --name X: dst = T(X read by flag_number).
+    // --name X: dst = X, an integer in T's range for integral T (flag_integer), else a finite
+    // number (flag_number).
     template <class T>
     flag_table& number(std::string name, T& dst) {
-        return with_value(std::move(name), [&dst, u = usage_](const std::string& flag, const std::string& v) { dst = T(flag_number(flag, v, u)); });
+        return with_value(std::move(name), [&dst, u = usage_](const std::string& flag, const std::string& v) {
+            if constexpr (std::is_integral_v<T>) dst = flag_integer<T>(flag, v, u);
+            else dst = T(flag_number(flag, v, u));
+        });
     }
     // --name X: dst = X.
     flag_table& text(std::string name, std::string& dst) {
@@ -110,10 +129,24 @@ public:
     void parse(int argc, char** argv) const {
         for (int i = 1; i < argc; ++i) {
             const std::string a = argv[i];
-            const auto it = std::find_if(entries_.begin(), entries_.end(), [&](const entry& e) { return e.name == a; });
-            if (it != entries_.end()) it->run(a, argc, argv, i);
-            else if (a == "--help" || a == "-h") help_ ? help_() : usage_("help");
-            else usage_("unknown option '" + a + "'");
+            const auto eq = a.rfind("--", 0) == 0 ? a.find('=') : std::string::npos;
+            const std::string name = eq == std::string::npos ? a : a.substr(0, eq);
+            const auto it = std::find_if(entries_.begin(), entries_.end(), [&](const entry& e) { return e.name == name; });
+            if (it != entries_.end() && eq != std::string::npos) {
+                if (!it->takes_value) usage_(name + " takes no value");
+                // --flag=value: the entry reads its value from a two-word argv of its own.
+                std::string value = a.substr(eq + 1);
+                std::string flag = name;
+                char* pair[2] = {flag.data(), value.data()};
+                int j = 0;
+                it->run(name, 2, pair, j);
+            } else if (it != entries_.end()) {
+                it->run(a, argc, argv, i);
+            } else if (a == "--help" || a == "-h") {
+                help_ ? help_() : usage_("");
+            } else {
+                usage_("unknown option '" + a + "'");
+            }
         }
     }
 
@@ -122,12 +155,13 @@ private:
     struct entry {
         std::string name;
         action run;
+        bool takes_value;
     };
 
-    flag_table& add(std::string name, action run) {
+    flag_table& add(std::string name, action run, bool takes_value = true) {
         if (std::any_of(entries_.begin(), entries_.end(), [&](const entry& e) { return e.name == name; }))
             throw std::logic_error("flag_table: " + name + " twice");
-        entries_.push_back({std::move(name), std::move(run)});
+        entries_.push_back({std::move(name), std::move(run), takes_value});
         return *this;
     }
 

@@ -1,7 +1,7 @@
 // pretrain_vqa -- pretrains the miniature VLM (policies::tiny_vlm_config) from scratch on visual
 // question answering about tabletop scenes, prints the held-out accuracy per question type beside
 // the majority-answer baseline, and saves the backbone with its vocabulary.
-//   usage: pretrain_vqa [--steps N] [--seed S] [--out DIR] [--quick] [--lr X] [--threads T]
+//   usage: pretrain_vqa [--steps N] [--seed S] [--out DIR] [--quick] [--lr X] [--threads T] [--help]
 //   defaults: 1500 steps of batch 32, peak lr 2e-3 (warmup 5 %, cosine to 1e-5), seed 1, DIR = .,
 //   1 thread. --quick: one init state per task, 60 steps (a smoke run, not a pretraining).
 // Train scenes come from init states 50.. of every task (the demonstration pool), held-out scenes
@@ -15,6 +15,7 @@
 #include <string>
 #include <vector>
 
+#include "../common/args.hpp"
 #include "vlat/kernels/thread_pool.hpp"
 #include "vlat/policies.hpp"
 #include "vlat/recipes/vqa.hpp"
@@ -30,43 +31,43 @@ struct args {
     double lr = 2e-3;
 };
 
+[[noreturn]] void usage(const std::string& why) {
+    // why == "": --help, on stdout with exit 0; else a usage error on stderr with exit 2.
+    if (!why.empty()) std::fprintf(stderr, "pretrain_vqa: %s\n", why.c_str());
+    std::fputs("usage: pretrain_vqa [--steps N] [--seed S] [--out DIR] [--quick] [--lr X] [--threads T]\n"
+               "  --steps N    training steps of batch 32 (default 1500; --quick 60)\n"
+               "  --seed S     seed of the scenes and the initialisation (default 1)\n"
+               "  --out DIR    where backbone_vqa.safetensors is written (default .)\n"
+               "  --quick      one init state per task, 60 steps: a smoke run, not a pretraining\n"
+               "  --lr X       peak learning rate (default 2e-3)\n"
+               "  --threads T  kernel threads (default 1)\n",
+               why.empty() ? stdout : stderr);
+    std::exit(why.empty() ? vlat::examples::exit_ok : vlat::examples::exit_usage);
+}
+
 args parse(int argc, char** argv) {
     args a;
     bool steps_given = false;
-    for (int i = 1; i < argc; ++i) {
-        const std::string k = argv[i];
-        auto value = [&]() -> std::string {
-            if (i + 1 >= argc) {
-                std::fprintf(stderr, "pretrain_vqa: %s needs a value\n", k.c_str());
-                std::exit(2);
-            }
-            return argv[++i];
-        };
-        if (k == "--steps") {
-            a.steps = std::stoul(value());
-            steps_given = true;
-        } else if (k == "--seed") {
-            a.seed = std::stoull(value());
-        } else if (k == "--out") {
-            a.out = value();
-        } else if (k == "--lr") {
-            a.lr = std::stod(value());
-        } else if (k == "--threads") {
-            a.threads = std::stoul(value());
-        } else if (k == "--quick") {
-            a.quick = true;
-        } else {
-            std::fprintf(stderr, "usage: pretrain_vqa [--steps N] [--seed S] [--out DIR] [--quick] [--lr X] [--threads T]\n");
-            std::exit(2);
-        }
-    }
+    vlat::examples::flag_table flags(usage);
+    flags.with_value("--steps",
+                     [&](const std::string& f, const std::string& v) {
+                         a.steps = vlat::examples::flag_integer<std::size_t>(f, v, usage);
+                         steps_given = true;
+                     })
+        .number("--seed", a.seed)
+        .text("--out", a.out)
+        .number("--lr", a.lr)
+        .number("--threads", a.threads)
+        .toggle("--quick", a.quick)
+        .parse(argc, argv);
     if (a.quick && !steps_given) a.steps = 60;
+    if (a.steps < 1 || a.threads < 1 || !(a.lr > 0)) usage("--steps and --threads must be >= 1 and --lr > 0");
     return a;
 }
 
 }  // namespace
 
-int main(int argc, char** argv) {
+static int run(int argc, char** argv) {
     using namespace vlat;
     using namespace vlat::policies;
     using namespace vlat::recipes;
@@ -145,4 +146,13 @@ int main(int argc, char** argv) {
     // Exit 1 when the reloaded checkpoint scores differently or (except --quick) when the held-out
     // accuracy does not beat the per-type majority answers.
     return again.total_correct == held.total_correct && (a.quick || held.accuracy() > maj.overall) ? 0 : 1;
+}
+
+int main(int argc, char** argv) {
+    try {
+        return run(argc, argv);
+    } catch (const std::exception& e) {
+        std::fprintf(stderr, "pretrain_vqa: %s\n", e.what());
+        return vlat::examples::exit_runtime;
+    }
 }

@@ -7,11 +7,24 @@
 #include <string>
 #include <vector>
 
+#include "../common/cli.hpp"
 #include "vlat/sim.hpp"
+
+namespace {
+const char* usage_text =
+    "usage: sim_tour [init_states_per_task] [strip.png]\n"
+    "  init_states_per_task  init states 0..N-1 of every task, 1..50 (default 10)\n"
+    "  strip.png             where the expert's episode strip is written (default sim_tour_strip.png)\n";
+}  // namespace
 
 int main(int argc, char** argv) {
     using namespace vlat::sim;
-    const int n_init = argc > 1 ? std::atoi(argv[1]) : 10;
+    vlat::examples::positional_args(argc, argv, 2, "sim_tour", usage_text);
+    const int n_init = argc > 1 ? vlat::examples::positional_count("sim_tour", "init_states_per_task", argv[1], 1, usage_text) : 10;
+    if (n_init > demo_pool_begin) {
+        std::fprintf(stderr, "sim_tour: init_states_per_task: %d is above %d\n%s", n_init, demo_pool_begin, usage_text);
+        return vlat::examples::exit_usage;
+    }
     const std::string strip_path = argc > 2 ? argv[2] : "sim_tour_strip.png";
     const std::vector<suite> suites(all_suites.begin(), all_suites.end());
 

@@ -18,7 +18,8 @@
 // instead. The Euler integration starts from noise_scale * N(0, I), noise_scale 0 by default
 // (--noise-scale 1 samples), in --flow-steps steps (40; training does not depend on it).
 // --load POLICY skips training and evaluates a saved policy.
-// --min-success P exits non-zero when a suite's success rate is below P (tests use it).
+// --min-success P exits with status 3 when a suite's success rate is below P (tests use it);
+// 2 is a usage error, 1 an error while running.
 // Files in DIR (default train_flow_policy_out): <suite>/loss.csv, <suite>/loss.svg,
 // <suite>/checkpoint.safetensors (trainer state), <suite>/policy.safetensors (EMA weights,
 // normalizers, vocabulary), <suite>/episode_strip.png; --json FILE: results for scripts.
@@ -80,13 +81,15 @@ struct options {
 };
 
 [[noreturn]] void usage(const std::string& why) {
-    std::fprintf(stderr,
-                 "train_flow_policy: %s\nusage: train_flow_policy [--quick] [--suite spatial|object|goal|10]... [--full] [--seed N]\n"
-                 "  [--out DIR] [--json FILE] [--steps N] [--batch N] [--lr X] [--demos N] [--eval-inits N] [--open-loop K]\n"
-                 "  [--noise-scale S] [--ensemble-decay M] [--flow-steps N] [--threads N] [--resume] [--resume-accept-config]\n"
-                 "  [--load POLICY] [--min-success P]\n",
-                 why.c_str());
-    std::exit(2);
+    // why == "": --help, on stdout with exit 0; else a usage error on stderr with exit 2.
+    if (!why.empty()) std::fprintf(stderr, "train_flow_policy: %s\n", why.c_str());
+    std::fputs("usage: train_flow_policy [--quick] [--suite spatial|object|goal|10]... [--full] [--seed N]\n"
+               "  [--out DIR] [--json FILE] [--steps N] [--batch N] [--lr X] [--demos N] [--eval-inits N] [--open-loop K]\n"
+               "  [--noise-scale S] [--ensemble-decay M] [--flow-steps N] [--threads N] [--resume] [--resume-accept-config]\n"
+               "  [--load POLICY] [--min-success P]\n"
+               "  flags: docs/policies.md\n",
+               why.empty() ? stdout : stderr);
+    std::exit(why.empty() ? examples::exit_ok : examples::exit_usage);
 }
 
 options parse(int argc, char** argv) {
@@ -105,7 +108,7 @@ options parse(int argc, char** argv) {
         .with_value("--open-loop",
                     [&o](const std::string& flag, const std::string& v) {
                         o.ensemble = false;
-                        o.replan = std::size_t(examples::flag_number(flag, v, usage));
+                        o.replan = examples::flag_integer<std::size_t>(flag, v, usage);
                     })
         .parse(argc, argv);
     if (o.full) o.suites.assign(sim::all_suites.begin(), sim::all_suites.end());
@@ -343,7 +346,7 @@ int main(int argc, char** argv) {
                 ok = false;
             }
         }
-        return ok ? 0 : 1;
+        return ok ? examples::exit_ok : examples::exit_below_min_success;
     } catch (const std::exception& e) {
         std::fprintf(stderr, "train_flow_policy: %s\n", e.what());
         return 1;

@@ -89,11 +89,13 @@ struct options {
 };
 
 [[noreturn]] void usage(const std::string& why) {
-    std::fprintf(stderr,
-                 "univla: %s\nusage: univla [--quick] [--seeds N] [--tasks N] [--demos N] [--lam-steps N] [--pretrain-steps N]\n"
-                 "  [--decoder-steps N] [--batch N] [--lr X] [--eval-inits N] [--threads N] [--no-baseline] [--lam-only]\n  [--out DIR] [--json FILE]\n",
-                 why.c_str());
-    std::exit(why == "help" ? 0 : 2);
+    // why == "": --help, on stdout with exit 0; else a usage error on stderr with exit 2.
+    if (!why.empty()) std::fprintf(stderr, "univla: %s\n", why.c_str());
+    std::fputs("usage: univla [--quick] [--seeds N] [--tasks N] [--demos N] [--lam-steps N] [--pretrain-steps N]\n"
+               "  [--decoder-steps N] [--batch N] [--lr X] [--eval-inits N] [--threads N] [--no-baseline] [--lam-only]\n  [--out DIR] [--json FILE]\n"
+               "  flags: docs/recipes/univla.md\n",
+               why.empty() ? stdout : stderr);
+    std::exit(why.empty() ? examples::exit_ok : examples::exit_usage);
 }
 
 options parse(int argc, char** argv) {
