@@ -454,7 +454,9 @@ TEST_CASE("docs/render.md example", "[sim][render]") {
     // --- end docs/render.md example
     const std::uint8_t* centre = img.pixel(int(uv.x()), int(uv.y()));
     CHECK(centre[0] > 2 * centre[1]);  // the can is red
-    CHECK(std::filesystem::file_size(png_path) > 64u * 64u * 3u);
+    const auto bytes = std::filesystem::file_size(png_path);  // a whole PNG, compressed
+    CHECK(bytes > 57u);                                          // more than signature, IHDR and IEND
+    CHECK(bytes < 64u * 64u * 3u);
     std::filesystem::remove(png_path);
 }
 
