@@ -93,14 +93,12 @@ struct options {
 
 [[noreturn]] void usage(const std::string& why) {
     // why == "": --help, on stdout with exit 0; else a usage error on stderr with exit 2.
-    if (!why.empty()) std::fprintf(stderr, "actalign: %s\n", why.c_str());
-    std::fputs("usage: actalign [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N] [--demos N]\n"
-               "  [--steps N] [--batch N] [--lr X] [--eval-inits N] [--axis-inits N] [--level 1..5] [--threads N] [--jobs N]\n"
-               "  [--only KEY[,KEY...]] [--out DIR] [--fresh] [--json FILE] [--min-success P]\n"
-               "  variant keys: flow, separate, actalign, lambda0.3, lambda0.5\n"
-               "  flags: docs/recipes/actalign.md\n",
-               why.empty() ? stdout : stderr);
-    std::exit(why.empty() ? examples::exit_ok : examples::exit_usage);
+    examples::usage_exit("actalign", why,
+                        "usage: actalign [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N] [--demos N]\n"
+                        "  [--steps N] [--batch N] [--lr X] [--eval-inits N] [--axis-inits N] [--level 1..5] [--threads N] [--jobs N]\n"
+                        "  [--only KEY[,KEY...]] [--out DIR] [--fresh] [--json FILE] [--min-success P]\n"
+                        "  variant keys: flow, separate, actalign, lambda0.3, lambda0.5\n"
+                        "  flags: docs/recipes/actalign.md\n");
 }
 
 options parse(int argc, char** argv) {

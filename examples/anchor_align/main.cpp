@@ -97,15 +97,13 @@ struct options {
 
 [[noreturn]] void usage(const std::string& why) {
     // why == "": --help, on stdout with exit 0; else a usage error on stderr with exit 2.
-    if (!why.empty()) std::fprintf(stderr, "anchor_align: %s\n", why.c_str());
-    std::fputs("usage: anchor_align [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N]\n"
-               "  [--demos N] [--steps N] [--batch N] [--lr X] [--eval-inits N] [--axis-inits N] [--level 1..5]\n"
-               "  [--pretrained PATH] [--pretrain-steps N] [--vqa-inits N] [--lambda-anchor X] [--lambda-align X]\n"
-               "  [--threads N] [--jobs N] [--only KEY[,KEY...]] [--out DIR] [--json FILE]\n"
-               "  variant keys: action_only, anchor, align, anchor_align, frozen, ki\n"
-               "  flags: docs/recipes/anchor_align.md\n",
-               why.empty() ? stdout : stderr);
-    std::exit(why.empty() ? examples::exit_ok : examples::exit_usage);
+    examples::usage_exit("anchor_align", why,
+                        "usage: anchor_align [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N]\n"
+                        "  [--demos N] [--steps N] [--batch N] [--lr X] [--eval-inits N] [--axis-inits N] [--level 1..5]\n"
+                        "  [--pretrained PATH] [--pretrain-steps N] [--vqa-inits N] [--lambda-anchor X] [--lambda-align X]\n"
+                        "  [--threads N] [--jobs N] [--only KEY[,KEY...]] [--out DIR] [--json FILE]\n"
+                        "  variant keys: action_only, anchor, align, anchor_align, frozen, ki\n"
+                        "  flags: docs/recipes/anchor_align.md\n");
 }
 
 options parse(int argc, char** argv) {

@@ -7,6 +7,8 @@
 //                    is wrong with the text
 //   parse_real       the whole text as a finite number
 //   wants_help       argv holds --help or -h
+//   usage_exit       what a binary's usage(why) does: why == "" is --help (the usage on stdout,
+//                    exit 0), else "name: why" and the usage on stderr, exit 2
 //   positional_args  for binaries whose arguments are positional: --help prints the usage,
 //                    too many arguments or an unknown --flag is a usage error
 //   positional_count an integer positional argument >= a minimum, else a usage error
@@ -73,6 +75,12 @@ inline bool wants_help(int argc, char** argv) {
         if (a == "--help" || a == "-h") return true;
     }
     return false;
+}
+
+[[noreturn]] inline void usage_exit(const char* name, const std::string& why, const char* usage) {
+    if (!why.empty()) std::fprintf(stderr, "%s: %s\n", name, why.c_str());
+    std::fputs(usage, why.empty() ? stdout : stderr);
+    std::exit(why.empty() ? exit_ok : exit_usage);
 }
 
 // `usage` is the whole usage text (ends with a newline).

@@ -80,12 +80,10 @@ struct options {
 
 [[noreturn]] void usage(const std::string& why) {
     // why == "": --help, on stdout with exit 0; else a usage error on stderr with exit 2.
-    if (!why.empty()) std::fprintf(stderr, "diva: %s\n", why.c_str());
-    std::fputs("usage: diva [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N] [--demos N]\n"
-               "  [--steps N] [--batch N] [--lr X] [--eval-inits N] [--threads N] [--latency-reps N] [--out DIR] [--json FILE]\n"
-               "  flags: docs/recipes/diva.md\n",
-               why.empty() ? stdout : stderr);
-    std::exit(why.empty() ? examples::exit_ok : examples::exit_usage);
+    examples::usage_exit("diva", why,
+                        "usage: diva [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N] [--demos N]\n"
+                        "  [--steps N] [--batch N] [--lr X] [--eval-inits N] [--threads N] [--latency-reps N] [--out DIR] [--json FILE]\n"
+                        "  flags: docs/recipes/diva.md\n");
 }
 
 options parse(int argc, char** argv) {

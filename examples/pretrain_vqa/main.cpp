@@ -33,16 +33,14 @@ struct args {
 
 [[noreturn]] void usage(const std::string& why) {
     // why == "": --help, on stdout with exit 0; else a usage error on stderr with exit 2.
-    if (!why.empty()) std::fprintf(stderr, "pretrain_vqa: %s\n", why.c_str());
-    std::fputs("usage: pretrain_vqa [--steps N] [--seed S] [--out DIR] [--quick] [--lr X] [--threads T]\n"
-               "  --steps N    training steps of batch 32 (default 1500; --quick 60)\n"
-               "  --seed S     seed of the scenes and the initialisation (default 1)\n"
-               "  --out DIR    where backbone_vqa.safetensors is written (default .)\n"
-               "  --quick      one init state per task, 60 steps: a smoke run, not a pretraining\n"
-               "  --lr X       peak learning rate (default 2e-3)\n"
-               "  --threads T  kernel threads (default 1)\n",
-               why.empty() ? stdout : stderr);
-    std::exit(why.empty() ? vlat::examples::exit_ok : vlat::examples::exit_usage);
+    vlat::examples::usage_exit("pretrain_vqa", why,
+                        "usage: pretrain_vqa [--steps N] [--seed S] [--out DIR] [--quick] [--lr X] [--threads T]\n"
+                        "  --steps N    training steps of batch 32 (default 1500; --quick 60)\n"
+                        "  --seed S     seed of the scenes and the initialisation (default 1)\n"
+                        "  --out DIR    where backbone_vqa.safetensors is written (default .)\n"
+                        "  --quick      one init state per task, 60 steps: a smoke run, not a pretraining\n"
+                        "  --lr X       peak learning rate (default 2e-3)\n"
+                        "  --threads T  kernel threads (default 1)\n");
 }
 
 args parse(int argc, char** argv) {

@@ -82,14 +82,12 @@ struct options {
 
 [[noreturn]] void usage(const std::string& why) {
     // why == "": --help, on stdout with exit 0; else a usage error on stderr with exit 2.
-    if (!why.empty()) std::fprintf(stderr, "train_flow_policy: %s\n", why.c_str());
-    std::fputs("usage: train_flow_policy [--quick] [--suite spatial|object|goal|10]... [--full] [--seed N]\n"
-               "  [--out DIR] [--json FILE] [--steps N] [--batch N] [--lr X] [--demos N] [--eval-inits N] [--open-loop K]\n"
-               "  [--noise-scale S] [--ensemble-decay M] [--flow-steps N] [--threads N] [--resume] [--resume-accept-config]\n"
-               "  [--load POLICY] [--min-success P]\n"
-               "  flags: docs/policies.md\n",
-               why.empty() ? stdout : stderr);
-    std::exit(why.empty() ? examples::exit_ok : examples::exit_usage);
+    examples::usage_exit("train_flow_policy", why,
+                        "usage: train_flow_policy [--quick] [--suite spatial|object|goal|10]... [--full] [--seed N]\n"
+                        "  [--out DIR] [--json FILE] [--steps N] [--batch N] [--lr X] [--demos N] [--eval-inits N] [--open-loop K]\n"
+                        "  [--noise-scale S] [--ensemble-decay M] [--flow-steps N] [--threads N] [--resume] [--resume-accept-config]\n"
+                        "  [--load POLICY] [--min-success P]\n"
+                        "  flags: docs/policies.md\n");
 }
 
 options parse(int argc, char** argv) {

@@ -90,12 +90,10 @@ struct options {
 
 [[noreturn]] void usage(const std::string& why) {
     // why == "": --help, on stdout with exit 0; else a usage error on stderr with exit 2.
-    if (!why.empty()) std::fprintf(stderr, "univla: %s\n", why.c_str());
-    std::fputs("usage: univla [--quick] [--seeds N] [--tasks N] [--demos N] [--lam-steps N] [--pretrain-steps N]\n"
-               "  [--decoder-steps N] [--batch N] [--lr X] [--eval-inits N] [--threads N] [--no-baseline] [--lam-only]\n  [--out DIR] [--json FILE]\n"
-               "  flags: docs/recipes/univla.md\n",
-               why.empty() ? stdout : stderr);
-    std::exit(why.empty() ? examples::exit_ok : examples::exit_usage);
+    examples::usage_exit("univla", why,
+                        "usage: univla [--quick] [--seeds N] [--tasks N] [--demos N] [--lam-steps N] [--pretrain-steps N]\n"
+                        "  [--decoder-steps N] [--batch N] [--lr X] [--eval-inits N] [--threads N] [--no-baseline] [--lam-only]\n  [--out DIR] [--json FILE]\n"
+                        "  flags: docs/recipes/univla.md\n");
 }
 
 options parse(int argc, char** argv) {
