@@ -12,12 +12,12 @@ option(VLAT_SLOW_TESTS       "Register [slow] test cases with ctest"      OFF)
 
 include(GNUInstallDirs)
 
-# The version lives in two places (here and vlat/vlat.hpp); refuse to configure when they differ.
-file(STRINGS ${PROJECT_SOURCE_DIR}/include/vlat/vlat.hpp _vlat_version_lines REGEX "^#define VLAT_VERSION_(MAJOR|MINOR|PATCH) ")
+# The version lives in two places (here and vlat/core/version.hpp); refuse to configure when they differ.
+file(STRINGS ${PROJECT_SOURCE_DIR}/include/vlat/core/version.hpp _vlat_version_lines REGEX "^#define VLAT_VERSION_(MAJOR|MINOR|PATCH) ")
 string(REGEX REPLACE "[^0-9;]*([0-9]+)" "\\1" _vlat_header_version "${_vlat_version_lines}")
 string(REPLACE ";" "." _vlat_header_version "${_vlat_header_version}")
 if(NOT _vlat_header_version STREQUAL PROJECT_VERSION)
-  message(FATAL_ERROR "vlat: include/vlat/vlat.hpp says version ${_vlat_header_version}, CMakeLists.txt says ${PROJECT_VERSION}")
+  message(FATAL_ERROR "vlat: include/vlat/core/version.hpp says version ${_vlat_header_version}, CMakeLists.txt says ${PROJECT_VERSION}")
 endif()
 
 find_package(Eigen3 3.4 REQUIRED CONFIG)

@@ -10,6 +10,4 @@
 #include "vlat/policies.hpp"
 #include "vlat/recipes.hpp"
 #include "vlat/analysis.hpp"
-#define VLAT_VERSION_MAJOR 0
-#define VLAT_VERSION_MINOR 1
-#define VLAT_VERSION_PATCH 0
+#include "vlat/core/version.hpp"
