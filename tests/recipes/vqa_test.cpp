@@ -23,8 +23,8 @@ using policies::word_tokenizer;
 
 namespace {
 
-// 64 x 64 frames in 16 x 16 patches: 16 + 16 patches + proprio + 16 words + CLS = 50 tokens, D = 32.
-using small_cfg = policies::backbone_config<32, 2, 64, 1, 16, 1, 1, true, false, gelu_erf, 64, 16, 8>;
+// 64 x 64 frames in 16 x 16 patches: 16 + 16 patches + proprio + 20 words + CLS = 54 tokens, D = 32.
+using small_cfg = policies::backbone_config<32, 2, 64, 1, 20, 1, 1, true, false, gelu_erf, 64, 16, 8>;
 
 const word_tokenizer& tok() {
     static const word_tokenizer t = policies::world_tokenizer();

@@ -1,8 +1,9 @@
 // vlat/policies/presets.hpp -- the miniature pretrained VLM: its config, text slot, checkpoint.
 //
-// tiny_vlm_config: D = 128, 4 heads, MLP 512, 3 pre-LayerNorm blocks, a 16-token text slot, one
-// CLS query, the wrist camera on, an untied LM head, GELU (erf), 64 x 64 frames in 8 x 8 patches
-// and the 8-D proprio slot: 64 + 64 patches + 1 proprio + 16 words + 1 CLS = 146 tokens.
+// tiny_vlm_config: D = 128, 4 heads, MLP 512, 3 pre-LayerNorm blocks, a 20-token text slot, one
+// CLS query, the wrist camera on, an untied LM head, GELU (erf), 64 x 64 frames in 16 x 16 patches
+// and the 8-D proprio slot: 16 + 16 patches + 1 proprio + 20 words + 1 CLS = 54 tokens. It is the
+// flagship policy's backbone, so a pretrained tiny_vlm drops into every policy built on it.
 //
 // Text slot (encode_text_slot / encode_instruction): the text is split into words as
 // word_tokenizer::split does and the FIRST L words are kept; the rest are dropped (right
@@ -39,8 +40,8 @@
 
 namespace vlat::policies {
 
-// D=128, 4 heads, MLP 512, 3 blocks, 16 text tokens, 1 CLS, wrist camera on, untied LM head.
-using tiny_vlm_config = backbone_config<128, 4, 512, 3, 16, 1, 1, true, false, gelu_erf, 64, 8, 8>;
+// D=128, 4 heads, MLP 512, 3 blocks, 20 text tokens, 1 CLS, wrist camera on, untied LM head.
+using tiny_vlm_config = backbone_config<128, 4, 512, 3, 20, 1, 1, true, false, gelu_erf, 64, 16, 8>;
 using tiny_vlm = backbone<tiny_vlm_config>;
 
 // Encodes text into a fixed slot: ids (L) and valid (L, or empty). Returns the number of words kept.
