@@ -6,13 +6,16 @@
 //   action_heads [--quick] [--seeds N] [--steps N] [--batch N] [--lr X] [--tasks N] [--demos N]
 //                [--eval-inits N] [--eval-first N] [--heldout N] [--heads LIST] [--ablation-heads LIST]
 //                [--no-ablations] [--data-percents LIST] [--latency-repeats N] [--threads N] [--jobs N]
-//                [--out DIR] [--json FILE] [--help]
+//                [--from-scratch] [--cache DIR] [--out DIR] [--json FILE] [--help]
 //
 // Setup (the flagship's, recipes/harness.hpp): libero_spatial, the first `tasks` tasks,
 // `demos` expert demonstrations per task (init ids 50 ..), q01/q99 normalization, sine-cosine
 // patch positions, the flagship's trainer settings (AdamW, warmup, cosine, clip 1, EMA 0.999),
 // 64x64 agentview + wrist in 16x16 patches, chunk 16, ACT temporal ensembling, no noise.
-// Backbone: D = 128, 4 heads, MLP 512, 3 blocks (the flagship's). Every head reads the backbone
+// Backbone: policies::tiny_vlm (D = 128, 4 heads, MLP 512, 3 blocks: the flagship's), started
+// from the shared pretrained mini-VLM (recipes/pretrained.hpp: VQA pretraining, read from the
+// cache or produced into it on first use; --quick uses the quick mini-VLM) unless
+// --from-scratch, which initialises it at random as the flagship does. Every head reads the backbone
 // tokens through the same trunk (learned queries, 2 blocks of self-attention, cross-attention over
 // all 54 tokens and MLP, width 128, 4 heads: the flagship flow head's network) and trains the same
 // steps x batch (the flagship's --quick budget, 3000 x 16). Evaluation: init ids
@@ -21,10 +24,12 @@
 // (init ids after the training ones); latency of act() at batch 1 on one kernel thread.
 // --jobs N (default 2) trains N (configuration, seed) runs at once, each on one kernel thread and
 // one evaluation thread (latency is then timed while the other runs train on the other cores).
-// Ablations (on --ablation-heads, default l1 and bins): mean/std instead of q01/q99
+// Ablations (on --ablation-heads, default l1): mean/std instead of q01/q99
 // normalization, the last K executed actions (K = 4) as extra conditioning tokens, and the
 // mean-pooled trunk (heads::pooled_trunk) in place of the attention trunk, and training on the
-// first 25% and 50% of each task's demonstrations (data efficiency; normalizers fit on them).
+// first 25% and 50% of each task's demonstrations (data efficiency; normalizers fit on them);
+// with the pretrained backbone also the backbone's start: from scratch, and pretrained but frozen
+// (only the head trains).
 // Output: Markdown tables on stdout; DIR/trajectory_<head>.svg (end-effector x/y/z of the first
 // seed on task 0, the first evaluation init, against the expert's demonstration of that init); --json FILE: all runs.
 #include <algorithm>
@@ -35,12 +40,14 @@
 #include <filesystem>
 #include <map>
 #include <memory>
+#include <optional>
 #include <sstream>
 #include <string>
 #include <tuple>
 #include <vector>
 
 #include "../common/args.hpp"
+#include "../common/cache.hpp"
 #include "vlat/io/file.hpp"
 #include "vlat/io/json.hpp"
 #include "vlat/kernels/thread_pool.hpp"
@@ -50,6 +57,7 @@
 #include "vlat/policies/vocabulary.hpp"
 #include "vlat/recipes/action_heads.hpp"
 #include "vlat/recipes/harness.hpp"
+#include "vlat/recipes/pretrained.hpp"
 #include "vlat/sim.hpp"
 #include "vlat/train/log_plot.hpp"
 #include "vlat/train/trainer.hpp"
@@ -63,32 +71,38 @@ using policies::norm_mode;
 // D = 128, 4 heads, MLP 512, 3 pre-LN blocks (the flagship's backbone). Heads: chunk 16 x 7, trunk
 // width 128 (4 heads, MLP 512, 2 blocks), 32 anchors.
 constexpr std::size_t D = 128, C = 16, patch = 16, width = 128, anchors = 32, history_k = 4;
-using bb_cfg = policies::backbone_config<D, 4, 4 * D, 3, 20, 1, 1, true, false, gelu_erf, 64, patch, 8>;
+using bb_cfg = policies::tiny_vlm_config;
+static_assert(bb_cfg::dim == D && bb_cfg::patch == patch);
 using study = recipes::head_study<bb_cfg, C, 7, width, anchors>;
 // The trunk ablation: the same heads reading a mean-pooled summary of the tokens (pooled_trunk).
 using pooled_study = recipes::head_study<bb_cfg, C, 7, width, anchors, heads::pooled_trunk>;
 // Bump when a change of the code changes what a run computes: stored runs of another version are
 // not resumed.
-constexpr const char* study_version = "action_heads/2";
+constexpr const char* study_version = "action_heads/3";
+
+// Where a run's backbone starts: the pretrained mini-VLM (finetuned, or frozen with only the head
+// training) or a random initialisation.
+enum class bb_start { pretrained, scratch, frozen };
+const char* bb_start_name(bb_start b) { return b == bb_start::pretrained ? "pretrained" : b == bb_start::scratch ? "scratch" : "frozen"; }
 
 double now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
 
 struct options {
-    bool quick = false, ablations = true, fresh = false;
+    bool quick = false, ablations = true, fresh = false, from_scratch = false;
     int seeds = 0, tasks = 0, demos = 0, eval_inits = 0, eval_first = 10, heldout = 0, threads = 2, jobs = 2, latency_repeats = 0;
     std::uint64_t steps = 0;
     std::size_t batch = 0;
     double lr = 1e-3;
     std::vector<head_variant> heads, ablation_heads;
     std::vector<int> data_percents;  // the data-efficiency ablation: percent of --demos per task
-    std::string out = "action_heads_out", json;
+    std::string out = "action_heads_out", json, cache = examples::default_cache_dir();
 };
 
 const char* usage_text =
     "usage: action_heads [--quick] [--seeds N] [--steps N] [--batch N] [--lr X] [--tasks N] [--demos N]\n"
     "                    [--eval-inits N] [--heldout N] [--heads LIST] [--ablation-heads LIST] [--no-ablations]\n"
-    "                    [--data-percents LIST] [--latency-repeats N] [--threads N] [--jobs N] [--out DIR] [--json FILE]\n"
-    "                    [--help]\n"
+    "                    [--data-percents LIST] [--latency-repeats N] [--threads N] [--jobs N] [--from-scratch]\n"
+    "                    [--cache DIR] [--out DIR] [--json FILE] [--help]\n"
     "  --quick              CI-sized run: 1 task, 8 demos, 200 steps x batch 8, 1 seed, 3 eval inits,\n"
     "                       ablations on l1 only\n"
     "  --seeds N            seeds 1..N (default 3; quick 1)\n"
@@ -101,8 +115,8 @@ const char* usage_text =
     "  --heldout N          held-out demonstrations per task for the chunk errors (default 3; quick 1)\n"
     "  --heads LIST         comma-separated heads (default all):\n"
     "                       flow,bins,mse,rmse,l1,huber,expectation,xval,fone\n"
-    "  --ablation-heads L   heads of the two ablations, among bins,mse,rmse,l1,huber (default l1,bins)\n"
-    "  --no-ablations       skip the normalization, history, trunk and data ablations\n"
+    "  --ablation-heads L   heads of the ablations, among bins,mse,rmse,l1,huber (default l1)\n"
+    "  --no-ablations       skip the normalization, history, trunk, data and backbone ablations\n"
     "  --data-percents L    the data-efficiency ablation: comma-separated percents of --demos per task\n"
     "                       (the first of each task's demonstrations; default 25,50; quick 50)\n"
     "  --latency-repeats N  act() calls timed per head (median; default 50; quick 20)\n"
@@ -110,6 +124,11 @@ const char* usage_text =
     "                       (default 2)\n"
     "  --jobs N             (configuration, seed) runs trained at once, each on one thread (default 2);\n"
     "                       the numbers do not depend on it, only the times\n"
+    "  --from-scratch       a randomly initialised backbone instead of the pretrained mini-VLM\n"
+    "                       (the backbone ablation, scratch and frozen, then runs no rows)\n"
+    "  --cache DIR          the pretrained mini-VLM cache (default $VLAT_CACHE_DIR, else the\n"
+    "                       build's vlat_cache/); built there on first use, a stale or corrupt file\n"
+    "                       is reported and rebuilt\n"
     "  --out DIR            SVG trajectory plots and DIR/runs/<run>.json, one file per finished\n"
     "                       (configuration, seed) run (default action_heads_out); a re-run with the\n"
     "                       same settings resumes from them and trains only what is missing\n"
@@ -182,6 +201,8 @@ options parse(int argc, char** argv) {
     flags.toggle("--quick", o.quick)
         .toggle("--no-ablations", o.ablations, false)
         .toggle("--fresh", o.fresh)
+        .toggle("--from-scratch", o.from_scratch)
+        .text("--cache", o.cache)
         .with_value("--lr",
                     [&o](const std::string&, const std::string& v) {
                         if (!examples::parse_real(v, o.lr).empty() || !(o.lr > 0)) usage("--lr: '" + v + "' is not a positive number");
@@ -203,7 +224,7 @@ options parse(int argc, char** argv) {
     if (o.latency_repeats == 0) o.latency_repeats = o.quick ? 20 : 50;
     if (o.heads.empty()) o.heads.assign(recipes::all_head_variants.begin(), recipes::all_head_variants.end());
     if (o.ablation_heads.empty())
-        o.ablation_heads = o.quick ? std::vector<head_variant>{head_variant::l1} : std::vector<head_variant>{head_variant::l1, head_variant::bins};
+        o.ablation_heads = {head_variant::l1};
     if (o.data_percents.empty()) o.data_percents = o.quick ? std::vector<int>{50} : std::vector<int>{25, 50};
     const int pool = sim::demo_pool_end - sim::demo_pool_begin;
     if (o.tasks > sim::tasks_per_suite) usage("--tasks " + std::to_string(o.tasks) + " exceeds the suite's " + std::to_string(sim::tasks_per_suite) + " tasks");
@@ -219,11 +240,15 @@ options parse(int argc, char** argv) {
     return o;
 }
 
+recipes::mini_vlm_recipe mini_vlm_recipe_of(const options& o) { return o.quick ? recipes::mini_vlm_recipe::quick() : recipes::mini_vlm_recipe{}; }
+std::string mini_vlm_key_of(const options& o) { return recipes::mini_vlm_key(mini_vlm_recipe_of(o), policies::world_tokenizer()); }
+
 // The data every run shares.
 // Demonstrations per task at `percent` of `demos`, rounded, at least 1.
 int demos_at(int demos, int percent) { return std::max(1, (demos * percent + 50) / 100); }
 
 struct setup {
+    std::optional<recipes::mini_vlm<>> vlm;  // absent with --from-scratch
     sim::dataset demos, heldout, plot_demo;
     std::map<int, sim::dataset> demo_subsets;  // percent -> the first demos_at(...) demonstrations of each task
     const sim::dataset& demos_for(int percent) const { return percent >= 100 ? demos : demo_subsets.at(percent); }
@@ -240,6 +265,13 @@ sim::dataset first_tasks(sim::dataset all, int tasks) {
 
 setup make_setup(const options& o) {
     setup s;
+    if (!o.from_scratch) {
+        const auto log = [](const std::string& m) { std::fprintf(stderr, "[setup] %s\n", m.c_str()); };
+        kernels::set_default_threads(std::size_t(o.threads));
+        s.vlm = recipes::pretrained_mini_vlm(o.cache, mini_vlm_recipe_of(o), log);
+        std::fprintf(stderr, "[setup] mini-VLM held-out VQA accuracy %.1f %% (per-type majority %.1f %%)\n",
+                     100 * s.vlm->scores.heldout_all, 100 * s.vlm->scores.majority_all);
+    }
     const double t0 = now();
     s.demos = recipes::task_demos(sim::suite::spatial, o.tasks, o.demos);
     const int hb = sim::demo_pool_begin + o.demos;
@@ -271,6 +303,7 @@ struct run_result {
     std::size_t history = 0;
     bool pooled = false;  // the mean-pooled trunk (trunk ablation)
     int data_pct = 100;   // percent of the demonstrations trained on (data ablation)
+    bb_start start = bb_start::pretrained;
     std::uint64_t seed = 0;
     sim::rate rate;
     recipes::executed_smoothness smooth;
@@ -280,10 +313,11 @@ struct run_result {
 };
 
 template <class P>
-run_result run_one(const setup& su, const options& o, head_variant v, norm_mode m, std::uint64_t seed, bool pooled = false,
-                   int data_pct = 100) {
+run_result run_one(const setup& su, const options& o, head_variant v, norm_mode m, bb_start start, std::uint64_t seed,
+                   bool pooled = false, int data_pct = 100) {
     const sim::dataset& demos = su.demos_for(data_pct);
     run_result res;
+    res.start = start;
     res.data_pct = data_pct;
     res.head = v;
     res.norm = m;
@@ -295,7 +329,12 @@ run_result run_one(const setup& su, const options& o, head_variant v, norm_mode 
     p->init(init_rng);
     auto& bp = recipes::base_policy(*p);
     recipes::set_head_variant(bp.head, v);
-    recipes::sincos_patch_positions(bp);
+    if (start == bb_start::scratch) {
+        recipes::sincos_patch_positions(bp);
+    } else {
+        recipes::load_backbone_weights(bp, su.vlm.value().pre);
+        if (start == bb_start::frozen) bp.backbone.visit_params([](std::string_view, auto& prm) { prm.frozen = true; });
+    }
     recipes::fit_normalizers(bp, demos, m);
     const recipes::study_data_t<P> data(demos, *p, {.shift = 0});
 
@@ -327,36 +366,36 @@ run_result run_one(const setup& su, const options& o, head_variant v, norm_mode 
     const recipes::study_data_t<P> held(su.heldout, *p, {.shift = 0});
     std::tie(res.err, res.bins) = recipes::chunk_errors(*p, held, 1);
     res.latency_ms = recipes::chunk_latency_ms(*p, su.latency_obs, 5, o.latency_repeats, std::size_t(o.threads));
-    std::fprintf(stderr, "[%s%s%s%s%s seed %llu] train %.1f s (loss %.4f), %d/%d successes, chunk MAE %.4f, %.2f ms/chunk, eval %.1f s\n",
+    std::fprintf(stderr, "[%s%s%s%s%s%s seed %llu] train %.1f s (loss %.4f), %d/%d successes, chunk MAE %.4f, %.2f ms/chunk, eval %.1f s\n",
                  recipes::head_variant_name(v), m == norm_mode::mean_std ? " mean/std" : "",
-                 res.history ? " +history" : "", pooled ? " pooled" : "",
+                 res.history ? " +history" : "", pooled ? " pooled" : "", start == bb_start::pretrained ? "" : start == bb_start::scratch ? " scratch" : " frozen",
                  data_pct < 100 ? (" " + std::to_string(data_pct) + "% demos").c_str() : "", (unsigned long long)seed, res.train_s, res.final_loss, res.rate.successes,
                  res.rate.n, res.err.mae_norm, res.latency_ms, res.eval_s);
     return res;
 }
 
 run_result run_variant(const setup& su, const options& o, head_variant v, norm_mode m, bool history, bool pooled,
-                       int data_pct, std::uint64_t seed) {
+                       int data_pct, bb_start start, std::uint64_t seed) {
     if (data_pct < 100) {
-        if (v == head_variant::bins) return run_one<study::bin_policy>(su, o, v, m, seed, false, data_pct);
-        return run_one<study::regression_policy>(su, o, v, m, seed, false, data_pct);
+        if (v == head_variant::bins) return run_one<study::bin_policy>(su, o, v, m, start, seed, false, data_pct);
+        return run_one<study::regression_policy>(su, o, v, m, start, seed, false, data_pct);
     }
     if (pooled) {
-        if (v == head_variant::bins) return run_one<pooled_study::bin_policy>(su, o, v, m, seed, true);
-        return run_one<pooled_study::regression_policy>(su, o, v, m, seed, true);
+        if (v == head_variant::bins) return run_one<pooled_study::bin_policy>(su, o, v, m, start, seed, true);
+        return run_one<pooled_study::regression_policy>(su, o, v, m, start, seed, true);
     }
     if (history) {
         if (v == head_variant::bins)
-            return run_one<recipes::history_policy<study::bin_policy, history_k>>(su, o, v, m, seed);
-        return run_one<recipes::history_policy<study::regression_policy, history_k>>(su, o, v, m, seed);
+            return run_one<recipes::history_policy<study::bin_policy, history_k>>(su, o, v, m, start, seed);
+        return run_one<recipes::history_policy<study::regression_policy, history_k>>(su, o, v, m, start, seed);
     }
     switch (v) {
-        case head_variant::flow: return run_one<study::flow_policy>(su, o, v, m, seed);
-        case head_variant::bins: return run_one<study::bin_policy>(su, o, v, m, seed);
-        case head_variant::expectation: return run_one<study::expectation_policy>(su, o, v, m, seed);
-        case head_variant::xval: return run_one<study::xval_policy>(su, o, v, m, seed);
-        case head_variant::fone: return run_one<study::fone_policy>(su, o, v, m, seed);
-        default: return run_one<study::regression_policy>(su, o, v, m, seed);
+        case head_variant::flow: return run_one<study::flow_policy>(su, o, v, m, start, seed);
+        case head_variant::bins: return run_one<study::bin_policy>(su, o, v, m, start, seed);
+        case head_variant::expectation: return run_one<study::expectation_policy>(su, o, v, m, start, seed);
+        case head_variant::xval: return run_one<study::xval_policy>(su, o, v, m, start, seed);
+        case head_variant::fone: return run_one<study::fone_policy>(su, o, v, m, start, seed);
+        default: return run_one<study::regression_policy>(su, o, v, m, start, seed);
     }
 }
 
@@ -367,6 +406,7 @@ struct config_result {
     std::size_t history = 0;
     bool pooled_trunk = false;
     int data_pct = 100;
+    bb_start start = bb_start::pretrained;
     std::vector<run_result> runs;
     recipes::pooled_rate pooled;
     double mae_norm = 0, mae_action = 0, bins_mae_action = 0, delta_var = 0, jerk = 0, eef_jerk_mm = 0, latency_ms = 0,
@@ -398,8 +438,9 @@ struct config_result {
 };
 
 // One configuration (head, normalization, history) before its runs are known.
-config_result make_config(head_variant v, norm_mode m, bool history, bool pooled = false, int data_pct = 100) {
+config_result make_config(bb_start start, head_variant v, norm_mode m, bool history, bool pooled = false, int data_pct = 100) {
     config_result c;
+    c.start = start;
     c.data_pct = data_pct;
     c.head = v;
     c.norm = m;
@@ -439,6 +480,7 @@ io::json::value run_json(const run_result& r) {
     x.set("history", value::make_number(std::uint64_t(r.history)));
     x.set("trunk", value::make_string(r.pooled ? "pooled" : "attention"));
     x.set("demos_percent", value::make_number(std::uint64_t(r.data_pct)));
+    x.set("backbone", value::make_string(bb_start_name(r.start)));
     x.set("seed", value::make_number(r.seed));
     x.set("successes", value::make_number(std::uint64_t(r.rate.successes)));
     x.set("episodes", value::make_number(std::uint64_t(r.rate.n)));
@@ -470,6 +512,10 @@ run_result run_from_json(const io::json::value& x) {
     r.history = std::size_t(x.at("history").as_u64());
     r.pooled = x.at("trunk").as_string() == "pooled";
     if (const auto* d = x.find("demos_percent")) r.data_pct = int(d->as_u64());  // absent: all demonstrations
+    const std::string& b = x.at("backbone").as_string();
+    if (b == "scratch") r.start = bb_start::scratch;
+    else if (b == "frozen") r.start = bb_start::frozen;
+    else if (b != "pretrained") throw std::runtime_error("stored run: unknown backbone '" + b + "'");
     r.seed = x.at("seed").as_u64();
     r.rate.successes = int(x.at("successes").as_u64());
     r.rate.n = int(x.at("episodes").as_u64());
@@ -506,6 +552,8 @@ io::json::value run_config_json(const options& o) {
     c.set("batch", value::make_number(std::uint64_t(o.batch)));
     c.set("lr", value::make_number(o.lr));
     c.set("latency_repeats", value::make_number(std::uint64_t(o.latency_repeats)));
+    // The pretrained backbone the runs start from (its cache key names recipe, code and vocabulary).
+    c.set("mini_vlm", value::make_string(o.from_scratch ? "none" : mini_vlm_key_of(o)));
     return c;
 }
 
@@ -515,6 +563,8 @@ std::string run_key(const config_result& c, std::uint64_t seed) {
     if (c.history) k += "_history" + std::to_string(c.history);
     if (c.pooled_trunk) k += "_pooled";
     if (c.data_pct < 100) k += "_demos" + std::to_string(c.data_pct);
+    if (c.start == bb_start::scratch) k += "_scratch";
+    if (c.start == bb_start::frozen) k += "_frozen";
     return k + "_seed" + std::to_string(seed);
 }
 
@@ -536,7 +586,7 @@ void run_configs(const setup& su, const options& o, std::vector<config_result*> 
         configs.size() * S, std::size_t(o.jobs), [&](std::size_t j) { return run_key(*configs[j / S], j % S + 1); }, store,
         [&](std::size_t j) {
             const config_result& c = *configs[j / S];
-            return run_json(run_variant(su, oj, c.head, c.norm, c.history > 0, c.pooled_trunk, c.data_pct, std::uint64_t(j % S + 1)));
+            return run_json(run_variant(su, oj, c.head, c.norm, c.history > 0, c.pooled_trunk, c.data_pct, c.start, std::uint64_t(j % S + 1)));
         },
         ro);
     for (std::size_t i = 0; i < configs.size(); ++i) {
@@ -581,6 +631,7 @@ io::json::value config_result_json(const config_result& c) {
     o.set("history", value::make_number(std::uint64_t(c.history)));
     o.set("trunk", value::make_string(c.pooled_trunk ? "pooled" : "attention"));
     o.set("demos_percent", value::make_number(std::uint64_t(c.data_pct)));
+    o.set("backbone", value::make_string(bb_start_name(c.start)));
     o.set("success", c.pooled.to_json());
     o.set("chunk_mae_normalized", value::make_number(c.mae_norm));
     o.set("chunk_mae_action", value::make_number(c.mae_action));
@@ -660,19 +711,23 @@ int main(int argc, char** argv) {
         std::filesystem::create_directories(o.out);
         const setup su = make_setup(o);
 
-        std::vector<config_result> main_runs, norm_runs, hist_runs, trunk_runs, data_runs;
-        for (auto v : o.heads) main_runs.push_back(make_config(v, norm_mode::q01_q99, false));
+        std::vector<config_result> main_runs, norm_runs, hist_runs, trunk_runs, data_runs, bb_runs;
+        const bb_start st = o.from_scratch ? bb_start::scratch : bb_start::pretrained;
+        for (auto v : o.heads) main_runs.push_back(make_config(st, v, norm_mode::q01_q99, false));
         if (o.ablations)
             for (auto v : o.ablation_heads) {
-                norm_runs.push_back(make_config(v, norm_mode::mean_std, false));
-                hist_runs.push_back(make_config(v, norm_mode::q01_q99, true));
-                trunk_runs.push_back(make_config(v, norm_mode::q01_q99, false, true));
+                norm_runs.push_back(make_config(st, v, norm_mode::mean_std, false));
+                hist_runs.push_back(make_config(st, v, norm_mode::q01_q99, true));
+                trunk_runs.push_back(make_config(st, v, norm_mode::q01_q99, false, true));
             }
         if (o.ablations)
             for (auto v : o.ablation_heads)
-                for (int pct : o.data_percents) data_runs.push_back(make_config(v, norm_mode::q01_q99, false, false, pct));
+                for (int pct : o.data_percents) data_runs.push_back(make_config(st, v, norm_mode::q01_q99, false, false, pct));
+        if (o.ablations && !o.from_scratch)
+            for (auto v : o.ablation_heads)
+                for (bb_start b : {bb_start::scratch, bb_start::frozen}) bb_runs.push_back(make_config(b, v, norm_mode::q01_q99, false));
         std::vector<config_result*> all;
-        for (auto* list : {&main_runs, &norm_runs, &hist_runs, &trunk_runs, &data_runs})
+        for (auto* list : {&main_runs, &norm_runs, &hist_runs, &trunk_runs, &data_runs, &bb_runs})
             for (auto& c : *list) all.push_back(&c);
         run_configs(su, o, all);
         for (const auto& c : main_runs) write_trajectory_plot(o, su, c);
@@ -685,6 +740,12 @@ int main(int argc, char** argv) {
         const int episodes = o.tasks * o.eval_inits;
         std::printf("## action_heads%s: libero_spatial tasks 0..%d, %d demos/task, %llu steps x batch %zu per head, seeds %s\n\n",
                     o.quick ? " --quick" : "", o.tasks - 1, o.demos, (unsigned long long)o.steps, o.batch, seeds_list(o.seeds).c_str());
+        if (su.vlm)
+            std::printf("Backbone: the pretrained mini-VLM %s (VQA held-out accuracy %.1f %%, per-type majority %.1f %%), "
+                        "finetuned with the head.\n\n",
+                        su.vlm->key.c_str(), 100 * su.vlm->scores.heldout_all, 100 * su.vlm->scores.majority_all);
+        else
+            std::printf("Backbone: random initialisation (--from-scratch).\n\n");
         std::printf("Backbone D=%zu, 3 blocks, 16x16 patches, wrist camera; chunk %zu; every head on the attention trunk "
                     "(learned queries, 2 blocks cross-attending over the 54 tokens, width %zu); ACT temporal "
                     "ensembling; %d episodes per seed (init ids %d..%d of each task), pooled over %d seed(s). "
@@ -800,6 +861,29 @@ int main(int argc, char** argv) {
                                                  rows)
                             .c_str());
         }
+        if (!bb_runs.empty()) {
+            std::vector<std::vector<std::string>> rows;
+            std::string heads_used;
+            for (auto v : o.ablation_heads) {
+                heads_used += (heads_used.empty() ? "" : ", ") + std::string(recipes::head_variant_name(v));
+                std::vector<const config_result*> xs;
+                if (const auto* b = base_of(v)) xs.push_back(b);
+                for (const auto& c : bb_runs)
+                    if (c.head == v) xs.push_back(&c);
+                for (const config_result* x : xs)
+                    rows.push_back({recipes::head_variant_label(x->head),
+                                    x->start == bb_start::pretrained ? "pretrained mini-VLM, finetuned"
+                                    : x->start == bb_start::frozen   ? "pretrained mini-VLM, frozen (head only)"
+                                                                     : "random initialisation",
+                                    x->pooled.cell(), x->pooled.seed_cell(), x->pooled.seeds_cell(), fixed(x->mae_norm, 4),
+                                    fixed(x->final_loss, 4), fixed(x->train_s, 0)});
+            }
+            std::printf("### Ablation: where the backbone starts (heads %s only)\n\n%s\n", heads_used.c_str(),
+                        recipes::markdown_table({"head", "backbone", "success (pooled, Wilson 95%)", "mean over seeds (t 95%)",
+                                                  "per seed %", "chunk MAE (norm)", "final loss", "train s"},
+                                                 rows)
+                            .c_str());
+        }
         const double total = now() - t0;
         std::printf("Total %.0f s. Trajectory plots: %s/trajectory_<head>.svg\n", total, o.out.c_str());
 
@@ -826,6 +910,19 @@ int main(int argc, char** argv) {
             cfg.set("expectation_anchors", value::make_number(std::uint64_t(anchors)));
             cfg.set("history_k", value::make_number(std::uint64_t(history_k)));
             cfg.set("temporal_ensemble", value::make_bool(true));
+            cfg.set("backbone", value::make_string(o.from_scratch ? "scratch" : "pretrained"));
+            if (su.vlm) {
+                value m = value::make_object();
+                m.set("key", value::make_string(su.vlm->key));
+                m.set("recipe", mini_vlm_recipe_of(o).to_json());
+                m.set("vqa_heldout_accuracy", value::make_number(su.vlm->scores.heldout_all));
+                m.set("vqa_majority_share", value::make_number(su.vlm->scores.majority_all));
+                value per = value::make_object();
+                for (auto t : recipes::all_vqa_types)
+                    per.set(std::string(recipes::vqa_type_name(t)), value::make_number(su.vlm->scores.heldout[std::size_t(t)]));
+                m.set("vqa_heldout_per_type", std::move(per));
+                cfg.set("mini_vlm", std::move(m));
+            }
             root.set("config", std::move(cfg));
             auto arr = [&](const std::vector<config_result>& v) {
                 value a = value::make_array();
@@ -837,6 +934,7 @@ int main(int argc, char** argv) {
             root.set("ablation_history", arr(hist_runs));
             root.set("ablation_trunk", arr(trunk_runs));
             root.set("ablation_data", arr(data_runs));
+            root.set("ablation_backbone", arr(bb_runs));
             root.set("total_seconds", value::make_number(total));
             const std::string text = root.dump() + "\n";
             io::atomic_write_file(o.json, std::as_bytes(std::span(text)));

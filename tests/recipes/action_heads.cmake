@@ -2,8 +2,11 @@
 # 200 steps per head, 1 seed): every head trains and is evaluated, tables, JSON and plots are
 # written. At 200 steps no head succeeds, so it checks that the study runs end to end, not a rate.
 # --fresh so that the test trains every run whatever an earlier ctest left in the directory; the
-# resume test then runs the same command without it and must load all thirteen runs (nine
-# heads, four ablation rows of l1) and print the tables to the end. A pass expression overrides the
+# resume test then runs the same command without it and must load all fifteen runs (nine
+# heads, six ablation rows of l1: normalization, history, trunk, 50% of the demonstrations, the
+# backbone from scratch and frozen) and print the tables to the end. The heads start from the
+# quick mini-VLM (recipes::mini_vlm_recipe::quick), pretrained into the build's vlat_cache/ on
+# first use. A pass expression overrides the
 # exit code, so the fail expression catches the example's error line.
 if(VLAT_BUILD_EXAMPLES)
   set(_action_heads_quick --quick --out ${CMAKE_CURRENT_BINARY_DIR}/action_heads_quick
@@ -14,6 +17,6 @@ if(VLAT_BUILD_EXAMPLES)
   add_test(NAME example_action_heads_quick_resume COMMAND action_heads ${_action_heads_quick})
   set_tests_properties(example_action_heads_quick_resume PROPERTIES LABELS recipes TIMEOUT 600
                        FIXTURES_REQUIRED action_heads_quick_runs
-                       PASS_REGULAR_EXPRESSION "\\[action_heads\\] 13/13 runs resumed.*Total [0-9]+ s"
+                       PASS_REGULAR_EXPRESSION "\\[action_heads\\] 15/15 runs resumed.*Total [0-9]+ s"
                        FAIL_REGULAR_EXPRESSION "action_heads: |unusable stored result|it will be run again")
 endif()
