@@ -110,25 +110,29 @@ TEST_CASE("pretrained_mini_vlm: pretrains once, reuses the file, rejects a corru
         CHECK(read_bytes(path) == good);
     };
 
-    SECTION("a flipped bit in the tensor data") {
+    // Each damage in turn (one pretraining per case, no SECTIONs re-running the first one).
+    {
+        INFO("a flipped bit in the tensor data");
         std::vector<char> bad = good;
         bad[bad.size() - 5] = char(bad[bad.size() - 5] ^ 0x10);
         write_bytes(path, bad);
         expect_rebuilt("corrupt");
     }
-    SECTION("a truncated file") {
-        std::vector<char> bad(good.begin(), good.begin() + std::ptrdiff_t(good.size() / 2));
-        write_bytes(path, bad);
-        expect_rebuilt("load_pretrained_backbone");
+    {
+        INFO("a truncated file");
+        write_bytes(path, std::vector<char>(good.begin(), good.begin() + std::ptrdiff_t(good.size() / 2)));
+        expect_rebuilt("truncated");
     }
-    SECTION("a file of another recipe under this name (stale)") {
+    {
+        INFO("a file of another recipe under this name (stale)");
         recipes::mini_vlm_recipe other = rec;
         other.seed = rec.seed + 1;
         const auto o = recipes::pretrained_mini_vlm(dir.string(), other);
         fs::copy_file(o.path, path, fs::copy_options::overwrite_existing);
         expect_rebuilt("stale");
     }
-    SECTION("a plain backbone checkpoint without the cache metadata") {
+    {
+        INFO("a plain backbone checkpoint without the cache metadata");
         policies::save_pretrained_backbone(path, first.pre.model, first.pre.tokenizer);
         expect_rebuilt("cache.key");
     }
