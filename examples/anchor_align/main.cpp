@@ -357,6 +357,7 @@ int main(int argc, char** argv) {
             pre_source = o.pretrained;
         }
         recipes::vqa_options vo;
+        vo.text_tokens = L;  // the backbone's text slot
         vo.suites = vqa_suites;
         vo.init_begin = sim::demo_pool_begin;
         vo.init_count = o.vqa_inits;
