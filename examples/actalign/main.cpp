@@ -3,8 +3,8 @@
 // projection of the CLS states.
 //
 //   actalign [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N] [--demos N]
-//            [--steps N] [--batch N] [--lr X] [--eval-inits N] [--axis-inits N] [--level L]
-//            [--threads N] [--jobs N] [--only KEY[,KEY...]] [--out DIR] [--fresh] [--json FILE] [--min-success P]
+//            [--steps N] [--batch N] [--lr X] [--eval-inits N] [--eval-first N] [--axis-inits N] [--level L]
+//            [--flow-steps N] [--threads N] [--jobs N] [--only KEY[,KEY...]] [--out DIR] [--fresh] [--json FILE] [--min-success P]
 //
 // Training set: the first --tasks tasks of each --suite (task 0 of libero_spatial and of
 // libero_object by default), --demos expert demonstrations per task. Every variant trains the same
@@ -15,8 +15,10 @@
 //   actalign   L_flow + 0.1 L_align through the flow head's decoder (ActAlign)
 //   lambda0.3 / lambda0.5  ActAlign with a larger weight
 // (--only runs a subset of these keys.)
-// Evaluation (EMA weights, temporal ensembling, noise-free Euler): in-domain episodes on init ids
-// 0 .. eval-inits-1 of every training task, and each of the eight LIBERO-Plus axes at level
+// Evaluation (EMA weights, temporal ensembling, noise-free Euler in --flow-steps steps, default 40
+// as the flagship's): in-domain episodes on init ids
+// eval-first .. eval-first + eval-inits - 1 of every training task (default 10..19; ids 0..9 are
+// for choosing defaults, --eval-first 0), and each of the eight LIBERO-Plus axes at level
 // --level on init ids 0 .. axis-inits-1. Rates are pooled over seeds with Wilson 95% intervals
 // (episode noise) beside the mean over seeds with a Student-t 95% interval (seed-to-seed noise;
 // n/a with one seed).
@@ -82,9 +84,10 @@ struct options {
     bool quick = false;
     int seeds = 3;
     std::vector<sim::suite> suites;
-    int tasks = 0, demos = 0, eval_inits = 0, axis_inits = 0, level = 2, threads = 2, jobs = 2;
+    int tasks = 0, demos = 0, eval_inits = 0, eval_first = 10, axis_inits = 0, level = 2, threads = 2, jobs = 2;
     std::uint64_t steps = 0;
     std::size_t batch = 16;
+    std::size_t flow_steps = 40;  // Euler steps per chunk at inference (the flagship's default)
     double lr = 1e-3, min_success = -1;
     std::string out = "actalign_out", json;
     std::vector<std::string> only;  // variant keys; empty = all
@@ -95,7 +98,8 @@ struct options {
     // why == "": --help, on stdout with exit 0; else a usage error on stderr with exit 2.
     examples::usage_exit("actalign", why,
                         "usage: actalign [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N] [--demos N]\n"
-                        "  [--steps N] [--batch N] [--lr X] [--eval-inits N] [--axis-inits N] [--level 1..5] [--threads N] [--jobs N]\n"
+                        "  [--steps N] [--batch N] [--lr X] [--eval-inits N] [--eval-first N] [--axis-inits N] [--level 1..5]\n"
+                        "  [--flow-steps N] [--threads N] [--jobs N]"
                         "  [--only KEY[,KEY...]] [--out DIR] [--fresh] [--json FILE] [--min-success P]\n"
                         "  variant keys: flow, separate, actalign, lambda0.3, lambda0.5\n"
                         "  flags: docs/recipes/actalign.md\n");
@@ -106,17 +110,23 @@ options parse(int argc, char** argv) {
     examples::flag_table flags(usage);
     examples::recipe_flags(flags, o);
     flags.toggle("--fresh", o.fresh);
+    flags.number("--eval-first", o.eval_first);
+    flags.number("--flow-steps", o.flow_steps);
     flags.parse(argc, argv);
     examples::default_suites(o.suites, o.quick);
     if (o.tasks == 0) o.tasks = 1;
-    if (o.demos == 0) o.demos = o.quick ? 10 : 20;
-    if (o.steps == 0) o.steps = o.quick ? 300 : 2000;
-    if (o.eval_inits == 0) o.eval_inits = o.quick ? 2 : 8;
+    if (o.demos == 0) o.demos = o.quick ? 10 : 50;
+    if (o.steps == 0) o.steps = o.quick ? 300 : 6000;
+    if (o.eval_inits == 0) o.eval_inits = o.quick ? 2 : 10;
     if (o.axis_inits == 0) o.axis_inits = o.quick ? 1 : 3;
     if (o.quick && o.seeds == 3) o.seeds = 1;
     if (!examples::counts_in_range(o.seeds, o.tasks, o.demos, o.eval_inits) || o.axis_inits < 1 || o.axis_inits > sim::demo_pool_begin || o.level < 1 || o.level > 5 || o.threads < 1 || o.jobs < 1 ||
         o.batch < 1 || o.steps < 1)
         usage("an option is out of range (tasks 1..10, demos 1..50, inits 1..50, level 1..5, seeds/threads/jobs/batch/steps >= 1)");
+    if (o.flow_steps < 1 || o.flow_steps > 1000) usage("--flow-steps " + std::to_string(o.flow_steps) + " is out of range 1..1000");
+    if (o.eval_first < 0 || o.eval_first + o.eval_inits > sim::demo_pool_begin)
+        usage("--eval-first " + std::to_string(o.eval_first) + " + --eval-inits " + std::to_string(o.eval_inits) +
+              " must stay within the evaluation init ids 0.." + std::to_string(sim::demo_pool_begin - 1));
     return o;
 }
 
@@ -211,7 +221,7 @@ seed_result seed_result_from_json(const value& v) {
 value run_fingerprint(const options& o) {
     value c = value::make_object();
     c.set("program", value::make_string("actalign"));
-    c.set("format", value::make_number(std::uint64_t(1)));
+    c.set("format", value::make_number(std::uint64_t(2)));
     c.set("quick", value::make_bool(o.quick));
     value sl = value::make_array();
     for (auto s : o.suites) sl.push_back(value::make_string(std::string(sim::suite_name(s))));
@@ -222,6 +232,8 @@ value run_fingerprint(const options& o) {
     c.set("batch", value::make_number(std::uint64_t(o.batch)));
     c.set("lr", value::make_number(o.lr));
     c.set("eval_inits", value::make_number(std::uint64_t(o.eval_inits)));
+    c.set("eval_first_init", value::make_number(std::uint64_t(o.eval_first)));
+    c.set("flow_steps", value::make_number(std::uint64_t(o.flow_steps)));
     c.set("axis_inits", value::make_number(std::uint64_t(o.axis_inits)));
     c.set("level", value::make_number(std::uint64_t(o.level)));
     value vs = value::make_object();
@@ -414,7 +426,7 @@ int main(int argc, char** argv) {
 
         std::vector<sim::episode_spec> in_specs;
         for (auto [s, k] : tasks)
-            for (int i = 0; i < o.eval_inits; ++i) in_specs.push_back({s, k, i, {}});
+            for (int i = o.eval_first; i < o.eval_first + o.eval_inits; ++i) in_specs.push_back({s, k, i, {}});
         std::vector<std::pair<sim::axis, std::vector<sim::episode_spec>>> axis_specs;
         for (sim::axis ax : sim::plus_axes) {
             std::vector<sim::episode_spec> v;
@@ -444,6 +456,7 @@ int main(int argc, char** argv) {
             auto m = std::make_unique<model_t>(policies::world_tokenizer(), v.cfg);
             rng init_rng(sd);
             m->init(init_rng);
+            m->policy.head.cfg.num_steps = o.flow_steps;
             recipes::sincos_patch_positions(m->policy);
             recipes::fit_normalizers(m->policy, demos);
             const policies::demo_set<policy_t> data(demos, m->policy, {.shift = 0});
@@ -524,8 +537,9 @@ int main(int argc, char** argv) {
         for (auto s : o.suites) suites += (suites.empty() ? "" : " + ") + std::string(sim::suite_name(s));
         std::printf("## ActAlign in miniature (%s, %d tasks each, %d demos/task, %llu steps x batch %zu, seeds 1..%d)\n\n",
                     suites.c_str(), o.tasks, o.demos, (unsigned long long)o.steps, o.batch, o.seeds);
-        std::printf("### Alignment and decoder sharing (in-domain: %d inits/task; out-of-domain: 8 axes at level %d, %d inits/task)\n\n",
-                    o.eval_inits, o.level, o.axis_inits);
+        std::printf("### Alignment and decoder sharing (in-domain: init ids %d..%d of each task; out-of-domain: 8 axes at level %d, "
+                    "%d inits/task)\n\n",
+                    o.eval_first, o.eval_first + o.eval_inits - 1, o.level, o.axis_inits);
         {
             std::vector<std::vector<std::string>> rows;
             for (const auto& v : vars) {
@@ -607,6 +621,8 @@ int main(int argc, char** argv) {
             cfg.set("tasks_per_suite", value::make_number(std::uint64_t(o.tasks)));
             cfg.set("demos_per_task", value::make_number(std::uint64_t(o.demos)));
             cfg.set("eval_inits", value::make_number(std::uint64_t(o.eval_inits)));
+            cfg.set("eval_first_init", value::make_number(std::uint64_t(o.eval_first)));
+            cfg.set("flow_steps", value::make_number(std::uint64_t(o.flow_steps)));
             cfg.set("axis_inits", value::make_number(std::uint64_t(o.axis_inits)));
             cfg.set("level", value::make_number(std::uint64_t(o.level)));
             cfg.set("seeds", value::make_number(std::uint64_t(o.seeds)));
