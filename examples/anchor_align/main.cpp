@@ -4,34 +4,42 @@
 // R^2 per layer; VQA accuracy over finetuning steps (the erosion curve); the ACL diagnostic.
 //
 //   anchor_align [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N] [--demos N]
-//                [--steps N] [--batch N] [--lr X] [--eval-inits N] [--axis-inits N] [--level L]
-//                [--pretrained PATH] [--pretrain-steps N] [--vqa-inits N] [--lambda-anchor X]
-//                [--lambda-align X] [--threads N] [--jobs N] [--only KEY[,KEY...]] [--out DIR] [--json FILE]
+//                [--steps N] [--batch N] [--lr X] [--norm q01_q99|mean_std] [--eval-inits N] [--eval-first N]
+//                [--axis-inits N] [--level L] [--pretrained PATH] [--cache DIR] [--pretrain-steps N]
+//                [--vqa-inits N] [--lambda-anchor X] [--lambda-align X] [--threads N] [--jobs N]
+//                [--only KEY[,KEY...]] [--out DIR] [--json FILE] [--min-success P]
 //
-// Backbone: D = 128, 4 heads, MLP 512, 3 blocks, 64x64 agentview + wrist in 16x16 patches, proprio,
-// a 16-word text slot, one CLS query: 16 + 16 + 1 + 16 + 1 = 50 tokens. Pretrained here on VQA
-// (recipes/vqa.hpp; --pretrain-steps of batch 32, lr 2e-3: 1000 by default, 150 with --quick)
-// unless --pretrained PATH gives a checkpoint of this config (save_pretrained_backbone); the
-// checkpoint is written to DIR/backbone_vqa.safetensors. The policy: the same backbone with LoRA rank 16, alpha 32 on every
-// block linear (the paper's rank 64 is for width 896; 16 keeps the same rank-to-width ratio order
-// at D = 128), and an L1 regression head over a chunk of C = 8 actions.
+// Backbone: the shared pretrained mini-VLM (recipes/pretrained.hpp: policies::tiny_vlm, D = 128,
+// 4 heads, MLP 512, 3 blocks, 64x64 agentview + wrist in 16x16 patches, proprio, a 20-word text
+// slot, one CLS query: 54 tokens), read from the cache in --cache DIR (default $VLAT_CACHE_DIR,
+// else <build>/vlat_cache) or pretrained into it on first use; --pretrain-steps and --vqa-inits
+// change its recipe (another cache file), --pretrained PATH loads a checkpoint of this config
+// (save_pretrained_backbone) instead. The policy: the same backbone with LoRA rank 16, alpha 32 on
+// every block linear (the paper's rank 64 is for width 896; 16 keeps the same rank-to-width ratio
+// order at D = 128), and an L1 regression head over a chunk of C = 16 actions on the action-head
+// study's trunk (16 learned queries cross-attending over all 54 tokens through 2 blocks, width 128).
 // Variants (keys): action_only, anchor, align, anchor_align, frozen, ki (knowledge insulation:
 // stop-gradient from the action loss, VQA co-training on the adapters with batches of 8 questions).
-// Finetuning: --steps x --batch (800 x 16; 100 x 8 with --quick), AdamW lr 1e-3, no weight decay,
-// warmup 5%, cosine to 5%, clip 1. VQA accuracy is measured at 5 points (3 with --quick).
+// Finetuning: --steps x --batch (6000 x 16; 100 x 8 with --quick), AdamW lr 1e-3, no weight decay,
+// warmup 5%, cosine to 5%, clip 1, EMA 0.999 (the deployed weights); actions and proprio
+// normalized by --norm (mean_std by default). VQA accuracy on the mini-VLM's held-out questions is
+// measured at 5 points (3 with --quick): on the live weights during finetuning, and on the
+// deployed (EMA) weights at the last step.
 // Training set: the first --tasks tasks of each --suite (task 0 of libero_spatial and
 // libero_object by default; libero_spatial only with --quick), --demos demonstrations per task
 // (init ids 50..). Held-out: the next 3 (1 with --quick) demonstration init ids, for the probes,
-// CKA and the ACL diagnostic. Evaluation (temporal ensembling over
-// chunks, replanning every step as the other recipes do): init ids 0..eval-inits-1 clean; each PRO axis
+// CKA and the ACL diagnostic. Evaluation (temporal ensembling over chunks, replanning every step
+// as the other recipes do): init ids eval-first .. eval-first + eval-inits - 1 clean (default
+// 10..19; ids 0..9 are for choosing defaults, --eval-first 0); each PRO axis
 // (rephrase, object_swap, position_swap) and each of the eight LIBERO-Plus axes at --level on
 // init ids 0..axis-inits-1. Rates are pooled over seeds with Wilson 95% intervals.
 // --jobs N (default 2) runs N (variant, seed) finetunings at once, each on one kernel thread and
 // one evaluation thread; --jobs 1 runs them one after another on --threads threads (default 2;
 // pretraining always uses --threads). Kernels give the same bits at any thread count, so the
 // tables do not depend on --jobs or --threads; only the times do.
-// Files in DIR (default anchor_align_out): backbone_vqa.safetensors, vqa_over_steps.svg,
-// cka.svg, probe.svg, success.svg; --json FILE: every number of the tables.
+// Files in DIR (default anchor_align_out): vqa_over_steps.svg, cka.svg, probe.svg, success.svg;
+// --json FILE: every number of the tables. --min-success P exits with 3 when the action-only
+// baseline's clean success is below P.
 #include <algorithm>
 #include <array>
 #include <chrono>
@@ -45,9 +53,11 @@
 #include <vector>
 
 #include "../common/args.hpp"
+#include "../common/cache.hpp"
 #include "vlat/analysis/acl.hpp"
 #include "vlat/analysis/cka.hpp"
 #include "vlat/analysis/probe.hpp"
+#include "vlat/heads/action_trunk.hpp"
 #include "vlat/heads/regression.hpp"
 #include "vlat/io/file.hpp"
 #include "vlat/io/json.hpp"
@@ -60,9 +70,11 @@
 #include "vlat/policies/vocabulary.hpp"
 #include "vlat/recipes/anchor_align.hpp"
 #include "vlat/recipes/harness.hpp"
+#include "vlat/recipes/pretrained.hpp"
 #include "vlat/recipes/vqa.hpp"
 #include "vlat/sim.hpp"
 #include "vlat/train/log_plot.hpp"
+#include "vlat/train/ema.hpp"
 #include "vlat/train/optim.hpp"
 #include "vlat/train/schedule.hpp"
 
@@ -70,13 +82,16 @@ namespace {
 using namespace vlat;
 using io::json::value;
 
-constexpr std::size_t D = 128, C = 8, A = 7, L = 16, NB = 3, patch = 16;
+constexpr std::size_t D = 128, C = 16, A = 7, L = 20, NB = 3, patch = 16, W = 128;
 constexpr lora_config lora{.rank = 16, .alpha = 32};
-using pre_cfg = policies::backbone_config<D, 4, 4 * D, NB, L, 1, 1, true, false, gelu_erf, 64, patch, 8>;
+using pre_cfg = policies::tiny_vlm_config;  // the shared pretrained mini-VLM
 using bb_cfg = policies::backbone_config<D, 4, 4 * D, NB, L, 1, 1, true, false, gelu_erf, 64, patch, 8, lora>;
+static_assert(std::is_same_v<pre_cfg, policies::backbone_config<D, 4, 4 * D, NB, L, 1, 1, true, false, gelu_erf, 64, patch, 8>>,
+              "anchor_align: the LoRA backbone must be the mini-VLM's config plus adapters");
 using pre_t = policies::backbone<pre_cfg>;
 using bb_t = policies::backbone<bb_cfg>;
-using head_t = heads::regression_head<D, C, A, 128>;
+// The action-head study's L1 head: learned queries on the attention trunk, a two-layer GELU decoder.
+using head_t = heads::regression_head<D, C, A, W, mlp<W, 2 * W, A, gelu_erf>, heads::attention_trunk_of<4, 4 * W, 2>>;
 using policy_t = policies::policy<bb_t, head_t>;
 using model_t = recipes::anchor_align<policy_t>;
 using mode = recipes::anchor_align_mode;
@@ -87,11 +102,12 @@ struct options {
     bool quick = false;
     int seeds = 3;
     std::vector<sim::suite> suites;
-    int tasks = 1, demos = 0, eval_inits = 0, axis_inits = 0, level = 2, threads = 2, vqa_inits = 0, jobs = 2;
-    std::uint64_t steps = 0, pretrain_steps = 0;
+    int tasks = 1, demos = 0, eval_inits = 0, eval_first = 10, axis_inits = 0, level = 2, threads = 2, vqa_inits = 0, jobs = 2;
+    std::uint64_t steps = 0, pretrain_steps = 0;  // pretrain_steps, vqa_inits: 0 = the mini-VLM recipe's
     std::size_t batch = 0;
-    double lr = 1e-3, lambda_anchor = 1.0, lambda_align = 0.1;
-    std::string out = "anchor_align_out", json, pretrained;
+    double lr = 1e-3, lambda_anchor = 1.0, lambda_align = 0.1, min_success = -1;
+    policies::norm_mode norm = policies::norm_mode::mean_std;
+    std::string out = "anchor_align_out", json, pretrained, cache = examples::default_cache_dir();
     std::vector<std::string> only;
 };
 
@@ -99,9 +115,10 @@ struct options {
     // why == "": --help, on stdout with exit 0; else a usage error on stderr with exit 2.
     examples::usage_exit("anchor_align", why,
                         "usage: anchor_align [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N]\n"
-                        "  [--demos N] [--steps N] [--batch N] [--lr X] [--eval-inits N] [--axis-inits N] [--level 1..5]\n"
-                        "  [--pretrained PATH] [--pretrain-steps N] [--vqa-inits N] [--lambda-anchor X] [--lambda-align X]\n"
-                        "  [--threads N] [--jobs N] [--only KEY[,KEY...]] [--out DIR] [--json FILE]\n"
+                        "  [--demos N] [--steps N] [--batch N] [--lr X] [--norm q01_q99|mean_std] [--eval-inits N] [--eval-first N]\n"
+                        "  [--axis-inits N] [--level 1..5] [--pretrained PATH] [--cache DIR] [--pretrain-steps N] [--vqa-inits N]\n"
+                        "  [--lambda-anchor X] [--lambda-align X] [--threads N] [--jobs N] [--only KEY[,KEY...]] [--out DIR]\n"
+                        "  [--json FILE] [--min-success P]\n"
                         "  variant keys: action_only, anchor, align, anchor_align, frozen, ki\n"
                         "  flags: docs/recipes/anchor_align.md\n");
 }
@@ -110,24 +127,36 @@ options parse(int argc, char** argv) {
     options o;
     examples::flag_table flags(usage);
     examples::recipe_flags(flags, o);
+    std::string norm = "mean_std";
     flags.text("--pretrained", o.pretrained)
+        .text("--cache", o.cache)
+        .text("--norm", norm)
+        .number("--eval-first", o.eval_first)
         .number("--vqa-inits", o.vqa_inits)
         .number("--lambda-anchor", o.lambda_anchor)
         .number("--lambda-align", o.lambda_align)
         .parse(argc, argv);
     examples::default_suites(o.suites, o.quick);
-    if (o.demos == 0) o.demos = o.quick ? 8 : 20;
-    if (o.steps == 0) o.steps = o.quick ? 100 : 800;
+    if (norm == "mean_std")
+        o.norm = policies::norm_mode::mean_std;
+    else if (norm == "q01_q99")
+        o.norm = policies::norm_mode::q01_q99;
+    else
+        usage("--norm: '" + norm + "' is neither q01_q99 nor mean_std");
+    if (o.demos == 0) o.demos = o.quick ? 8 : 45;
+    if (o.steps == 0) o.steps = o.quick ? 100 : 6000;
     if (o.batch == 0) o.batch = o.quick ? 8 : 16;
-    if (o.pretrain_steps == 0) o.pretrain_steps = o.quick ? 150 : 1000;
-    if (o.vqa_inits == 0) o.vqa_inits = o.quick ? 2 : 6;
-    if (o.eval_inits == 0) o.eval_inits = o.quick ? 2 : 5;
+    if (o.eval_inits == 0) o.eval_inits = o.quick ? 2 : 10;
     if (o.axis_inits == 0) o.axis_inits = o.quick ? 1 : 2;
     if (o.quick && o.seeds == 3) o.seeds = 1;
     if (!examples::counts_in_range(o.seeds, o.tasks, o.demos, o.eval_inits, 45) || o.axis_inits < 1 || o.axis_inits > sim::demo_pool_begin || o.level < 1 ||
-        o.level > 5 || o.threads < 1 || o.jobs < 1 || o.batch < 1 || o.steps < 20 || o.pretrain_steps < 20 || o.vqa_inits < 1 ||
-        o.vqa_inits > 50)
-        usage("an option is out of range (tasks 1..10, demos 1..45, inits 1..50, level 1..5, steps >= 20, seeds/threads/jobs/batch >= 1)");
+        o.level > 5 || o.threads < 1 || o.jobs < 1 || o.batch < 1 || o.steps < 20 || (o.pretrain_steps != 0 && o.pretrain_steps < 20) ||
+        o.vqa_inits < 0 || o.vqa_inits > 50)
+        usage("an option is out of range (tasks 1..10, demos 1..45, inits 1..50, level 1..5, steps >= 20, pretrain-steps >= 20, "
+              "vqa-inits 1..50, seeds/threads/jobs/batch >= 1)");
+    if (o.eval_first < 0 || o.eval_first + o.eval_inits > sim::demo_pool_begin)
+        usage("--eval-first " + std::to_string(o.eval_first) + " + --eval-inits " + std::to_string(o.eval_inits) +
+              " must stay within the evaluation init ids 0.." + std::to_string(sim::demo_pool_begin - 1));
     return o;
 }
 
@@ -345,51 +374,36 @@ int main(int argc, char** argv) {
         kernels::set_default_threads(std::size_t(o.threads));
         policies::word_tokenizer tok = policies::world_tokenizer();
 
-        // ---- VQA sets and the pretrained backbone -----------------------------------------------
-        const std::vector<sim::suite> vqa_suites =
-            o.quick ? o.suites : std::vector<sim::suite>{sim::all_suites.begin(), sim::all_suites.end()};
+        // ---- the pretrained backbone and its VQA sets ---------------------------------------------
+        // The mini-VLM recipe names the VQA scenes: knowledge insulation co-trains on its training
+        // questions, the erosion curve asks its held-out questions again.
+        recipes::mini_vlm_recipe rec = o.quick ? recipes::mini_vlm_recipe::quick() : recipes::mini_vlm_recipe{};
+        if (o.pretrain_steps) rec.steps = o.pretrain_steps;
+        if (o.vqa_inits) rec.train_inits = o.vqa_inits;
         pre_t pre;
         std::string pre_source;
+        double pretrain_seconds = 0;
+        const double t_pre = now();
         if (!o.pretrained.empty()) {
             auto p = policies::load_pretrained_backbone<pre_cfg>(o.pretrained);
             pre = std::move(p.model);
             tok = std::move(p.tokenizer);
             pre_source = o.pretrained;
+        } else {
+            const auto log = [](const std::string& m) { std::fprintf(stderr, "anchor_align: %s\n", m.c_str()); };
+            auto vlm = recipes::pretrained_mini_vlm<pre_cfg>(o.cache, rec, log);
+            pre = std::move(vlm.pre.model);
+            tok = std::move(vlm.pre.tokenizer);
+            pre_source = vlm.path;
+            pretrain_seconds = vlm.built ? vlm.seconds : 0.0;
         }
-        recipes::vqa_options vo;
-        vo.text_tokens = L;  // the backbone's text slot
-        vo.suites = vqa_suites;
-        vo.init_begin = sim::demo_pool_begin;
-        vo.init_count = o.vqa_inits;
-        vo.seed = 1;
-        const recipes::vqa_set vqa_train = recipes::make_vqa_set(tok, vo);
-        vo.init_begin = 0;
-        vo.init_count = o.quick ? 1 : 2;
-        vo.questions_per_scene = o.quick ? 1 : 4;
-        vo.seed = 2;
-        const recipes::vqa_set vqa_test = recipes::make_vqa_set(tok, vo);
-        double pretrain_seconds = 0, pretrain_loss = 0;
-        if (o.pretrained.empty()) {
-            const double t0 = now();
-            pre = pre_t(tok.size());
-            rng r(1);
-            pre.init(r);
-            recipes::vqa_train_options to;
-            to.steps = o.pretrain_steps;
-            to.batch = 32;
-            to.warmup = o.pretrain_steps / 20;
-            to.seed = 1;
-            pretrain_loss = recipes::train_vqa(pre, vqa_train, to);
-            pretrain_seconds = now() - t0;
-            pre_source = o.out + "/backbone_vqa.safetensors";
-            policies::save_pretrained_backbone(pre_source, pre, tok,
-                                               {{"pretrain_steps", std::to_string(o.pretrain_steps)}, {"batch", "32"}, {"lr", "0.002"}});
-        }
+        const recipes::vqa_set vqa_train = recipes::make_vqa_set(tok, recipes::mini_vlm_vqa_options(rec, false, L));
+        const recipes::vqa_set vqa_test = recipes::make_vqa_set(tok, recipes::mini_vlm_vqa_options(rec, true, L));
         const recipes::vqa_scores pre_scores = recipes::vqa_accuracy(pre, vqa_test);
         const auto majority = recipes::vqa_majority_baseline(vqa_test);
         std::fprintf(stderr, "anchor_align: VQA backbone (%s): held-out accuracy %.3f (majority %.3f), %zu train / %zu held-out questions, %.0f s\n",
                      pre_source.c_str(), pre_scores.accuracy(), majority.overall, vqa_train.samples.size(), vqa_test.samples.size(),
-                     pretrain_seconds);
+                     now() - t_pre);
 
         // ---- demonstrations ---------------------------------------------------------------------
         const double t_demo = now();
@@ -413,7 +427,7 @@ int main(int argc, char** argv) {
         // ---- episodes ---------------------------------------------------------------------------
         std::vector<sim::episode_spec> in_specs;
         for (auto [s, k] : tasks)
-            for (int i = 0; i < o.eval_inits; ++i) in_specs.push_back({s, k, i, {}});
+            for (int i = o.eval_first; i < o.eval_first + o.eval_inits; ++i) in_specs.push_back({s, k, i, {}});
         const std::array<sim::axis, 3> pro{sim::axis::language_rephrase, sim::axis::object_swap, sim::axis::position_swap};
         std::vector<std::pair<sim::axis, std::vector<sim::episode_spec>>> axis_specs;
         auto add_axis = [&](sim::axis ax, int level) {
@@ -449,13 +463,14 @@ int main(int argc, char** argv) {
                                                                                    .acl = {}});
             rng init_rng(sd);
             m->from_pretrained(pre, tok, init_rng);
-            recipes::fit_normalizers(m->policy, demos);
-            const policies::demo_set<policy_t> data(demos, m->policy);
+            recipes::fit_normalizers(m->policy, demos, o.norm);
+            const policies::demo_set<policy_t> data(demos, m->policy, {.shift = 0});
             train::adamw_config ac;
             ac.lr = o.lr;
             ac.weight_decay = 0.0;
             train::adamw opt(*m, ac);
             const train::warmup_cosine_schedule sched(o.lr, o.steps / 20, o.steps, o.lr * 0.05);
+            train::ema avg(*m, 0.999);
             rng r(sd * 7919);
             policy_t::batch b;
             recipes::vqa_batch<bb_cfg> vb;
@@ -468,6 +483,7 @@ int main(int argc, char** argv) {
             std::size_t ci = 0;
             double curve_s = 0;
             for (std::uint64_t step = 0; step <= o.steps; ++step) {
+                if (step == o.steps) avg.copy_to(*m);  // the deployed weights: the last curve point and everything after
                 if (ci < curve_steps.size() && curve_steps[ci] == step) {
                     const double te = now();
                     sr.curve.push_back(recipes::vqa_accuracy(m->policy.backbone, vqa_test).accuracy());
@@ -487,6 +503,7 @@ int main(int argc, char** argv) {
                 train::clip_grad_norm(*m, 1.0);
                 opt.set_lr(sched(step));
                 opt.step(*m);
+                avg.update(*m);
                 if (step >= tail_from) {
                     al += Ls.action;
                     an += Ls.anchor;
@@ -574,24 +591,26 @@ int main(int argc, char** argv) {
         std::string suites;
         for (auto s : o.suites) suites += (suites.empty() ? "" : " + ") + std::string(sim::suite_name(s));
         std::printf("## Anchor-and-Align in miniature (%s, %d task(s) each, %d demos/task, %llu steps x batch %zu, LoRA r %zu alpha %zu, "
-                    "lambda_anchor %.2f, lambda_align %.2f, seeds 1..%d)\n\n",
-                    suites.c_str(), o.tasks, o.demos, (unsigned long long)o.steps, o.batch, lora.rank, lora.alpha, o.lambda_anchor,
-                    o.lambda_align, o.seeds);
+                    "%s normalization, lambda_anchor %.2f, lambda_align %.2f, seeds 1..%d)\n\n",
+                    suites.c_str(), o.tasks, o.demos, (unsigned long long)o.steps, o.batch, lora.rank, lora.alpha,
+                    policies::norm_mode_name(o.norm), o.lambda_anchor, o.lambda_align, o.seeds);
         std::printf("Pretrained VQA backbone: %s (%s); held-out VQA accuracy %s (per-type majority %s, %zu questions)\n\n",
-                    pre_source.c_str(),
-                    o.pretrained.empty() ? (std::to_string(o.pretrain_steps) + " steps x batch 32, final loss " + recipes::fixed(pretrain_loss, 3)).c_str()
+                    std::filesystem::path(pre_source).filename().string().c_str(),
+                    o.pretrained.empty() ? ("the mini-VLM, " + std::to_string(rec.steps) + " steps x batch " + std::to_string(rec.batch)).c_str()
                                          : "loaded",
                     pct(pre_scores.accuracy()).c_str(), pct(majority.overall).c_str(), vqa_test.samples.size());
-        std::printf("### Success (in distribution: %d inits/task; PRO: rephrase, object swap, position swap; Plus: 8 axes at level %d; %d inits/task per axis)\n\n",
-                    o.eval_inits, o.level, o.axis_inits);
+        std::printf("### Success (in distribution: init ids %d..%d of each task; PRO: rephrase, object swap, position swap; Plus: 8 axes at "
+                    "level %d; %d inits/task per axis)\n\n",
+                    o.eval_first, o.eval_first + o.eval_inits - 1, o.level, o.axis_inits);
         {
             std::vector<std::vector<std::string>> rows;
             for (const auto& v : vars) {
                 const auto& r = res[v.key];
-                rows.push_back({v.label, r.in_domain.cell(), r.in_domain.seeds_cell(), r.pro.cell(), r.plus.cell(), r.plus.seeds_cell()});
+                rows.push_back({v.label, r.in_domain.cell(), r.in_domain.seed_cell(), r.in_domain.seeds_cell(), r.pro.cell(), r.plus.cell(),
+                                r.plus.seeds_cell()});
             }
-            std::printf("%s\n", recipes::markdown_table({"variant", "in-distribution SR [95% CI]", "per seed %", "LIBERO-PRO SR [95% CI]",
-                                                          "LIBERO-Plus SR [95% CI]", "per seed %"},
+            std::printf("%s\n", recipes::markdown_table({"variant", "in-distribution SR [95% CI]", "seed mean [t95]", "per seed %",
+                                                          "LIBERO-PRO SR [95% CI]", "LIBERO-Plus SR [95% CI]", "per seed %"},
                                                          rows)
                                     .c_str());
         }
@@ -742,15 +761,20 @@ int main(int argc, char** argv) {
             cfg.set("tasks_per_suite", value::make_number(std::uint64_t(o.tasks)));
             cfg.set("demos_per_task", value::make_number(std::uint64_t(o.demos)));
             cfg.set("eval_inits", value::make_number(std::uint64_t(o.eval_inits)));
+            cfg.set("eval_first_init", value::make_number(std::uint64_t(o.eval_first)));
             cfg.set("axis_inits", value::make_number(std::uint64_t(o.axis_inits)));
             cfg.set("level", value::make_number(std::uint64_t(o.level)));
             cfg.set("seeds", value::make_number(std::uint64_t(o.seeds)));
+            cfg.set("chunk", value::make_number(std::uint64_t(C)));
+            cfg.set("normalization", value::make_string(policies::norm_mode_name(o.norm)));
+            cfg.set("head", value::make_string("L1 regression on the attention trunk (16 queries, 2 blocks, width 128)"));
+            cfg.set("ema_decay", value::make_number(0.999));
             cfg.set("lora_rank", value::make_number(std::uint64_t(lora.rank)));
             cfg.set("lora_alpha", value::make_number(std::uint64_t(lora.alpha)));
             cfg.set("lambda_anchor", value::make_number(o.lambda_anchor));
             cfg.set("lambda_align", value::make_number(o.lambda_align));
-            cfg.set("pretrained", value::make_string(pre_source));
-            cfg.set("pretrain_steps", value::make_number(o.pretrained.empty() ? o.pretrain_steps : 0));
+            cfg.set("pretrained", value::make_string(std::filesystem::path(pre_source).filename().string()));
+            if (o.pretrained.empty()) cfg.set("mini_vlm_recipe", rec.to_json());
             cfg.set("pretrained_vqa_accuracy", value::make_number(pre_scores.accuracy()));
             value sl = value::make_array();
             for (auto s : o.suites) sl.push_back(value::make_string(std::string(sim::suite_name(s))));
@@ -808,6 +832,11 @@ int main(int argc, char** argv) {
             root.set("variants", std::move(vs));
             const std::string text = root.dump() + "\n";
             io::atomic_write_file(o.json, std::as_bytes(std::span(text)));
+        }
+        if (o.min_success >= 0 && res.count("action_only") && res["action_only"].in_domain.p() < o.min_success) {
+            std::fprintf(stderr, "anchor_align: action_only in-distribution success %.3f is below --min-success %.3f\n",
+                         res["action_only"].in_domain.p(), o.min_success);
+            return examples::exit_below_min_success;
         }
         return 0;
     } catch (const std::exception& e) {

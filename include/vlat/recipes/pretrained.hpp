@@ -4,6 +4,9 @@
 // mini_vlm_recipe    what the pretraining does: steps x batch, peak lr, seed, the scenes (init ids
 //                    demo_pool_begin .. + train_inits of every task of the four suites, mid_states
 //                    rollout states each) and the held-out scenes (init ids 0 .. heldout_inits - 1).
+// mini_vlm_vqa_options(recipe, heldout, text_tokens)
+//                    the VQA scenes of the recipe: its training set, or its held-out set (what a
+//                    recipe that measures the pretrained knowledge later asks again).
 // pretrain_mini_vlm  runs it: builds both VQA sets, trains from a fresh initialisation, scores the
 //                    held-out set per question type beside the per-type majority answers.
 // pretrained_mini_vlm(cache_dir, recipe)
@@ -156,6 +159,17 @@ struct mini_vlm {
 
 using mini_vlm_log = std::function<void(const std::string&)>;
 
+// The VQA scenes of a recipe: its training set (heldout = false) or its held-out set.
+inline vqa_options mini_vlm_vqa_options(const mini_vlm_recipe& rec, bool heldout, std::size_t text_tokens) {
+    vqa_options o;
+    o.seed = heldout ? rec.seed + 1000 : rec.seed;
+    o.init_begin = heldout ? 0 : sim::demo_pool_begin;
+    o.init_count = heldout ? rec.heldout_inits : rec.train_inits;
+    o.mid_states = rec.mid_states;
+    o.text_tokens = text_tokens;
+    return o;
+}
+
 // Pretrains a fresh backbone on the recipe (no cache). on_step (may be empty) sees every step.
 template <class Cfg = policies::tiny_vlm_config>
 mini_vlm<Cfg> pretrain_mini_vlm(const mini_vlm_recipe& rec, const std::function<void(const vqa_step_log&)>& on_step = {}) {
@@ -163,18 +177,8 @@ mini_vlm<Cfg> pretrain_mini_vlm(const mini_vlm_recipe& rec, const std::function<
     mini_vlm<Cfg> out;
     out.pre.tokenizer = policies::world_tokenizer();
     const auto& tok = out.pre.tokenizer;
-    vqa_options to;
-    to.seed = rec.seed;
-    to.init_begin = sim::demo_pool_begin;
-    to.init_count = rec.train_inits;
-    to.mid_states = rec.mid_states;
-    to.text_tokens = Cfg::text_tokens;
-    vqa_options eo = to;
-    eo.seed = rec.seed + 1000;
-    eo.init_begin = 0;
-    eo.init_count = rec.heldout_inits;
-    const vqa_set train_set = make_vqa_set(tok, to);
-    const vqa_set eval_set = make_vqa_set(tok, eo);
+    const vqa_set train_set = make_vqa_set(tok, mini_vlm_vqa_options(rec, false, Cfg::text_tokens));
+    const vqa_set eval_set = make_vqa_set(tok, mini_vlm_vqa_options(rec, true, Cfg::text_tokens));
 
     out.pre.model.set_vocab(tok.size());
     rng r(rec.seed);
