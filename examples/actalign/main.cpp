@@ -200,7 +200,8 @@ seed_result seed_result_from_json(const value& v) {
     sr.in_domain = rate_from_json(v.at("in_domain"));
     sr.has_ood = !v.at("ood").is_null();
     if (sr.has_ood) sr.ood = rate_from_json(v.at("ood"));
-    for (const auto& [name, r] : v.at("per_axis").as_object()) {
+    for (const auto& [key, r] : v.at("per_axis").as_object()) {
+        const std::string& name = key;  // clang 14 cannot capture a structured binding in a lambda
         const auto it = std::find_if(sim::plus_axes.begin(), sim::plus_axes.end(), [&](sim::axis a) { return sim::axis_name(a) == name; });
         VLAT_CHECK(it != sim::plus_axes.end(), "actalign: stored run names an unknown axis '" << name << "'");
         sr.per_axis[*it] = rate_from_json(r);
