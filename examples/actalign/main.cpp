@@ -50,6 +50,7 @@
 #include <vector>
 
 #include "../common/args.hpp"
+#include "../common/results.hpp"
 #include "vlat/heads/flow_matching.hpp"
 #include "vlat/io/file.hpp"
 #include "vlat/io/json.hpp"
@@ -124,9 +125,7 @@ options parse(int argc, char** argv) {
         o.batch < 1 || o.steps < 1)
         usage("an option is out of range (tasks 1..10, demos 1..50, inits 1..50, level 1..5, seeds/threads/jobs/batch/steps >= 1)");
     if (o.flow_steps < 1 || o.flow_steps > 1000) usage("--flow-steps " + std::to_string(o.flow_steps) + " is out of range 1..1000");
-    if (o.eval_first < 0 || o.eval_first + o.eval_inits > sim::demo_pool_begin)
-        usage("--eval-first " + std::to_string(o.eval_first) + " + --eval-inits " + std::to_string(o.eval_inits) +
-              " must stay within the evaluation init ids 0.." + std::to_string(sim::demo_pool_begin - 1));
+    examples::check_eval_window(o.eval_first, o.eval_inits, usage);
     return o;
 }
 
@@ -166,25 +165,13 @@ struct seed_result {
     double knn_object = 0, knn_action = 0;  // seed 0 only
 };
 
-value rate_to_json(const sim::rate& r) {
-    value o = value::make_object();
-    o.set("successes", value::make_number(std::uint64_t(r.successes)));
-    o.set("n", value::make_number(std::uint64_t(r.n)));
-    o.set("mean_steps", value::make_number(r.mean_steps));
-    return o;
-}
-
-sim::rate rate_from_json(const value& v) {
-    return {int(v.at("successes").as_u64()), int(v.at("n").as_u64()), v.at("mean_steps").as_double()};
-}
-
 // A run as stored in DIR/runs/ (doubles round-trip exactly through the shortest decimal text).
 value to_json(const seed_result& sr) {
     value o = value::make_object();
-    o.set("in_domain", rate_to_json(sr.in_domain));
-    o.set("ood", sr.has_ood ? rate_to_json(sr.ood) : value::make_null());
+    o.set("in_domain", examples::rate_to_json(sr.in_domain));
+    o.set("ood", sr.has_ood ? examples::rate_to_json(sr.ood) : value::make_null());
     value pa = value::make_object();
-    for (const auto& [ax, r] : sr.per_axis) pa.set(std::string(sim::axis_name(ax)), rate_to_json(r));
+    for (const auto& [ax, r] : sr.per_axis) pa.set(std::string(sim::axis_name(ax)), examples::rate_to_json(r));
     o.set("per_axis", std::move(pa));
     o.set("flow_loss", value::make_number(sr.flow_loss));
     o.set("align_loss", value::make_number(sr.align_loss));
@@ -197,14 +184,14 @@ value to_json(const seed_result& sr) {
 
 seed_result seed_result_from_json(const value& v) {
     seed_result sr;
-    sr.in_domain = rate_from_json(v.at("in_domain"));
+    sr.in_domain = examples::rate_from_json(v.at("in_domain"));
     sr.has_ood = !v.at("ood").is_null();
-    if (sr.has_ood) sr.ood = rate_from_json(v.at("ood"));
+    if (sr.has_ood) sr.ood = examples::rate_from_json(v.at("ood"));
     for (const auto& [key, r] : v.at("per_axis").as_object()) {
         const std::string& name = key;  // clang 14 cannot capture a structured binding in a lambda
         const auto it = std::find_if(sim::plus_axes.begin(), sim::plus_axes.end(), [&](sim::axis a) { return sim::axis_name(a) == name; });
         VLAT_CHECK(it != sim::plus_axes.end(), "actalign: stored run names an unknown axis '" << name << "'");
-        sr.per_axis[*it] = rate_from_json(r);
+        sr.per_axis[*it] = examples::rate_from_json(r);
     }
     sr.flow_loss = v.at("flow_loss").as_double();
     sr.align_loss = v.at("align_loss").as_double();

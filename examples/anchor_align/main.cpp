@@ -154,9 +154,7 @@ options parse(int argc, char** argv) {
         o.vqa_inits < 0 || o.vqa_inits > 50)
         usage("an option is out of range (tasks 1..10, demos 1..45, inits 1..50, level 1..5, steps >= 20, pretrain-steps >= 20, "
               "vqa-inits 1..50, seeds/threads/jobs/batch >= 1)");
-    if (o.eval_first < 0 || o.eval_first + o.eval_inits > sim::demo_pool_begin)
-        usage("--eval-first " + std::to_string(o.eval_first) + " + --eval-inits " + std::to_string(o.eval_inits) +
-              " must stay within the evaluation init ids 0.." + std::to_string(sim::demo_pool_begin - 1));
+    examples::check_eval_window(o.eval_first, o.eval_inits, usage);
     return o;
 }
 

@@ -13,6 +13,8 @@
 //   recipe_flags(table, o)             the flags the recipe binaries share, for the members o has
 //   default_suites(suites, quick)      libero_spatial (quick) or libero_spatial + libero_object
 //   counts_in_range(seeds, tasks, ...) the ranges of the counts every recipe takes
+//   check_eval_window(first, inits, usage) the closed-loop init ids first .. first + inits - 1
+//                                      lie below the demonstration pool
 #pragma once
 
 #include <algorithm>
@@ -212,6 +214,14 @@ inline void default_suites(std::vector<sim::suite>& suites, bool quick) {
 inline bool counts_in_range(int seeds, int tasks, int demos, int eval_inits, int max_demos = sim::demo_pool_end - sim::demo_pool_begin) {
     return seeds >= 1 && tasks >= 1 && tasks <= sim::tasks_per_suite && demos >= 1 && demos <= max_demos && eval_inits >= 1 &&
            eval_inits <= sim::demo_pool_begin;
+}
+
+// --eval-first F with --eval-inits N evaluates init ids F .. F + N - 1; they must stay below the
+// demonstration pool (ids demo_pool_begin and up are training scenes).
+inline void check_eval_window(int eval_first, int eval_inits, usage_fn usage) {
+    if (eval_first < 0 || eval_first + eval_inits > sim::demo_pool_begin)
+        usage("--eval-first " + std::to_string(eval_first) + " + --eval-inits " + std::to_string(eval_inits) +
+              " must stay within the evaluation init ids 0.." + std::to_string(sim::demo_pool_begin - 1));
 }
 
 }  // namespace vlat::examples

@@ -1,8 +1,14 @@
 # The DIVA experiment on its CI-sized settings (1 spatial task, 10 demonstrations, 150 steps per
 # model, one seed): stage-1 tokenizer, the five ablation models, PD / STU / SGU, latency, JSON.
+# The second entry runs the same command again: every run comes from the run store.
 if(VLAT_BUILD_EXAMPLES)
-  add_test(NAME example_diva_quick
-           COMMAND diva --quick --out ${CMAKE_CURRENT_BINARY_DIR}/diva_quick
-                   --json ${CMAKE_CURRENT_BINARY_DIR}/diva_quick/results.json)
-  set_tests_properties(example_diva_quick PROPERTIES LABELS recipes TIMEOUT 600)
+  set(_diva_quick --quick --out ${CMAKE_CURRENT_BINARY_DIR}/diva_quick
+                  --json ${CMAKE_CURRENT_BINARY_DIR}/diva_quick/results.json)
+  add_test(NAME example_diva_quick COMMAND diva ${_diva_quick} --fresh)
+  set_tests_properties(example_diva_quick PROPERTIES LABELS recipes TIMEOUT 600
+                       FIXTURES_SETUP diva_quick_runs)
+  add_test(NAME example_diva_quick_resume COMMAND diva ${_diva_quick})
+  set_tests_properties(example_diva_quick_resume PROPERTIES LABELS recipes TIMEOUT 600
+                       FIXTURES_REQUIRED diva_quick_runs
+                       PASS_REGULAR_EXPRESSION "\\[diva\\] 5/5 runs resumed.*wall [0-9]+ s in all")
 endif()
