@@ -3,11 +3,12 @@
 // and a latent action decoder trained on a fraction of the labelled demonstrations.
 //
 //   univla [--quick] [--seeds N] [--tasks N] [--demos N] [--lam-steps N] [--pretrain-steps N]
-//          [--decoder-steps N] [--batch N] [--lr X] [--eval-inits N] [--threads N] [--no-baseline]
-//          [--lam-only] [--out DIR] [--json FILE]
+//          [--decoder-steps N] [--batch N] [--lr X] [--eval-inits N] [--eval-first N] [--threads N]
+//          [--jobs N] [--no-baseline] [--lam-only] [--only KEY[,KEY...]] [--out DIR] [--fresh]
+//          [--json FILE] [--min-success P]
 //
 // Task subset: the first --tasks tasks of libero_spatial (2; --quick 1). Data per task:
-//   video A   the Panda (the demonstrations' world), init ids 50 .. 50 + demos - 1 (16; --quick 10), with
+//   video A   the Panda (the demonstrations' world), init ids 50 .. 50 + demos - 1 (50; --quick 10), with
 //             distractors (moving box, light flicker, camera jitter; sim/distractor_video.hpp), frames only
 //   video B   the second embodiment panda_b (ideal-delta controller, 0.6x expert speed, orange
 //             links), the same init ids, with distractors, frames only
@@ -19,15 +20,28 @@
 //   LAM       frame pairs (o_t, o_{t+8}) of both videos: stage 1 (language to the decoder),
 //             stage 2 (task-centric codebook, the stage-1 codebook frozen) and, for comparison,
 //             a single-stage (Genie) model trained for the steps of both stages
-//   policy    latent-token pretraining on both videos (CE on 4 codes of 16), then the decoder
-//             stage on the labelled demos: L1 on the chunk of 8 actions + CE, whole model
-//   variants  task-centric / task-irrelevant / Genie labels (Table III), decoder with and without
-//             visual queries (Table IV), with and without history (Table V), task-centric at the
-//             four label fractions and, unless --no-baseline, the same model without the latent
-//             pretraining (trained from scratch on the labelled fraction) for the curve
-// Evaluation: init ids 0 .. eval-inits-1 of every task (8; --quick 2), closed loop, temporal
-// ensembling (a chunk every step, weights exp(-0.1 i)). Rates pool episodes over seeds (Wilson 95%).
-// Files in DIR (default univla_out): data_efficiency.svg; --json FILE: every number of the tables.
+//   policy    latent-token pretraining on both videos (CE on 4 codes of 16; --pretrain-steps,
+//             3000), then the decoder stage on the labelled demos (--decoder-steps, 12000): L1 on
+//             the chunk of 8 actions + CE, whole model; both stages AdamW with warmup, cosine and
+//             EMA 0.999 (evaluated on the EMA weights)
+//   variants  (--only keys) task-centric tc / task-irrelevant ti / Genie genie labels (Table III),
+//             the decoder without visual queries tc_novisual (Table IV), with the history
+//             action in the prompt tc_history (Table V; every other variant prompts with the
+//             instruction only: on the tuning episodes the history cost success), task-centric
+//             at 10/25/50% of the labels tc_10, tc_25, tc_50 and, unless --no-baseline, the same
+//             model without the latent pretraining (trained from scratch on the labelled
+//             fraction) scratch_10 .. scratch_100 for the curve
+// Evaluation: init ids eval-first .. eval-first + eval-inits - 1 of every task (default 10..19;
+// ids 0..9 are for choosing defaults, --eval-first 0; --quick 10..11), closed loop, temporal
+// ensembling. Rates pool episodes over seeds (Wilson 95%) beside the mean over seeds with a
+// Student-t 95% interval.
+// --jobs N (default 2) runs N (variant, seed) runs at once on one kernel thread each; the runs of
+// a seed share its LAMs and pretrained policies, computed once by the first run that needs them.
+// Each finished run is stored as DIR/runs/<variant>_seed<k>.json under a fingerprint of the
+// settings that shape it; the same command again resumes, --fresh recomputes all.
+// --min-success P exits with 3 when the task-centric model (tc) pooled over the seeds succeeds
+// less often than P.
+// Files in DIR (default univla_out): runs/, data_efficiency.svg; --json FILE: every number of the tables.
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -37,10 +51,13 @@
 #include <filesystem>
 #include <map>
 #include <memory>
+#include <mutex>
+#include <set>
 #include <string>
 #include <vector>
 
 #include "../common/args.hpp"
+#include "../common/results.hpp"
 #include "vlat/analysis/probe.hpp"
 #include "vlat/heads/latent_action_decoder.hpp"
 #include "vlat/io/file.hpp"
@@ -71,28 +88,35 @@ constexpr std::size_t NF = features_t::tokens, FD = features_t::dim;
 using lam_t = recipes::latent_action_model<recipes::lam_config<NF, FD, 64, 4, 128, 2, 2, FD, 4, 16, 16>>;
 constexpr std::size_t Q = 4, K = 16, C = 8, GAP = 8, Lw = 20;
 // Policy: agentview + wrist in 16x16 patches, the 20-word slot + 4 history + 5 action positions
-// (61 tokens), D = 64, 4 heads, MLP 256, 2 blocks; decoder width 64, chunk 8 x 7.
+// (61 tokens), D = 64, 4 heads, MLP 256, 2 blocks; decoder width 64, chunk 8 x 7. (D = 128, the
+// flagship's width, costs about three times the steps' time: docs/recipes/univla.md.)
 using bb_t = policies::backbone<policies::backbone_config<64, 4, 256, 2, Lw + 2 * Q + 1, 0, 1, true, false, gelu_erf, 64, 16, 0>>;
 using dec_t = heads::latent_action_decoder<64, C, 7, 4, 128>;
 using model_t = recipes::univla<bb_t, dec_t, Lw, K, Q>;
+
+constexpr std::uint64_t default_pretrain_steps = 3000, default_decoder_steps = 12000;  // x batch 16
 
 double now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
 double cpu_now() { return double(std::clock()) / CLOCKS_PER_SEC; }
 
 struct options {
-    bool quick = false, baseline = true, lam_only = false;
-    int seeds = 3, tasks = 0, demos = 0, eval_inits = 0, threads = 2;
+    bool quick = false, baseline = true, lam_only = false, fresh = false;
+    int seeds = 3, tasks = 0, demos = 0, eval_inits = 0, eval_first = 10, threads = 2, jobs = 2;
     std::uint64_t lam_steps = 0, pretrain_steps = 0, decoder_steps = 0;
     std::size_t batch = 0;
-    double lr = 1e-3;
+    double lr = 1e-3, min_success = -1;
     std::string out = "univla_out", json;
+    std::vector<std::string> only;  // variant keys; empty = all
 };
 
 [[noreturn]] void usage(const std::string& why) {
     // why == "": --help, on stdout with exit 0; else a usage error on stderr with exit 2.
     examples::usage_exit("univla", why,
                         "usage: univla [--quick] [--seeds N] [--tasks N] [--demos N] [--lam-steps N] [--pretrain-steps N]\n"
-                        "  [--decoder-steps N] [--batch N] [--lr X] [--eval-inits N] [--threads N] [--no-baseline] [--lam-only]\n  [--out DIR] [--json FILE]\n"
+                        "  [--decoder-steps N] [--batch N] [--lr X] [--eval-inits N] [--eval-first N] [--threads N] [--jobs N]\n"
+                        "  [--no-baseline] [--lam-only] [--only KEY[,KEY...]] [--out DIR] [--fresh] [--json FILE] [--min-success P]\n"
+                        "  variant keys: tc, ti, genie, tc_novisual, tc_history, tc_10, tc_25, tc_50, scratch_10, scratch_25,\n"
+                        "  scratch_50, scratch_100\n"
                         "  flags: docs/recipes/univla.md\n");
 }
 
@@ -102,20 +126,23 @@ options parse(int argc, char** argv) {
     examples::recipe_flags(flags, o);
     flags.number("--lam-steps", o.lam_steps)
         .number("--decoder-steps", o.decoder_steps)
+        .number("--eval-first", o.eval_first)
+        .toggle("--fresh", o.fresh)
         .toggle("--no-baseline", o.baseline, false)
         .toggle("--lam-only", o.lam_only)
         .parse(argc, argv);
     if (o.tasks == 0) o.tasks = o.quick ? 1 : 2;
-    if (o.demos == 0) o.demos = o.quick ? 10 : 16;
+    if (o.demos == 0) o.demos = o.quick ? 10 : 50;
     if (o.lam_steps == 0) o.lam_steps = o.quick ? 150 : 800;
-    if (o.pretrain_steps == 0) o.pretrain_steps = o.quick ? 100 : 800;
-    if (o.decoder_steps == 0) o.decoder_steps = o.quick ? 100 : 600;
+    if (o.pretrain_steps == 0) o.pretrain_steps = o.quick ? 100 : default_pretrain_steps;
+    if (o.decoder_steps == 0) o.decoder_steps = o.quick ? 100 : default_decoder_steps;
     if (o.batch == 0) o.batch = o.quick ? 8 : 16;
-    if (o.eval_inits == 0) o.eval_inits = o.quick ? 2 : 8;
+    if (o.eval_inits == 0) o.eval_inits = o.quick ? 2 : 10;
     if (o.quick && o.seeds == 3) o.seeds = 1;
-    if (!examples::counts_in_range(o.seeds, o.tasks, o.demos, o.eval_inits) || o.threads < 1 || o.batch < 1 || o.lam_steps < 1 ||
-        o.pretrain_steps < 1 || o.decoder_steps < 1 || !(o.lr > 0))
-        usage("an option is out of range (tasks 1..10, demos 1..50, inits 1..50, seeds/threads/batch/steps >= 1, lr > 0)");
+    if (!examples::counts_in_range(o.seeds, o.tasks, o.demos, o.eval_inits) || o.threads < 1 || o.jobs < 1 || o.batch < 1 ||
+        o.lam_steps < 1 || o.pretrain_steps < 1 || o.decoder_steps < 1 || !(o.lr > 0))
+        usage("an option is out of range (tasks 1..10, demos 1..50, inits 1..50, seeds/threads/jobs/batch/steps >= 1, lr > 0)");
+    examples::check_eval_window(o.eval_first, o.eval_inits, usage);
     return o;
 }
 
@@ -278,10 +305,151 @@ double tail_mean(const std::vector<double>& v) {
     return s / double(n);
 }
 
+// One policy variant: which codes it learns, its prompt and decoder, its share of the labels,
+// and whether it starts from the latent-token pretraining.
+struct variant {
+    std::string key, label;
+    std::string lam;  // "TC", "TI" or "Genie": the codes of the pretraining and of the decoder stage's CE
+    bool history = false, visual = true, pretrained = true;
+    double frac = 1.0;  // labelled share of the demonstrations
+};
+std::string pct(double f) { return std::to_string(int(std::lround(100 * f))); }
+const std::vector<double>& fractions() {
+    static const std::vector<double> f = {0.10, 0.25, 0.50, 1.00};
+    return f;
+}
+std::vector<variant> all_variants(bool baseline) {
+    std::vector<variant> v = {
+        {"tc", "task-centric latents", "TC"},
+        {"ti", "task-irrelevant latents", "TI"},
+        {"genie", "single-stage (Genie) latents", "Genie"},
+        {"tc_novisual", "decoder w/o visual queries", "TC", false, false},
+        {"tc_history", "with history action", "TC", true},
+    };
+    for (double f : fractions())
+        if (f < 1.0) v.push_back({"tc_" + pct(f), "task-centric, " + pct(f) + "% labels", "TC", false, true, true, f});
+    if (baseline)
+        for (double f : fractions()) v.push_back({"scratch_" + pct(f), "no latent pretraining, " + pct(f) + "% labels", "TC", false, true, false, f});
+    return v;
+}
+std::vector<variant> variants(const options& o) {
+    const auto v = all_variants(o.baseline);
+    if (o.only.empty()) return v;
+    std::vector<variant> picked;
+    for (const auto& k : o.only) {
+        const auto it = std::find_if(v.begin(), v.end(), [&](const variant& x) { return x.key == k; });
+        if (it == v.end()) {
+            std::string keys;
+            for (const auto& x : all_variants(true)) keys += (keys.empty() ? "" : ", ") + x.key;
+            usage("--only: unknown variant '" + k + "' (" + keys + "; scratch_* not with --no-baseline)");
+        }
+        picked.push_back(*it);
+    }
+    return picked;
+}
+
+// One (variant, seed) run, as stored in DIR/runs/.
+struct seed_result {
+    sim::rate sr;
+    double ce_pre = 0, ce = 0, l1 = 0;  // tail means (ce_pre 0 without pretraining)
+    double seconds = 0;                 // pretraining (when used) + decoder stage + evaluation
+    lam_report lam;                     // the LAM whose codes the run learned
+};
+
+value lam_to_json(const lam_report& r) {
+    value x = value::make_object();
+    x.set("recon_mse", value::make_number(r.recon));
+    x.set("copy_mse", value::make_number(r.recon_copy));
+    x.set("codes_used", value::make_number(r.used));
+    x.set("perplexity", value::make_number(r.perplexity));
+    x.set("action_r2", value::make_number(r.action_r2));
+    x.set("distractor_r2", value::make_number(r.distractor_r2));
+    return x;
+}
+lam_report lam_from_json(const value& x) {
+    lam_report r;
+    r.recon = x.at("recon_mse").as_double();
+    r.recon_copy = x.at("copy_mse").as_double();
+    r.used = x.at("codes_used").as_double();
+    r.perplexity = x.at("perplexity").as_double();
+    r.action_r2 = x.at("action_r2").as_double();
+    r.distractor_r2 = x.at("distractor_r2").as_double();
+    return r;
+}
+value to_json(const seed_result& r) {
+    value o = value::make_object();
+    o.set("success", examples::rate_to_json(r.sr));
+    o.set("ce_pretraining", value::make_number(r.ce_pre));
+    o.set("ce_decoder_stage", value::make_number(r.ce));
+    o.set("l1", value::make_number(r.l1));
+    o.set("seconds", value::make_number(r.seconds));
+    o.set("lam", lam_to_json(r.lam));
+    return o;
+}
+seed_result seed_result_from_json(const value& v) {
+    seed_result r;
+    r.sr = examples::rate_from_json(v.at("success"));
+    r.ce_pre = v.at("ce_pretraining").as_double();
+    r.ce = v.at("ce_decoder_stage").as_double();
+    r.l1 = v.at("l1").as_double();
+    r.seconds = v.at("seconds").as_double();
+    r.lam = lam_from_json(v.at("lam"));
+    return r;
+}
+
+// Everything that shapes a (variant, seed) run's result except its key (--seeds, --only,
+// --threads, --jobs and --json do not). Bump "format" when a run computes something else or is
+// stored differently.
+value run_fingerprint(const options& o) {
+    value c = value::make_object();
+    c.set("program", value::make_string("univla"));
+    c.set("format", value::make_number(std::uint64_t(2)));
+    c.set("quick", value::make_bool(o.quick));
+    c.set("tasks", value::make_number(std::uint64_t(o.tasks)));
+    c.set("demos_per_task", value::make_number(std::uint64_t(o.demos)));
+    c.set("lam_steps", value::make_number(o.lam_steps));
+    c.set("pretrain_steps", value::make_number(o.pretrain_steps));
+    c.set("decoder_steps", value::make_number(o.decoder_steps));
+    c.set("batch", value::make_number(std::uint64_t(o.batch)));
+    c.set("lr", value::make_number(o.lr));
+    c.set("eval_inits", value::make_number(std::uint64_t(o.eval_inits)));
+    c.set("eval_first_init", value::make_number(std::uint64_t(o.eval_first)));
+    return c;
+}
+
+// Pooled over the seeds of one variant.
 struct run_result {
     recipes::pooled_rate sr;
     double ce_pre = 0, ce = 0, l1 = 0;  // tail means, averaged over seeds
     double seconds = 0;
+};
+
+// The value of a key computed once per process, however many runs ask for it at once: the first
+// caller computes it, the others wait for it (the runs of one seed share its LAMs and pretrained
+// policies). A throw leaves the key uncomputed for the next caller.
+template <class V>
+class computed_once {
+public:
+    template <class Make>
+    std::shared_ptr<const V> get(const std::string& key, Make&& make) {
+        std::shared_ptr<slot> s;
+        {
+            std::lock_guard<std::mutex> lk(m_);
+            auto& p = slots_[key];
+            if (!p) p = std::make_shared<slot>();
+            s = p;
+        }
+        std::call_once(s->once, [&] { s->value = std::make_shared<const V>(make()); });
+        return s->value;
+    }
+
+private:
+    struct slot {
+        std::once_flag once;
+        std::shared_ptr<const V> value;
+    };
+    std::mutex m_;
+    std::map<std::string, std::shared_ptr<slot>> slots_;
 };
 
 struct experiment {
@@ -289,6 +457,8 @@ struct experiment {
     const sim::dataset& demos;
     const std::vector<sim::video_episode>& video;
     std::vector<sim::episode_spec> specs;
+    std::size_t kernel_threads = 1;
+    int eval_threads = 1;
     policies::execution_config ex{.replan_every = C, .temporal_ensemble = true, .noise_scale = 0.f};
 
     std::vector<recipes::univla_clip> video_clips(const labelled& lab) const {
@@ -319,14 +489,13 @@ struct experiment {
         return m;
     }
 
+    // The recipe trainer (AdamW, warmup, cosine, EMA 0.999; the model ends on its EMA weights).
     template <class Fn>
     double train(model_t& m, const recipes::univla_samples<model_t>& data, std::uint64_t steps, std::uint64_t sd, Fn&& loss_fn,
                  std::vector<double>& curve) const {
         auto tc = recipes::recipe_trainer_config(steps, o.lr, sd);
-        tc.ema_decay = 0;
         tc.progress = false;
         tc.log_every = 0;
-        kernels::set_default_threads(std::size_t(o.threads));
         train::trainer<model_t> tr(m, tc);
         workspace ws;
         model_t::batch b;
@@ -343,16 +512,21 @@ struct experiment {
         return now() - t0;
     }
 
+    struct pretrained {
+        model_t model;
+        double ce = 0, seconds = 0;
+    };
     // Latent-token pretraining on both videos.
-    std::unique_ptr<model_t> pretrain(const labelled& lab, std::uint64_t sd, bool history, double& ce, double& secs) const {
+    pretrained pretrain(const labelled& lab, std::uint64_t sd, bool history) const {
         auto m = fresh(sd, history);
         const recipes::univla_samples<model_t> data(video_clips(lab), *m, false);
         std::vector<double> curve;
-        secs += train(*m, data, o.pretrain_steps, sd, [](model_t& mm, const model_t::batch& b, workspace& ws) {
+        pretrained p{*m, 0, 0};
+        p.seconds = train(p.model, data, o.pretrain_steps, sd, [](model_t& mm, const model_t::batch& b, workspace& ws) {
             return double(mm.latent_loss_and_backward(b, ws).ce);
         }, curve);
-        ce = tail_mean(curve);
-        return m;
+        p.ce = tail_mean(curve);
+        return p;
     }
 
     // Decoder stage on a labelled fraction, then closed-loop evaluation.
@@ -370,13 +544,61 @@ struct experiment {
         ce = tail_mean(ces);
         l1 = tail_mean(l1s);
         const double t0 = now();
-        const auto r = recipes::success_of(recipes::evaluate(m, specs, ex, sd, o.threads));
+        const auto r = recipes::success_of(recipes::evaluate(m, specs, ex, sd, eval_threads, kernel_threads));
         secs += now() - t0;
         return r;
     }
 };
 
-value rate_json(const recipes::pooled_rate& r) { return r.to_json(); }
+// The three LAMs of a seed and the codes they give every episode.
+struct seed_lams {
+    std::map<std::string, labelled> labs;  // "TI", "TC", "Genie"
+    double seconds = 0;
+};
+seed_lams train_lams(std::uint64_t sd, const options& o, const std::vector<lam_episode>& lam_video, const std::vector<lam_episode>& lam_demos,
+                     const sim::dataset& demos, const std::vector<sim::video_episode>& video) {
+    const double tl = now();
+    seed_lams out;
+    auto& labs = out.labs;
+    lam_t stage1, genie;
+    {
+        rng r(sd * 7919);
+        stage1.init(r, recipes::lam_stage::task_irrelevant);
+        rng r2(sd * 7919 + 1);
+        genie.init(r2, recipes::lam_stage::single);
+    }
+    auto label_all = [&](const lam_t& m, labelled& lab) {
+        workspace ws;
+        for (const auto& e : lam_video) lab.video.push_back(episode_labels(m, e, ws));
+        for (const auto& e : lam_demos) lab.demos.push_back(episode_labels(m, e, ws));
+        std::vector<std::int32_t> all;
+        for (const auto& v : lab.video) all.insert(all.end(), v.begin(), v.end());
+        const auto st = heads::code_stats(all, K, ws);
+        lab.rep.used = st.used_fraction;
+        lab.rep.perplexity = st.perplexity;
+        code_probes(lab, demos, video);
+    };
+    labs["TI"].rep = train_lam(stage1, lam_video, o.lam_steps, 32, 1e-3, sd);
+    label_all(stage1, labs["TI"]);
+    lam_t stage2 = stage1;
+    {
+        rng r(sd * 7919 + 2);
+        stage2.begin_task_centric(r);
+    }
+    labs["TC"].rep = train_lam(stage2, lam_video, o.lam_steps, 32, 1e-3, sd + 1000);
+    label_all(stage2, labs["TC"]);
+    labs["Genie"].rep = train_lam(genie, lam_video, 2 * o.lam_steps, 32, 1e-3, sd + 2000);
+    label_all(genie, labs["Genie"]);
+    out.seconds = now() - tl;
+    std::fprintf(stderr, "univla: seed %llu LAMs in %.0f s (recon TI %.4f, TC %.4f, Genie %.4f; copy %.4f)\n", (unsigned long long)sd,
+                 out.seconds, labs["TI"].rep.recon, labs["TC"].rep.recon, labs["Genie"].rep.recon, labs["TC"].rep.recon_copy);
+    return out;
+}
+
+const char* lam_name(const std::string& k) {
+    return k == "Genie" ? "single-stage (Genie)" : k == "TI" ? "stage 1: task-irrelevant (language to the decoder)"
+                                                              : "stage 2: task-centric (stage-1 codebook frozen)";
+}
 
 }  // namespace
 
@@ -385,7 +607,9 @@ int main(int argc, char** argv) {
     try {
         const double t_start = now(), c_start = cpu_now();
         std::filesystem::create_directories(o.out);
-        kernels::set_default_threads(std::size_t(o.threads));
+        const std::size_t kernel_threads = o.jobs > 1 ? 1 : std::size_t(o.threads);
+        const int eval_threads = o.jobs > 1 ? 1 : o.threads;
+        kernels::set_default_threads(kernel_threads);
         // ---- data -----------------------------------------------------------------------------
         std::vector<sim::episode_spec> vspecs;
         for (int k = 0; k < o.tasks; ++k)
@@ -413,7 +637,6 @@ int main(int argc, char** argv) {
         std::vector<lam_episode> lam_video, lam_demos;
         {
             workspace ws;
-            kernels::set_default_threads(1);
             auto make = [&](const std::vector<sim::rgb_image>& frames, const std::string& lang) {
                 lam_episode e;
                 e.feat = episode_features(fx, frames, ws);
@@ -424,128 +647,114 @@ int main(int argc, char** argv) {
             };
             for (const auto& v : video) lam_video.push_back(make(v.agentview, v.language));
             for (const auto& d : demos.episodes) lam_demos.push_back(make(d.agentview, d.language));
-            kernels::set_default_threads(std::size_t(o.threads));
         }
         std::fprintf(stderr, "univla: features of %zu frames in %.1f s\n", video_frames + demos.steps(), now() - tf);
 
-        experiment X{o, demos, video, recipes::task_specs(sim::suite::spatial, o.tasks, 0, o.eval_inits)};
-        const std::vector<double> fracs = {0.10, 0.25, 0.50, 1.00};
-        // Results keyed by variant.
+        experiment X{o, demos, video, recipes::task_specs(sim::suite::spatial, o.tasks, o.eval_first, o.eval_first + o.eval_inits),
+                     kernel_threads, eval_threads};
+        std::map<std::string, lam_report> lam_rep;  // averaged over the seeds that report it
+        std::map<std::string, int> lam_seeds;
         std::map<std::string, run_result> res;
-        std::map<std::string, lam_report> lam_rep;  // summed over seeds, averaged at the end
-        std::map<std::string, recipes::pooled_rate> curve_tc, curve_scratch;
-        for (int seed = 0; seed < o.seeds; ++seed) {
-            const std::uint64_t sd = std::uint64_t(seed + 1);
-            // ---- latent action models -----------------------------------------------------------
-            const double tl = now();
-            lam_t stage1, genie;
-            {
-                rng r(sd * 7919);
-                stage1.init(r, recipes::lam_stage::task_irrelevant);
-                rng r2(sd * 7919 + 1);
-                genie.init(r2, recipes::lam_stage::single);
+        const auto vars = variants(o);
+        if (o.lam_only) {
+            for (int seed = 0; seed < o.seeds; ++seed) {
+                const auto L = train_lams(std::uint64_t(seed + 1), o, lam_video, lam_demos, demos, video);
+                for (const auto& [k, l] : L.labs) {
+                    auto& a = lam_rep[k];
+                    a.recon += l.rep.recon;
+                    a.recon_copy += l.rep.recon_copy;
+                    a.used += l.rep.used;
+                    a.perplexity += l.rep.perplexity;
+                    a.action_r2 += l.rep.action_r2;
+                    a.distractor_r2 += l.rep.distractor_r2;
+                    ++lam_seeds[k];
+                }
             }
-            std::map<std::string, labelled> labs;
-            auto label_all = [&](const lam_t& m, labelled& lab) {
-                workspace ws;
-                for (const auto& e : lam_video) lab.video.push_back(episode_labels(m, e, ws));
-                for (const auto& e : lam_demos) lab.demos.push_back(episode_labels(m, e, ws));
-                std::vector<std::int32_t> all;
-                for (const auto& v : lab.video) all.insert(all.end(), v.begin(), v.end());
-                const auto st = heads::code_stats(all, K, ws);
-                lab.rep.used = st.used_fraction;
-                lab.rep.perplexity = st.perplexity;
-                code_probes(lab, demos, video);
+        } else {
+            // ---- policies: one (variant, seed) run per job ------------------------------------
+            // The runs of a seed share its LAMs and its pretrained policies (computed once, by the
+            // first run that needs them); each run copies the pretrained weights it starts from.
+            computed_once<seed_lams> lams;
+            computed_once<experiment::pretrained> pres;
+            const std::size_t n_runs = vars.size() * std::size_t(o.seeds);
+            auto run_key = [&](std::size_t job) {
+                return vars[job / std::size_t(o.seeds)].key + "_seed" + std::to_string(job % std::size_t(o.seeds) + 1);
             };
-            labs["TI"].rep = train_lam(stage1, lam_video, o.lam_steps, 32, 1e-3, sd);
-            label_all(stage1, labs["TI"]);
-            lam_t stage2 = stage1;
-            {
-                rng r(sd * 7919 + 2);
-                stage2.begin_task_centric(r);
-            }
-            labs["TC"].rep = train_lam(stage2, lam_video, o.lam_steps, 32, 1e-3, sd + 1000);
-            label_all(stage2, labs["TC"]);
-            labs["Genie"].rep = train_lam(genie, lam_video, 2 * o.lam_steps, 32, 1e-3, sd + 2000);
-            label_all(genie, labs["Genie"]);
-            for (auto& [k, l] : labs) {
-                auto& a = lam_rep[k];
-                a.recon += l.rep.recon / o.seeds;
-                a.recon_copy += l.rep.recon_copy / o.seeds;
-                a.used += l.rep.used / o.seeds;
-                a.perplexity += l.rep.perplexity / o.seeds;
-                a.action_r2 += l.rep.action_r2 / o.seeds;
-                a.distractor_r2 += l.rep.distractor_r2 / o.seeds;
-            }
-            std::fprintf(stderr, "univla: seed %llu LAMs in %.0f s (recon TI %.4f, TC %.4f, Genie %.4f; copy %.4f)\n",
-                         (unsigned long long)sd, now() - tl, labs["TI"].rep.recon, labs["TC"].rep.recon, labs["Genie"].rep.recon,
-                         labs["TC"].rep.recon_copy);
-            if (o.lam_only) continue;
-
-            // ---- policies -----------------------------------------------------------------------
-            auto record = [&](const std::string& key, const sim::rate& r, double ce_pre, double ce, double l1, double secs) {
-                auto& rr = res[key];
-                rr.sr.add(r);
-                rr.ce_pre += ce_pre / o.seeds;
-                rr.ce += ce / o.seeds;
-                rr.l1 += l1 / o.seeds;
-                rr.seconds += secs;
-                std::fprintf(stderr, "univla: seed %llu %-22s %s (CE pre %.3f, CE %.3f, L1 %.4f, %.0f s)\n", (unsigned long long)sd,
-                             key.c_str(), sim::format_rate(r).c_str(), ce_pre, ce, l1, secs);
-            };
-            for (const std::string lk : {"TC", "TI", "Genie"}) {
-                double ce_pre = 0, secs = 0, ce = 0, l1 = 0;
-                auto pre = X.pretrain(labs[lk], sd, true, ce_pre, secs);
-                if (lk == "TC") {
-                    // The decoder stage at every fraction (100% is the reference model of every table)
-                    // and without visual queries, each from a copy of the pretrained policy.
-                    for (double f : fracs) {
-                        double s2 = secs, c2 = 0, l2 = 0;
-                        model_t m = *pre;
-                        const auto r = X.finetune_eval(m, labs[lk], f, true, sd, c2, l2, s2);
-                        const std::string key = f == 1.0 ? "TC" : "TC@" + std::to_string(int(std::lround(100 * f))) + "%";
-                        record(key, r, ce_pre, c2, l2, s2);
-                        curve_tc[std::to_string(int(std::lround(100 * f)))].add(r);
-                    }
-                    double s3 = secs, c3 = 0, l3 = 0;
-                    model_t m = *pre;
-                    const auto r = X.finetune_eval(m, labs[lk], 1.0, false, sd, c3, l3, s3);
-                    record("TC w/o visual", r, ce_pre, c3, l3, s3);
+            auto run_one = [&](std::size_t job) {
+                const auto& v = vars[job / std::size_t(o.seeds)];
+                const std::uint64_t sd = std::uint64_t(job % std::size_t(o.seeds) + 1);
+                const auto L = lams.get(std::to_string(sd), [&] { return train_lams(sd, o, lam_video, lam_demos, demos, video); });
+                const labelled& lab = L->labs.at(v.lam);
+                seed_result sr;
+                sr.lam = lab.rep;
+                std::unique_ptr<model_t> m;
+                if (v.pretrained) {
+                    const auto P = pres.get(std::to_string(sd) + "/" + v.lam + (v.history ? "/history" : ""),
+                                            [&] { return X.pretrain(lab, sd, v.history); });
+                    m = std::make_unique<model_t>(P->model);
+                    sr.ce_pre = P->ce;
+                    sr.seconds = P->seconds;
                 } else {
-                    const auto r = X.finetune_eval(*pre, labs[lk], 1.0, true, sd, ce, l1, secs);
-                    record(lk, r, ce_pre, ce, l1, secs);
+                    m = X.fresh(sd, v.history);
+                }
+                sr.sr = X.finetune_eval(*m, lab, v.frac, v.visual, sd, sr.ce, sr.l1, sr.seconds);
+                std::fprintf(stderr, "univla: seed %llu %-14s %s (CE pre %.3f, CE %.3f, L1 %.4f, %.0f s)\n", (unsigned long long)sd,
+                             v.key.c_str(), sim::format_rate(sr.sr).c_str(), sr.ce_pre, sr.ce, sr.l1, sr.seconds);
+                return to_json(sr);
+            };
+            const recipes::run_store store(o.out, run_fingerprint(o));
+            const auto stored = recipes::run_jobs_resumable(n_runs, std::size_t(o.jobs), run_key, store, run_one,
+                                                            {.fresh = o.fresh, .progress = true, .label = "univla",
+                                                             .validate = [](const value& v) { (void)seed_result_from_json(v); }});
+            // The LAM table from the runs that learned each LAM's codes, one report per seed.
+            std::map<std::string, std::set<int>> lam_seen;
+            for (std::size_t vi = 0; vi < vars.size(); ++vi) {
+                run_result& rr = res[vars[vi].key];
+                for (int seed = 0; seed < o.seeds; ++seed) {
+                    const seed_result sr = seed_result_from_json(stored[vi * std::size_t(o.seeds) + std::size_t(seed)]);
+                    rr.sr.add(sr.sr);
+                    rr.ce_pre += sr.ce_pre / o.seeds;
+                    rr.ce += sr.ce / o.seeds;
+                    rr.l1 += sr.l1 / o.seeds;
+                    rr.seconds += sr.seconds;
+                    if (lam_seen[vars[vi].lam].insert(seed).second) {
+                        auto& a = lam_rep[vars[vi].lam];
+                        a.recon += sr.lam.recon;
+                        a.recon_copy += sr.lam.recon_copy;
+                        a.used += sr.lam.used;
+                        a.perplexity += sr.lam.perplexity;
+                        a.action_r2 += sr.lam.action_r2;
+                        a.distractor_r2 += sr.lam.distractor_r2;
+                        ++lam_seeds[vars[vi].lam];
+                    }
                 }
             }
-            {
-                double ce_pre = 0, secs = 0, ce = 0, l1 = 0;
-                auto pre = X.pretrain(labs["TC"], sd, false, ce_pre, secs);
-                const auto r = X.finetune_eval(*pre, labs["TC"], 1.0, true, sd, ce, l1, secs);
-                record("TC w/o history", r, ce_pre, ce, l1, secs);
-            }
-            if (o.baseline)
-                for (double f : fracs) {
-                    double secs = 0, ce = 0, l1 = 0;
-                    auto m = X.fresh(sd, true);
-                    const auto r = X.finetune_eval(*m, labs["TC"], f, true, sd, ce, l1, secs);
-                    record("scratch@" + std::to_string(int(std::lround(100 * f))) + "%", r, 0, ce, l1, secs);
-                    curve_scratch[std::to_string(int(std::lround(100 * f)))].add(r);
-                }
         }
+        for (auto& [k, a] : lam_rep) {
+            const double n = double(lam_seeds[k]);
+            a.recon /= n;
+            a.recon_copy /= n;
+            a.used /= n;
+            a.perplexity /= n;
+            a.action_r2 /= n;
+            a.distractor_r2 /= n;
+        }
+        auto has = [&](const std::string& key) { return res.count(key) > 0; };
 
         // ---- tables -------------------------------------------------------------------------------
         const double wall = now() - t_start, cpu = cpu_now() - c_start;
         std::printf("## UniVLA in miniature (libero_spatial tasks 0..%d, %d demos/task, LAM %llu steps/stage, pretraining %llu and "
-                    "decoder %llu steps x batch %zu, seeds 1..%d, %d inits/task%s)\n\n",
+                    "decoder %llu steps x batch %zu, seeds 1..%d, init ids %d..%d%s)\n\n",
                     o.tasks - 1, o.demos, (unsigned long long)o.lam_steps, (unsigned long long)o.pretrain_steps,
-                    (unsigned long long)o.decoder_steps, o.batch, o.seeds, o.eval_inits, o.quick ? ", --quick" : "");
+                    (unsigned long long)o.decoder_steps, o.batch, o.seeds, o.eval_first, o.eval_first + o.eval_inits - 1,
+                    o.quick ? ", --quick" : "");
         std::printf("### Latent action models (feature MSE over the last 10%% of steps; codes over every video pair)\n\n");
         {
             std::vector<std::vector<std::string>> rows;
             for (const std::string k : {"Genie", "TI", "TC"}) {
+                if (!lam_rep.count(k)) continue;
                 const auto& r = lam_rep[k];
-                const char* name = k == "Genie" ? "single-stage (Genie)" : k == "TI" ? "stage 1: task-irrelevant (language to the decoder)"
-                                                                                      : "stage 2: task-centric (stage-1 codebook frozen)";
-                rows.push_back({name, recipes::fixed(r.recon, 4), recipes::fixed(r.recon_copy, 4), recipes::fixed(100 * r.used, 0) + "%",
+                rows.push_back({lam_name(k), recipes::fixed(r.recon, 4), recipes::fixed(r.recon_copy, 4), recipes::fixed(100 * r.used, 0) + "%",
                                 recipes::fixed(r.perplexity, 2), recipes::fixed(r.action_r2, 3), recipes::fixed(r.distractor_r2, 3)});
             }
             std::printf("%s\n", recipes::markdown_table({"latent action model", "recon MSE", "copy-f_t MSE", "codes used", "perplexity",
@@ -557,59 +766,66 @@ int main(int argc, char** argv) {
         }
         if (!o.lam_only) {
             auto row = [&](const std::string& label, const std::string& key) {
+                if (!has(key)) return std::vector<std::string>{label, "-", "-", "-", "-", "-", "-"};
                 const auto& r = res[key];
-                return std::vector<std::string>{label, r.sr.cell(), r.sr.seeds_cell(), recipes::fixed(r.ce_pre, 3), recipes::fixed(r.ce, 3),
-                                                recipes::fixed(r.l1, 4)};
+                return std::vector<std::string>{label, r.sr.cell(), r.sr.seed_cell(), r.sr.seeds_cell(), recipes::fixed(r.ce_pre, 3),
+                                                recipes::fixed(r.ce, 3), recipes::fixed(r.l1, 4)};
             };
-            const std::vector<std::string> hdr = {"variant", "SR [95% CI]", "per seed %", "CE (pretraining)", "CE (decoder stage)", "L1"};
-            std::printf("### Latent actions (Table III analogue): success rate [Wilson 95%%], 100%% labels\n\n");
-            std::printf("%s\n", recipes::markdown_table(hdr, {row("single-stage (Genie) latents", "Genie"), row("task-irrelevant latents", "TI"),
-                                                               row("task-centric latents", "TC")})
+            const std::vector<std::string> hdr = {"variant", "SR [Wilson 95%]", "seed mean [t95]", "per seed %", "CE (pretraining)",
+                                                  "CE (decoder stage)", "L1"};
+            std::printf("### Latent actions (Table III analogue): success rate, 100%% labels\n\n");
+            std::printf("%s\n", recipes::markdown_table(hdr, {row("single-stage (Genie) latents", "genie"), row("task-irrelevant latents", "ti"),
+                                                               row("task-centric latents", "tc")})
                                     .c_str());
             std::printf("### Latent action decoder (Table IV analogue)\n\n");
-            std::printf("%s\n", recipes::markdown_table(hdr, {row("decoder w/o visual queries", "TC w/o visual"),
-                                                               row("decoder with visual queries", "TC")})
+            std::printf("%s\n", recipes::markdown_table(hdr, {row("decoder w/o visual queries", "tc_novisual"),
+                                                               row("decoder with visual queries", "tc")})
                                     .c_str());
             std::printf("### History latent actions (Table V analogue)\n\n");
-            std::printf("%s\n", recipes::markdown_table(hdr, {row("instruction only", "TC w/o history"), row("with history action", "TC")}).c_str());
+            std::printf("%s\n", recipes::markdown_table(hdr, {row("instruction only", "tc"), row("with history action", "tc_history")}).c_str());
             std::printf("### Data efficiency: success rate against the labelled fraction\n\n");
+            auto tc_key = [](double f) { return f == 1.0 ? std::string("tc") : "tc_" + pct(f); };
             {
                 std::vector<std::vector<std::string>> rows;
-                for (double f : fracs) {
-                    const std::string p = std::to_string(int(std::lround(100 * f)));
+                for (double f : fractions()) {
                     const int per_task = std::max(1, int(std::ceil(f * o.demos - 1e-9)));
-                    rows.push_back({p + "% (" + std::to_string(per_task) + " demos/task)", curve_tc[p].cell(), curve_tc[p].seeds_cell(),
-                                    o.baseline ? curve_scratch[p].cell() : "-", o.baseline ? curve_scratch[p].seeds_cell() : "-"});
+                    const std::string a = tc_key(f), b = "scratch_" + pct(f);
+                    rows.push_back({pct(f) + "% (" + std::to_string(per_task) + " demos/task)", has(a) ? res[a].sr.cell() : "-",
+                                    has(a) ? res[a].sr.seed_cell() : "-", has(b) ? res[b].sr.cell() : "-", has(b) ? res[b].sr.seed_cell() : "-"});
                 }
-                std::printf("%s\n", recipes::markdown_table({"labelled demos", "UniVLA (task-centric pretraining)", "per seed %",
-                                                              "no latent pretraining", "per seed %"},
+                std::printf("%s\n", recipes::markdown_table({"labelled demos", "UniVLA (task-centric pretraining)", "seed mean [t95]",
+                                                              "no latent pretraining", "seed mean [t95]"},
                                                              rows)
                                         .c_str());
             }
             {
                 train::plot_series a{"UniVLA (task-centric latent pretraining)", {}, {}, "", false};
                 train::plot_series b{"no latent pretraining", {}, {}, "", false};
-                for (double f : fracs) {
-                    const std::string p = std::to_string(int(std::lround(100 * f)));
-                    a.x.push_back(100 * f);
-                    a.y.push_back(100 * curve_tc[p].p());
-                    b.x.push_back(100 * f);
-                    b.y.push_back(100 * curve_scratch[p].p());
+                for (double f : fractions()) {
+                    if (has(tc_key(f))) {
+                        a.x.push_back(100 * f);
+                        a.y.push_back(100 * res[tc_key(f)].sr.p());
+                    }
+                    if (has("scratch_" + pct(f))) {
+                        b.x.push_back(100 * f);
+                        b.y.push_back(100 * res["scratch_" + pct(f)].sr.p());
+                    }
                 }
-                std::vector<train::plot_series> s{a};
-                if (o.baseline) s.push_back(b);
+                std::vector<train::plot_series> s;
+                if (!a.x.empty()) s.push_back(a);
+                if (!b.x.empty()) s.push_back(b);
                 train::plot_options po;
                 po.title = "UniVLA in miniature: data efficiency (libero_spatial subset)";
                 po.x_label = "labelled demonstrations (%)";
                 po.y_label = "success rate (%)";
-                train::write_svg_plot(o.out + "/data_efficiency.svg", s, po);
+                if (!s.empty()) train::write_svg_plot(o.out + "/data_efficiency.svg", s, po);
             }
         }
         double train_s = 0;
         for (auto& [k, r] : res) train_s += r.seconds;
-        std::printf("policy training + evaluation %.0f s (each variant counted with its pretraining); wall %.0f s, CPU %.0f s in all "
-                    "(%d threads)\n",
-                    train_s, wall, cpu, o.threads);
+        std::printf("policy training + evaluation %.0f s (summed over runs, each counted with its pretraining); wall %.0f s, CPU %.0f s "
+                    "in all (%d jobs)\n",
+                    train_s, wall, cpu, o.jobs);
 
         if (!o.json.empty()) {
             value root = value::make_object();
@@ -623,45 +839,38 @@ int main(int argc, char** argv) {
             cfg.set("batch", value::make_number(std::uint64_t(o.batch)));
             cfg.set("lr", value::make_number(o.lr));
             cfg.set("eval_inits", value::make_number(std::uint64_t(o.eval_inits)));
+            cfg.set("eval_first_init", value::make_number(std::uint64_t(o.eval_first)));
             cfg.set("seeds", value::make_number(std::uint64_t(o.seeds)));
+            cfg.set("jobs", value::make_number(std::uint64_t(o.jobs)));
             cfg.set("codes", value::make_number(std::uint64_t(K)));
             cfg.set("queries", value::make_number(std::uint64_t(Q)));
             cfg.set("frame_gap", value::make_number(std::uint64_t(GAP)));
             cfg.set("chunk", value::make_number(std::uint64_t(C)));
             root.set("config", std::move(cfg));
             value lj = value::make_object();
-            for (auto& [k, r] : lam_rep) {
-                value x = value::make_object();
-                x.set("recon_mse", value::make_number(r.recon));
-                x.set("copy_mse", value::make_number(r.recon_copy));
-                x.set("codes_used", value::make_number(r.used));
-                x.set("perplexity", value::make_number(r.perplexity));
-                x.set("action_r2", value::make_number(r.action_r2));
-                x.set("distractor_r2", value::make_number(r.distractor_r2));
-                lj.set(k, std::move(x));
-            }
+            for (auto& [k, r] : lam_rep) lj.set(k, lam_to_json(r));
             root.set("lam", std::move(lj));
             value vs = value::make_object();
-            for (auto& [k, r] : res) {
+            for (const auto& v : vars) {
+                const auto& r = res[v.key];
                 value x = value::make_object();
-                x.set("success", rate_json(r.sr));
+                x.set("label", value::make_string(v.label));
+                x.set("success", r.sr.to_json());
                 x.set("ce_pretraining", value::make_number(r.ce_pre));
                 x.set("ce_decoder_stage", value::make_number(r.ce));
                 x.set("l1", value::make_number(r.l1));
                 x.set("seconds", value::make_number(r.seconds));
-                vs.set(k, std::move(x));
+                vs.set(v.key, std::move(x));
             }
-            root.set("variants", std::move(vs));
-            value de = value::make_object();
-            for (auto& [k, r] : curve_tc) de.set(k, rate_json(r));
-            root.set("data_efficiency_univla", std::move(de));
-            value ds = value::make_object();
-            for (auto& [k, r] : curve_scratch) ds.set(k, rate_json(r));
-            root.set("data_efficiency_scratch", std::move(ds));
+            if (!o.lam_only) root.set("variants", std::move(vs));
             root.set("wall_seconds", value::make_number(wall));
             root.set("cpu_seconds", value::make_number(cpu));
             const std::string text = root.dump() + "\n";
             io::atomic_write_file(o.json, std::as_bytes(std::span(text)));
+        }
+        if (o.min_success >= 0 && has("tc") && res["tc"].sr.p() < o.min_success) {
+            std::fprintf(stderr, "univla: tc success %.3f is below --min-success %.3f\n", res["tc"].sr.p(), o.min_success);
+            return examples::exit_below_min_success;
         }
         return 0;
     } catch (const std::exception& e) {
