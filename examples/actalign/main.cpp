@@ -207,20 +207,7 @@ seed_result seed_result_from_json(const value& v) {
 // run (kernels give the same bits at any thread count). Bump "format" when a run computes
 // something else or is stored differently.
 value run_fingerprint(const options& o) {
-    value c = value::make_object();
-    c.set("program", value::make_string("actalign"));
-    c.set("format", value::make_number(std::uint64_t(2)));
-    c.set("quick", value::make_bool(o.quick));
-    value sl = value::make_array();
-    for (auto s : o.suites) sl.push_back(value::make_string(std::string(sim::suite_name(s))));
-    c.set("suites", std::move(sl));
-    c.set("tasks_per_suite", value::make_number(std::uint64_t(o.tasks)));
-    c.set("demos_per_task", value::make_number(std::uint64_t(o.demos)));
-    c.set("steps", value::make_number(o.steps));
-    c.set("batch", value::make_number(std::uint64_t(o.batch)));
-    c.set("lr", value::make_number(o.lr));
-    c.set("eval_inits", value::make_number(std::uint64_t(o.eval_inits)));
-    c.set("eval_first_init", value::make_number(std::uint64_t(o.eval_first)));
+    value c = examples::recipe_fingerprint("actalign", 2, o);
     c.set("flow_steps", value::make_number(std::uint64_t(o.flow_steps)));
     c.set("axis_inits", value::make_number(std::uint64_t(o.axis_inits)));
     c.set("level", value::make_number(std::uint64_t(o.level)));
