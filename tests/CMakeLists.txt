@@ -45,6 +45,30 @@ foreach(f IN LISTS _failtests)
   vlat_add_failtest(${f})
 endforeach()
 
+# MPI tests (optional: only when CMake finds MPI, e.g. Debian's libopenmpi-dev + openmpi-bin):
+# vlat_add_mpi_test(name source) builds a plain executable linked to MPI and runs it on 2 ranks
+# of this machine (--oversubscribe: CI machines may report fewer slots than 2) with the extra
+# arguments given after ARGS. Open MPI refuses to start as root unless both
+# OMPI_ALLOW_RUN_AS_ROOT variables are set; they do nothing for other users. The project enables
+# only CXX, so MPI is found through its CXX component, with the deprecated C++ bindings skipped.
+set(MPI_CXX_SKIP_MPICXX ON)
+find_package(MPI 3.0 COMPONENTS CXX QUIET)
+set(VLAT_MPI_TESTS OFF)
+if(MPI_CXX_FOUND AND MPIEXEC_EXECUTABLE)
+  set(VLAT_MPI_TESTS ON)
+endif()
+set(VLAT_MPI_ENV "OMPI_ALLOW_RUN_AS_ROOT=1;OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1;OMPI_MCA_btl_vader_single_copy_mechanism=none")
+set(VLAT_MPIEXEC_NP2 ${MPIEXEC_NUMPROC_FLAG} 2 --oversubscribe ${MPIEXEC_PREFLAGS})
+function(vlat_add_mpi_test name src)
+  cmake_parse_arguments(arg "" "EXE;LABELS" "ARGS" ${ARGN})
+  add_executable(${arg_EXE} ${src})
+  vlat_target_defaults(${arg_EXE})
+  target_link_libraries(${arg_EXE} PRIVATE MPI::MPI_CXX)
+  target_compile_definitions(${arg_EXE} PRIVATE OMPI_SKIP_MPICXX=1 MPICH_SKIP_MPICXX=1)
+  add_test(NAME ${name} COMMAND ${MPIEXEC_EXECUTABLE} ${VLAT_MPIEXEC_NP2} $<TARGET_FILE:${arg_EXE}> ${MPIEXEC_POSTFLAGS} ${arg_ARGS})
+  set_tests_properties(${name} PROPERTIES LABELS "${arg_LABELS};mpi" TIMEOUT 120 ENVIRONMENT "${VLAT_MPI_ENV}")
+endfunction()
+
 file(GLOB _areas LIST_DIRECTORIES true RELATIVE ${CMAKE_CURRENT_SOURCE_DIR} ${CMAKE_CURRENT_SOURCE_DIR}/*)
 list(SORT _areas)
 foreach(area IN LISTS _areas)

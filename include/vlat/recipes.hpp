@@ -8,5 +8,6 @@
 #include "vlat/recipes/harness.hpp"
 #include "vlat/recipes/latent_action_model.hpp"
 #include "vlat/recipes/pretrained.hpp"
+#include "vlat/recipes/runs.hpp"
 #include "vlat/recipes/univla.hpp"
 #include "vlat/recipes/vqa.hpp"

@@ -3,12 +3,15 @@
 // learning the one-hot task and both modes of a bimodal task.
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <cmath>
 #include <cstddef>
 #include <thread>
+#include <string_view>
 #include <vector>
 
 #include "head_test_util.hpp"
+#include "vlat/core/param.hpp"
 #include "vlat/heads/flow_matching.hpp"
 
 using namespace vlat;
@@ -20,6 +23,7 @@ using small_mlp = flow_matching_head<D, C, A, 16, 2, 32, 2, time_fusion::mlp>;
 using small_ada = flow_matching_head<D, C, A, 16, 2, 32, 2, time_fusion::ada_rms>;
 using train_t = flow_matching_head<D, C, A, 32, 2, 64, 2, time_fusion::mlp>;
 static_assert(action_head<small_mlp> && action_head<small_ada>);
+static_assert(sliceable_action_head<small_mlp> && sliceable_action_head<small_ada>);
 const test::conditional_task<D, C, A> task{4, 3};
 
 template <class H>
@@ -51,6 +55,55 @@ TEMPLATE_TEST_CASE("flow_matching_head: gradients match finite differences", "[h
     grad_check_options o;
     o.abs_floor = 1e-2;  // float loss of O(1): central-difference rounding ~1e-5
     test::require_passed(test::check_head_gradients(h, cond, target, 7, o));
+}
+
+TEST_CASE("flow_matching_head: slices of a minibatch use the whole batch's draws (data-parallel shards)", "[heads][flow]") {
+    // Two halves of a batch of 4, each from the same generator state as the whole batch: the mean
+    // of their losses and the mean of their gradients are the whole batch's, and every call leaves
+    // the generator where the whole batch's call leaves it.
+    small_mlp h;
+    rng init(3);
+    h.init(init);
+    constexpr std::size_t B = 4, n_cond = 3;
+    tensor<float, D> cond;
+    tensor<float, A> target;
+    random_inputs<small_mlp>(cond, target, B, n_cond, 9);
+    workspace ws;
+    auto grads = [&](std::vector<float>& out) {
+        out.clear();
+        h.visit_params([&](std::string_view, auto& p) { out.insert(out.end(), p.grad.data(), p.grad.data() + p.size()); });
+    };
+    auto run = [&](std::size_t begin, std::size_t rows, std::uint64_t& after) {
+        rng r(21);
+        small_mlp::cache c;
+        tensor<float, D> dcond(rows * n_cond);
+        const auto cv = cond.cview().middle_rows(begin * n_cond, rows * n_cond);
+        const auto tv = target.cview().middle_rows(begin * C, rows * C);
+        const float l = begin == 0 && rows == B ? h.loss(cv, tv, c, ws, r) : h.loss(cv, tv, c, ws, r, batch_slice{B, begin});
+        h.backward(c, dcond.view(), ws);
+        after = r.next();
+        ws.reset();
+        return double(l);
+    };
+    std::uint64_t after_all = 0, after_lo = 0, after_hi = 0;
+    zero_grad(h);
+    const double whole = run(0, B, after_all);
+    std::vector<float> g_all, g_halves;
+    grads(g_all);
+    zero_grad(h);
+    const double lo = run(0, 2, after_lo), hi = run(2, 2, after_hi);
+    grads(g_halves);
+    CHECK((lo + hi) / 2 == Approx(whole).epsilon(1e-6));
+    CHECK(after_lo == after_all);
+    CHECK(after_hi == after_all);
+    REQUIRE(g_all.size() == g_halves.size());
+    double worst = 0;
+    for (std::size_t k = 0; k < g_all.size(); ++k) worst = std::max(worst, double(std::abs(g_halves[k] / 2 - g_all[k])));
+    CHECK(worst < 1e-5);
+    rng r(21);
+    small_mlp::cache c;
+    CHECK_THROWS_WITH(h.loss(cond.cview().middle_rows(0, 2 * n_cond), target.cview().middle_rows(0, 2 * C), c, ws, r, batch_slice{B, 3}),
+                      Catch::Contains("rows [3, 5) of a minibatch of 4"));
 }
 
 TEST_CASE("flow_matching_head: openpi loss and Euler integration on constructed velocities", "[heads][flow]") {

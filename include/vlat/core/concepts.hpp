@@ -110,4 +110,23 @@ concept action_head = action_head_traits<H> && requires {
     h.predict(cond, chunk, ws, r);
 };
 
+// Rows [begin, begin + B) of a training minibatch of `rows` rows: the part one rank computes in
+// data-parallel training (train/comm.hpp batch_shard).
+struct batch_slice {
+    std::size_t rows = 0;   // the whole minibatch
+    std::size_t begin = 0;  // the first row of this part
+};
+
+// A head whose training noise can be drawn for a whole minibatch and used for a slice of it:
+// loss(cond, target, c, ws, r, slice) with cond and target holding the slice's B rows draws from
+// r exactly what loss(...) draws for slice.rows rows and keeps the slice's part, so P ranks with
+// the same generator state, each on its slice, compute the terms one process computes on the
+// whole batch. loss(cond, target, c, ws, r) equals the slice {B, 0}.
+template <class H>
+concept sliceable_action_head =
+    action_head<H> && requires(const H& h, matrix_view<const float, H::cond_dim> cond, matrix_view<const float, H::action_dim> target,
+                               typename H::cache& c, workspace& ws, rng& r, batch_slice s) {
+        { h.loss(cond, target, c, ws, r, s) } -> std::convertible_to<float>;
+    };
+
 }  // namespace vlat

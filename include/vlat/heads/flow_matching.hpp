@@ -324,12 +324,25 @@ struct flow_matching_head {
     // B*C*A normals), then the openpi MSE.
     float loss(matrix_view<const float, CondDim> cond, matrix_view<const float, A> target, cache& c, workspace& ws,
                rng& r) const {
+        return loss(cond, target, c, ws, r, batch_slice{target.rows() / C, 0});
+    }
+    // The same for rows [s.begin, s.begin + B) of a minibatch of s.rows rows (core/concepts.hpp
+    // sliceable_action_head): s.rows times and s.rows*C*A normals are drawn in the order above,
+    // and the slice's own are used.
+    float loss(matrix_view<const float, CondDim> cond, matrix_view<const float, A> target, cache& c, workspace& ws,
+               rng& r, batch_slice s) const {
         const auto bd = head_batch(cond.rows(), target.rows(), C, "flow_matching_head::loss");
+        VLAT_CHECK(s.begin + bd.B <= s.rows, "flow_matching_head::loss: rows [" << s.begin << ", " << s.begin + bd.B
+                                                                                << ") of a minibatch of " << s.rows);
         const std::size_t n = bd.B * C;
         auto t = ws.alloc_span<float>(bd.B);
-        for (auto& ti : t) ti = r.beta(cfg.time_alpha, cfg.time_beta) * cfg.time_scale + cfg.time_offset;
+        for (std::size_t g = 0; g < s.rows; ++g) {
+            const float tg = r.beta(cfg.time_alpha, cfg.time_beta) * cfg.time_scale + cfg.time_offset;
+            if (g >= s.begin && g < s.begin + bd.B) t[g - s.begin] = tg;
+        }
         auto x = ws.alloc_matrix<float, A>(n);
         auto u = ws.alloc_matrix<float, A>(n);
+        for (std::size_t k = 0; k < s.begin * C * A; ++k) (void)r.normal();  // the rows before the slice
         for (std::size_t i = 0; i < n; ++i)
             for (std::size_t j = 0; j < A; ++j) {
                 const float eps = r.normal();
@@ -337,6 +350,7 @@ struct flow_matching_head {
                 x(i, j) = tb * eps + (1.f - tb) * target(i, j);
                 u(i, j) = eps - target(i, j);
             }
+        for (std::size_t k = (s.begin + bd.B) * C * A; k < s.rows * C * A; ++k) (void)r.normal();  // the rows after it
         auto v = ws.alloc_matrix<float, A>(n);
         velocity(x, t, cond, bd.B, nullptr, v, c.net, ws);
         float* d = ws.alloc<float>(n * A);

@@ -22,6 +22,7 @@
 // the policy.
 #pragma once
 
+#include <algorithm>
 #include <array>
 #include <cmath>
 #include <cstddef>
@@ -124,6 +125,22 @@ struct policy {
             text_valid.resize(B * L);
             actions.resize(B * C * A);
         }
+        // Rows [begin, end) of `from` (e.g. one rank's part of a minibatch); no allocation once
+        // the vectors have the capacity.
+        void assign_rows(const batch& from, std::size_t begin, std::size_t end) {
+            VLAT_CHECK(begin < end && end <= from.size,
+                       "policy::batch::assign_rows: rows [" << begin << ", " << end << ") of a batch of " << from.size);
+            resize(end - begin);
+            auto rows = [&](auto& dst, const auto& src, std::size_t width) {
+                std::copy(src.begin() + std::ptrdiff_t(begin * width), src.begin() + std::ptrdiff_t(end * width), dst.begin());
+            };
+            rows(image, from.image, image_dim);
+            if constexpr (Backbone::has_wrist) rows(wrist, from.wrist, image_dim);
+            rows(proprio, from.proprio, P);
+            rows(text, from.text, L);
+            rows(text_valid, from.text_valid, L);
+            rows(actions, from.actions, C * A);
+        }
     };
 
     typename Backbone::input backbone_input(const batch& b) const {
@@ -138,18 +155,34 @@ struct policy {
         return in;
     }
 
-    // Forward, the head's loss, backward; returns the loss. Grads accumulate (zero_grad first).
-    float loss_and_backward(const batch& b, workspace& ws, rng& r) {
+    // Backbone forward, head_loss(cond, target, head cache), head and backbone backward.
+    template <class HeadLoss>
+    float forward_loss_backward(const batch& b, workspace& ws, HeadLoss&& head_loss) {
         workspace_scope scope(ws);
         typename Backbone::cache c;
         backbone.forward(backbone_input(b), c, ws);
         typename Head::cache hc;
-        const float loss = head.loss(c.out, {b.actions.data(), b.size * C}, hc, ws, r);
+        const float loss = head_loss(matrix_view<const float, D>(c.out), matrix_view<const float, A>(b.actions.data(), b.size * C), hc);
         auto dcond = ws.alloc_matrix<float, D>(b.size * T);
         std::memset(dcond.data(), 0, dcond.size() * sizeof(float));
         head.backward(hc, dcond, ws);
         backbone.backward(c, dcond, ws);
         return loss;
+    }
+
+    // Forward, the head's loss, backward; returns the loss. Grads accumulate (zero_grad first).
+    float loss_and_backward(const batch& b, workspace& ws, rng& r) {
+        return forward_loss_backward(b, ws, [&](auto cond, auto target, auto& hc) { return head.loss(cond, target, hc, ws, r); });
+    }
+
+    // The same for the part b of a minibatch of s.rows rows that starts at row s.begin (data-
+    // parallel training: every rank draws the whole minibatch from the same generator state and
+    // computes its rows; the head draws its training noise for all s.rows rows, so the ranks'
+    // mean loss and gradient are those of one process on the whole minibatch up to rounding).
+    float loss_and_backward(const batch& b, workspace& ws, rng& r, batch_slice s)
+        requires sliceable_action_head<Head>
+    {
+        return forward_loss_backward(b, ws, [&](auto cond, auto target, auto& hc) { return head.loss(cond, target, hc, ws, r, s); });
     }
 
     // Loss only (no gradients), e.g. a validation loss.
