@@ -33,6 +33,8 @@
 // under a fingerprint of the settings that shape it, so running the same command again resumes:
 // only the runs that are missing, or were stored under other settings, are trained and evaluated
 // (an interrupted run restarts from step 0). --fresh ignores the stored runs and recomputes all.
+// Under mpiexec (a build with MPI, examples/common/comm.hpp) the missing runs are spread over the
+// ranks (recipes/runs.hpp); rank 0 prints the tables and writes the files.
 // Files in DIR (default actalign_out): runs/<variant>_seed<k>.json,
 // <variant>/seed<k>/{loss.csv,loss.svg,checkpoint.safetensors}, pca_<variant>_{object,action}.svg
 // (written by the runs computed, not by resumed ones); --json FILE: every number of the tables.
@@ -50,6 +52,7 @@
 #include <vector>
 
 #include "../common/args.hpp"
+#include "../common/comm.hpp"
 #include "../common/results.hpp"
 #include "vlat/heads/flow_matching.hpp"
 #include "vlat/io/file.hpp"
@@ -384,6 +387,8 @@ void write_projection(const projection& pr, const std::string& path, const std::
 int main(int argc, char** argv) {
     const options o = parse(argc, argv);
     try {
+        examples::launch run(argc, argv);
+        train::communicator& comm = run.comm();
         std::filesystem::create_directories(o.out);
         // Demonstrations (the same for every variant and seed).
         const double t0 = now();
@@ -488,7 +493,8 @@ int main(int argc, char** argv) {
         const recipes::run_store store(o.out, run_fingerprint(o));
         const auto stored = recipes::run_jobs_resumable(n_runs, std::size_t(o.jobs), run_key, store, run_one,
                                                         {.fresh = o.fresh, .progress = true, .label = "actalign",
-                                                         .validate = [](const value& v) { (void)seed_result_from_json(v); }});
+                                                         .validate = [](const value& v) { (void)seed_result_from_json(v); }, .comm = &comm});
+        if (!comm.is_root()) return examples::exit_ok;  // rank 0 reports
         for (std::size_t vi = 0; vi < vars.size(); ++vi) {
             run_result& rr = res[vars[vi].key];
             for (int seed = 0; seed < o.seeds; ++seed) {

@@ -32,6 +32,8 @@
 // (only the head trains).
 // Output: Markdown tables on stdout; DIR/trajectory_<head>.svg (end-effector x/y/z of the first
 // seed on task 0, the first evaluation init, against the expert's demonstration of that init); --json FILE: all runs.
+// Under mpiexec (a build with MPI, examples/common/comm.hpp) the missing runs are spread over the
+// ranks (recipes/runs.hpp); rank 0 prints the tables and writes the files.
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -48,6 +50,7 @@
 
 #include "../common/args.hpp"
 #include "../common/cache.hpp"
+#include "../common/comm.hpp"
 #include "vlat/io/file.hpp"
 #include "vlat/io/json.hpp"
 #include "vlat/kernels/thread_pool.hpp"
@@ -263,12 +266,12 @@ sim::dataset first_tasks(sim::dataset all, int tasks) {
     return d;
 }
 
-setup make_setup(const options& o) {
+setup make_setup(const options& o, train::communicator& comm) {
     setup s;
     if (!o.from_scratch) {
         const auto log = [](const std::string& m) { std::fprintf(stderr, "[setup] %s\n", m.c_str()); };
         kernels::set_default_threads(std::size_t(o.threads));
-        s.vlm = recipes::pretrained_mini_vlm(o.cache, mini_vlm_recipe_of(o), log);
+        s.vlm = examples::root_first(comm, [&] { return recipes::pretrained_mini_vlm(o.cache, mini_vlm_recipe_of(o), log); });
         std::fprintf(stderr, "[setup] mini-VLM held-out VQA accuracy %.1f %% (per-type majority %.1f %%)\n",
                      100 * s.vlm->scores.heldout_all, 100 * s.vlm->scores.majority_all);
     }
@@ -572,7 +575,7 @@ std::string run_key(const config_result& c, std::uint64_t seed) {
 // evaluation thread when o.jobs > 1), each stored in DIR/runs/ as it finishes and resumed from
 // there on a re-run (recipes::run_jobs_resumable), then pooled per configuration in seed order,
 // so the numbers do not depend on o.jobs or on interruptions.
-void run_configs(const setup& su, const options& o, std::vector<config_result*> configs) {
+void run_configs(const setup& su, const options& o, std::vector<config_result*> configs, train::communicator& comm) {
     options oj = o;
     if (o.jobs > 1) oj.threads = 1;
     const std::size_t S = std::size_t(o.seeds);
@@ -582,6 +585,7 @@ void run_configs(const setup& su, const options& o, std::vector<config_result*> 
     ro.fresh = o.fresh;
     ro.label = "action_heads";
     ro.validate = [](const io::json::value& v) { (void)run_from_json(v); };
+    ro.comm = &comm;
     const auto results = recipes::run_jobs_resumable(
         configs.size() * S, std::size_t(o.jobs), [&](std::size_t j) { return run_key(*configs[j / S], j % S + 1); }, store,
         [&](std::size_t j) {
@@ -707,9 +711,11 @@ std::string seeds_list(int n) {
 int main(int argc, char** argv) {
     const options o = parse(argc, argv);
     try {
+        examples::launch run(argc, argv);
+        train::communicator& comm = run.comm();
         const double t0 = now();
         std::filesystem::create_directories(o.out);
-        const setup su = make_setup(o);
+        const setup su = make_setup(o, comm);
 
         std::vector<config_result> main_runs, norm_runs, hist_runs, trunk_runs, data_runs, bb_runs;
         const bb_start st = o.from_scratch ? bb_start::scratch : bb_start::pretrained;
@@ -729,7 +735,8 @@ int main(int argc, char** argv) {
         std::vector<config_result*> all;
         for (auto* list : {&main_runs, &norm_runs, &hist_runs, &trunk_runs, &data_runs, &bb_runs})
             for (auto& c : *list) all.push_back(&c);
-        run_configs(su, o, all);
+        run_configs(su, o, all, comm);
+        if (!comm.is_root()) return examples::exit_ok;  // rank 0 reports
         for (const auto& c : main_runs) write_trajectory_plot(o, su, c);
         auto base_of = [&](head_variant v) -> const config_result* {
             for (const auto& c : main_runs)

@@ -31,6 +31,8 @@
 // settings that shape it; the same command again resumes (only missing runs train), --fresh
 // recomputes all. --min-success P exits with 3 when a baseline (plain-conv, plain-dp) run pooled
 // over the seeds succeeds less often than P.
+// Under mpiexec (a build with MPI, examples/common/comm.hpp) the missing runs are spread over the
+// ranks (recipes/runs.hpp); rank 0 prints the tables and writes the files.
 // Files in DIR (default diva_out): runs/<variant>_seed<k>.json,
 // <variant>/seed<k>/{loss.csv,loss.svg,checkpoint.safetensors}; --json FILE: every number of the tables.
 #include <algorithm>
@@ -45,6 +47,7 @@
 #include <vector>
 
 #include "../common/args.hpp"
+#include "../common/comm.hpp"
 #include "../common/results.hpp"
 #include "vlat/heads/action_tokenizer.hpp"
 #include "vlat/heads/flow_matching.hpp"
@@ -356,6 +359,8 @@ struct run_result {
 int main(int argc, char** argv) {
     const options o = parse(argc, argv);
     try {
+        examples::launch run(argc, argv);
+        train::communicator& comm = run.comm();
         const double t_start = now();
         std::filesystem::create_directories(o.out);
         sim::dataset demos;
@@ -441,7 +446,8 @@ int main(int argc, char** argv) {
         const recipes::run_store store(o.out, run_fingerprint(o));
         const auto stored = recipes::run_jobs_resumable(n_runs, std::size_t(o.jobs), run_key, store, run_one,
                                                         {.fresh = o.fresh, .progress = true, .label = "diva",
-                                                         .validate = [](const value& v) { (void)seed_result_from_json(v); }});
+                                                         .validate = [](const value& v) { (void)seed_result_from_json(v); }, .comm = &comm});
+        if (!comm.is_root()) return examples::exit_ok;  // rank 0 reports
         std::map<std::string, run_result> res;
         std::vector<recipes::tokenizer_report> stage1(std::size_t(o.seeds));  // from each seed's first run
         std::map<std::string, std::vector<std::pair<std::size_t, double>>> latency;  // latent-conv / latent-dp, seed 1

@@ -6,6 +6,7 @@
 //                     [--eval-inits N] [--open-loop K] [--noise-scale S] [--ensemble-decay M]
 //                     [--flow-steps N] [--threads N] [--resume] [--resume-accept-config]
 //                     [--load POLICY] [--min-success P]
+//   mpiexec -n P train_flow_policy [flags]     data-parallel training over P ranks
 //
 // Per suite (spatial by default; --suite adds one, --full takes all four): expert demonstrations
 // on the train pool (init ids 50 .. 50+demos), normalization statistics (q01/q99), a policy trained
@@ -20,6 +21,12 @@
 // --load POLICY skips training and evaluates a saved policy.
 // --min-success P exits with status 3 when a suite's success rate is below P (tests use it);
 // 2 is a usage error, 1 an error while running.
+// Under mpiexec (a build with MPI, examples/common/comm.hpp): every rank records the same
+// demonstrations and draws the same minibatch; rank r computes rows [r B / P, (r + 1) B / P) of
+// it, the flow head's noise drawn for the whole minibatch, and the trainer averages the
+// gradients over the ranks, so the run equals one process on the whole minibatch up to float
+// rounding (the batch must divide by P). Rank 0 alone writes files, evaluates and prints; give
+// each rank --threads cores / P.
 // Files in DIR (default train_flow_policy_out): <suite>/loss.csv, <suite>/loss.svg,
 // <suite>/checkpoint.safetensors (trainer state), <suite>/policy.safetensors (EMA weights,
 // normalizers, vocabulary), <suite>/episode_strip.png; --json FILE: results for scripts.
@@ -35,6 +42,7 @@
 #include <vector>
 
 #include "../common/args.hpp"
+#include "../common/comm.hpp"
 #include "vlat/heads/flow_matching.hpp"
 #include "vlat/io/file.hpp"
 #include "vlat/io/json.hpp"
@@ -46,6 +54,7 @@
 #include "vlat/policies/vocabulary.hpp"
 #include "vlat/recipes/harness.hpp"
 #include "vlat/sim.hpp"
+#include "vlat/train/comm.hpp"
 #include "vlat/train/trainer.hpp"
 
 namespace {
@@ -166,12 +175,13 @@ io::json::value config_json(const options& o) {
     return c;
 }
 
-suite_result run_suite(sim::suite s, const options& o) {
+suite_result run_suite(sim::suite s, const options& o, train::communicator& comm) {
     suite_result res;
     res.s = s;
     const std::string name(sim::suite_name(s));
     const std::string dir = o.out + "/" + name;
-    std::filesystem::create_directories(dir);
+    const bool root = comm.is_root();
+    if (root) std::filesystem::create_directories(dir);
 
     auto pol = std::make_unique<policy_t>(policies::world_tokenizer());
     sim::eval_options eo;
@@ -188,8 +198,9 @@ suite_result run_suite(sim::suite s, const options& o) {
     const sim::dataset demos = recipes::task_demos(s, o.tasks, o.demos);
     res.demo_episodes = demos.episodes.size();
     res.demo_steps = demos.steps();
-    std::fprintf(stderr, "[%s] %zu demonstrations (%zu steps) in %.1f s\n", name.c_str(), res.demo_episodes, res.demo_steps,
-                 now() - t0);
+    if (root)
+        std::fprintf(stderr, "[%s] %zu demonstrations (%zu steps) in %.1f s\n", name.c_str(), res.demo_episodes, res.demo_steps,
+                     now() - t0);
 
     rng init_rng(o.seed);
     pol->init(init_rng);
@@ -220,15 +231,24 @@ suite_result run_suite(sim::suite s, const options& o) {
     const auto cfg_json = config_json(o);
 
     kernels::set_default_threads(std::size_t(o.threads));
-    train::trainer<policy_t> tr(*pol, tc);
+    train::trainer<policy_t> tr(*pol, tc, comm);
     workspace ws;
-    policy_t::batch b;
+    policy_t::batch b, whole;
+    const auto shard = train::batch_shard(o.batch, comm);
+    if (root && comm.distributed())
+        std::fprintf(stderr, "[%s] data-parallel over %d ranks: rows %zu per rank of each %zu-row minibatch\n", name.c_str(),
+                     comm.size(), shard.size(), o.batch);
     const double t1 = now();
     res.summary = tr.run(
         [&](policy_t& p, std::uint64_t, rng& r) {
-            data.sample(b, o.batch, r);
             ws.reset();
-            return double(p.loss_and_backward(b, ws, r));
+            if (!comm.distributed()) {
+                data.sample(b, o.batch, r);
+                return double(p.loss_and_backward(b, ws, r));
+            }
+            data.sample(whole, o.batch, r);  // the same minibatch on every rank
+            b.assign_rows(whole, shard.begin, shard.end);
+            return double(p.loss_and_backward(b, ws, r, batch_slice{o.batch, shard.begin}));
         },
         [&](const policy_t& p, std::uint64_t) {
             kernels::set_default_threads(1);  // episodes run on o.threads harness threads
@@ -242,8 +262,10 @@ suite_result run_suite(sim::suite s, const options& o) {
     res.train_seconds = now() - t1;
     for (const auto& c : res.summary.config_changes) std::fprintf(stderr, "train_flow_policy: resumed with a changed config: %s\n", c.c_str());
     kernels::set_default_threads(1);
+    if (!root) return res;  // rank 0 saves and evaluates
     policies::save_policy(dir + "/policy.safetensors", *pol, cfg_json);
     }
+    if (!root) return res;
 
     // Closed-loop evaluation: the trained policy (EMA weights) and the random policy.
     const double t2 = now();
@@ -271,7 +293,7 @@ suite_result run_suite(sim::suite s, const options& o) {
     return res;
 }
 
-io::json::value results_json(const std::vector<suite_result>& all, const options& o) {
+io::json::value results_json(const std::vector<suite_result>& all, const options& o, int ranks) {
     using io::json::value;
     value root = value::make_object();
     value suites = value::make_object();
@@ -310,6 +332,7 @@ io::json::value results_json(const std::vector<suite_result>& all, const options
     }
     root.set("suites", std::move(suites));
     root.set("seed", value::make_number(o.seed));
+    root.set("ranks", value::make_number(std::uint64_t(ranks)));
     root.set("config", config_json(o));
     return root;
 }
@@ -319,8 +342,11 @@ io::json::value results_json(const std::vector<suite_result>& all, const options
 int main(int argc, char** argv) {
     const options o = parse(argc, argv);
     try {
+        examples::launch run(argc, argv);
+        train::communicator& comm = run.comm();
         std::vector<suite_result> all;
-        for (auto s : o.suites) all.push_back(run_suite(s, o));
+        for (auto s : o.suites) all.push_back(run_suite(s, o, comm));
+        if (!comm.is_root()) return examples::exit_ok;
         std::printf("## train_flow_policy (seed %llu, %llu steps x batch %zu, %d demos/task)\n\n",
                     (unsigned long long)o.seed, (unsigned long long)o.steps, o.batch, o.demos);
         for (const auto& r : all) {
@@ -332,7 +358,7 @@ int main(int argc, char** argv) {
                 std::printf("[%s] %s evaluated in %.0f s\n\n", std::string(sim::suite_name(r.s)).c_str(), o.load.c_str(), r.eval_seconds);
         }
         if (!o.json.empty()) {
-            const std::string text = results_json(all, o).dump() + "\n";
+            const std::string text = results_json(all, o, comm.size()).dump() + "\n";
             io::atomic_write_file(o.json, std::as_bytes(std::span(text)));
         }
         bool ok = true;

@@ -41,6 +41,8 @@
 // settings that shape it; the same command again resumes, --fresh recomputes all.
 // --min-success P exits with 3 when the task-centric model (tc) pooled over the seeds succeeds
 // less often than P.
+// Under mpiexec (a build with MPI, examples/common/comm.hpp) the missing runs are spread over the
+// ranks (recipes/runs.hpp); rank 0 prints the tables and writes the files.
 // Files in DIR (default univla_out): runs/, data_efficiency.svg; --json FILE: every number of the tables.
 #include <algorithm>
 #include <chrono>
@@ -57,6 +59,7 @@
 #include <vector>
 
 #include "../common/args.hpp"
+#include "../common/comm.hpp"
 #include "../common/results.hpp"
 #include "vlat/analysis/probe.hpp"
 #include "vlat/heads/latent_action_decoder.hpp"
@@ -605,6 +608,8 @@ const char* lam_name(const std::string& k) {
 int main(int argc, char** argv) {
     const options o = parse(argc, argv);
     try {
+        examples::launch run(argc, argv);
+        train::communicator& comm = run.comm();
         const double t_start = now(), c_start = cpu_now();
         std::filesystem::create_directories(o.out);
         const std::size_t kernel_threads = o.jobs > 1 ? 1 : std::size_t(o.threads);
@@ -705,7 +710,8 @@ int main(int argc, char** argv) {
             const recipes::run_store store(o.out, run_fingerprint(o));
             const auto stored = recipes::run_jobs_resumable(n_runs, std::size_t(o.jobs), run_key, store, run_one,
                                                             {.fresh = o.fresh, .progress = true, .label = "univla",
-                                                             .validate = [](const value& v) { (void)seed_result_from_json(v); }});
+                                                             .validate = [](const value& v) { (void)seed_result_from_json(v); }, .comm = &comm});
+            if (!comm.is_root()) return examples::exit_ok;  // rank 0 reports
             // The LAM table from the runs that learned each LAM's codes, one report per seed.
             std::map<std::string, std::set<int>> lam_seen;
             for (std::size_t vi = 0; vi < vars.size(); ++vi) {
