@@ -7,7 +7,7 @@
 //                [--steps N] [--batch N] [--lr X] [--norm q01_q99|mean_std] [--eval-inits N] [--eval-first N]
 //                [--axis-inits N] [--level L] [--pretrained PATH] [--cache DIR] [--pretrain-steps N]
 //                [--vqa-inits N] [--lambda-anchor X] [--lambda-align X] [--threads N] [--jobs N]
-//                [--only KEY[,KEY...]] [--out DIR] [--json FILE] [--min-success P]
+//                [--only KEY[,KEY...]] [--out DIR] [--fresh] [--json FILE] [--min-success P]
 //
 // Backbone: the shared pretrained mini-VLM (recipes/pretrained.hpp: policies::tiny_vlm, D = 128,
 // 4 heads, MLP 512, 3 blocks, 64x64 agentview + wrist in 16x16 patches, proprio, a 20-word text
@@ -37,7 +37,13 @@
 // one evaluation thread; --jobs 1 runs them one after another on --threads threads (default 2;
 // pretraining always uses --threads). Kernels give the same bits at any thread count, so the
 // tables do not depend on --jobs or --threads; only the times do.
-// Files in DIR (default anchor_align_out): vqa_over_steps.svg, cka.svg, probe.svg, success.svg;
+// Each finished (variant, seed) run is stored as DIR/runs/<variant>_seed<k>.json (recipes::run_store)
+// under a fingerprint of the settings that shape it (the mini-VLM among them), so running the
+// same command again resumes: only the runs that are missing, or were stored under other
+// settings, are finetuned, evaluated and analysed (an interrupted run restarts from step 0).
+// --fresh ignores the stored runs and recomputes all.
+// Files in DIR (default anchor_align_out): runs/<variant>_seed<k>.json; vqa_over_steps.svg,
+// cka.svg, probe.svg, success.svg (drawn from the pooled numbers on every call, resumed or not);
 // --json FILE: every number of the tables. --min-success P exits with 3 when the action-only
 // baseline's clean success is below P.
 #include <algorithm>
@@ -54,6 +60,7 @@
 
 #include "../common/args.hpp"
 #include "../common/cache.hpp"
+#include "../common/results.hpp"
 #include "vlat/analysis/acl.hpp"
 #include "vlat/analysis/cka.hpp"
 #include "vlat/analysis/probe.hpp"
@@ -109,6 +116,7 @@ struct options {
     policies::norm_mode norm = policies::norm_mode::mean_std;
     std::string out = "anchor_align_out", json, pretrained, cache = examples::default_cache_dir();
     std::vector<std::string> only;
+    bool fresh = false;  // ignore the runs stored in out/runs/
 };
 
 [[noreturn]] void usage(const std::string& why) {
@@ -118,7 +126,7 @@ struct options {
                         "  [--demos N] [--steps N] [--batch N] [--lr X] [--norm q01_q99|mean_std] [--eval-inits N] [--eval-first N]\n"
                         "  [--axis-inits N] [--level 1..5] [--pretrained PATH] [--cache DIR] [--pretrain-steps N] [--vqa-inits N]\n"
                         "  [--lambda-anchor X] [--lambda-align X] [--threads N] [--jobs N] [--only KEY[,KEY...]] [--out DIR]\n"
-                        "  [--json FILE] [--min-success P]\n"
+                        "  [--fresh] [--json FILE] [--min-success P]\n"
                         "  variant keys: action_only, anchor, align, anchor_align, frozen, ki\n"
                         "  flags: docs/recipes/anchor_align.md\n");
 }
@@ -135,6 +143,7 @@ options parse(int argc, char** argv) {
         .number("--vqa-inits", o.vqa_inits)
         .number("--lambda-anchor", o.lambda_anchor)
         .number("--lambda-align", o.lambda_align)
+        .toggle("--fresh", o.fresh)
         .parse(argc, argv);
     examples::default_suites(o.suites, o.quick);
     if (norm == "mean_std")
@@ -334,16 +343,168 @@ analysis::acl_counts acl_diagnostic(model_t& m, const sim::dataset& d) {
     return counts;
 }
 
+// The perturbation axes a run is evaluated on: the three LIBERO-PRO axes (level 1), then the
+// eight LIBERO-Plus axes (at --level).
+constexpr std::array<sim::axis, 3> pro_eval_axes{sim::axis::language_rephrase, sim::axis::object_swap, sim::axis::position_swap};
+bool is_pro(sim::axis ax) { return std::find(pro_eval_axes.begin(), pro_eval_axes.end(), ax) != pro_eval_axes.end(); }
+constexpr auto eval_axes = [] {
+    std::array<sim::axis, pro_eval_axes.size() + sim::plus_axes.size()> a{};
+    std::size_t i = 0;
+    for (auto ax : pro_eval_axes) a[i++] = ax;
+    for (auto ax : sim::plus_axes) a[i++] = ax;
+    return a;
+}();
+
 // One (variant, seed) run's numbers, pooled into run_result in (variant, seed) order.
 struct seed_result {
     sim::rate in_domain, pro, plus;
     std::map<sim::axis, sim::rate> per_axis;
     std::array<double, NB + 1> cka{}, probe{}, probe_anchor{};
-    std::vector<double> curve;  // VQA accuracy at curve_steps
+    std::vector<std::pair<std::uint64_t, double>> curve;  // (finetuning step, held-out VQA accuracy)
     analysis::acl_counts acl;
     double action_loss = 0, anchor_loss = 0, align_loss = 0, align_acc = 0, vqa_loss = 0;  // last 10% of steps
     double train_seconds = 0, eval_seconds = 0, analysis_seconds = 0;
 };
+
+// A run as stored in DIR/runs/ (doubles round-trip exactly through the shortest decimal text, so
+// a resumed run pools to the same tables as a computed one).
+value to_json(const seed_result& sr) {
+    value o = value::make_object();
+    o.set("in_domain", examples::rate_to_json(sr.in_domain));
+    o.set("libero_pro", examples::rate_to_json(sr.pro));
+    o.set("libero_plus", examples::rate_to_json(sr.plus));
+    value pa = value::make_object();
+    for (const auto& [ax, r] : sr.per_axis) pa.set(std::string(sim::axis_name(ax)), examples::rate_to_json(r));
+    o.set("per_axis", std::move(pa));
+    auto layers = [](const std::array<double, NB + 1>& a) {
+        value x = value::make_array();
+        for (double d : a) x.push_back(value::make_number(d));
+        return x;
+    };
+    o.set("cka_per_layer", layers(sr.cka));
+    o.set("probe_r2_per_layer", layers(sr.probe));
+    o.set("probe_r2_pretrained_per_layer", layers(sr.probe_anchor));
+    value vc = value::make_array();
+    for (const auto& [st, acc] : sr.curve) {
+        value e = value::make_object();
+        e.set("step", value::make_number(st));
+        e.set("accuracy", value::make_number(acc));
+        vc.push_back(std::move(e));
+    }
+    o.set("vqa_over_steps", std::move(vc));
+    value acl = value::make_object();
+    for (auto ph : analysis::all_acl_phases) {
+        const auto p = std::size_t(ph);
+        value e = value::make_object();
+        e.set("n", value::make_number(std::uint64_t(sr.acl.n[p])));
+        e.set("language", value::make_number(std::uint64_t(sr.acl.language[p])));
+        e.set("action", value::make_number(std::uint64_t(sr.acl.action[p])));
+        e.set("aligned", value::make_number(std::uint64_t(sr.acl.aligned[p])));
+        acl.set(std::string(analysis::acl_phase_name(ph)), std::move(e));
+    }
+    o.set("acl_counts", std::move(acl));
+    o.set("action_loss", value::make_number(sr.action_loss));
+    o.set("anchor_loss", value::make_number(sr.anchor_loss));
+    o.set("align_loss", value::make_number(sr.align_loss));
+    o.set("align_train_accuracy", value::make_number(sr.align_acc));
+    o.set("vqa_loss", value::make_number(sr.vqa_loss));
+    o.set("train_seconds", value::make_number(sr.train_seconds));
+    o.set("eval_seconds", value::make_number(sr.eval_seconds));
+    o.set("analysis_seconds", value::make_number(sr.analysis_seconds));
+    return o;
+}
+
+// The member `name` of a stored run (or of its object `where`) read by f; a missing member or
+// one of the wrong shape throws an error that names it.
+template <class F>
+auto member(const value& v, const std::string& name, F&& f, const std::string& where = "") {
+    const value* x = v.find(name);
+    VLAT_CHECK(x != nullptr, "stored run lacks '" << where << name << "'");
+    try {
+        return f(*x);
+    } catch (const std::exception& e) {
+        throw vlat::error("stored run: '" + where + name + "': " + e.what());
+    }
+}
+
+// The inverse of to_json; checks the shape as well: every axis of eval_axes and no other, NB + 1
+// layers per array, the VQA curve at curve_steps, every ACL phase.
+seed_result seed_result_from_json(const value& v, const std::vector<std::uint64_t>& curve_steps) {
+    seed_result sr;
+    const auto rate = [](const value& x) { return examples::rate_from_json(x); };
+    const auto number = [](const value& x) { return x.as_double(); };
+    sr.in_domain = member(v, "in_domain", rate);
+    sr.pro = member(v, "libero_pro", rate);
+    sr.plus = member(v, "libero_plus", rate);
+    const value* pa = v.find("per_axis");
+    VLAT_CHECK(pa != nullptr && pa->is_object(), "stored run lacks the object 'per_axis'");
+    for (sim::axis ax : eval_axes) sr.per_axis[ax] = member(*pa, std::string(sim::axis_name(ax)), rate, "per_axis.");
+    VLAT_CHECK(pa->as_object().size() == sr.per_axis.size(),
+               "stored run: 'per_axis' has " << pa->as_object().size() << " axes, expected " << sr.per_axis.size());
+    auto layers = [&](const std::string& name, std::array<double, NB + 1>& out) {
+        member(v, name, [&](const value& x) {
+            const auto& a = x.as_array();
+            VLAT_CHECK(a.size() == NB + 1, a.size() << " layers, expected " << NB + 1);
+            for (std::size_t l = 0; l <= NB; ++l) out[l] = a[l].as_double();
+            return 0;
+        });
+    };
+    layers("cka_per_layer", sr.cka);
+    layers("probe_r2_per_layer", sr.probe);
+    layers("probe_r2_pretrained_per_layer", sr.probe_anchor);
+    member(v, "vqa_over_steps", [&](const value& x) {
+        const auto& a = x.as_array();
+        VLAT_CHECK(a.size() == curve_steps.size(), a.size() << " points, expected " << curve_steps.size());
+        for (std::size_t i = 0; i < a.size(); ++i) {
+            const std::uint64_t st = a[i].at("step").as_u64();
+            VLAT_CHECK(st == curve_steps[i], "point " << i << " is at step " << st << ", expected " << curve_steps[i]);
+            sr.curve.push_back({st, a[i].at("accuracy").as_double()});
+        }
+        return 0;
+    });
+    member(v, "acl_counts", [&](const value& x) {
+        for (auto ph : analysis::all_acl_phases) {
+            const auto p = std::size_t(ph);
+            const value& e = x.at(analysis::acl_phase_name(ph));
+            sr.acl.n[p] = std::size_t(e.at("n").as_u64());
+            sr.acl.language[p] = std::size_t(e.at("language").as_u64());
+            sr.acl.action[p] = std::size_t(e.at("action").as_u64());
+            sr.acl.aligned[p] = std::size_t(e.at("aligned").as_u64());
+        }
+        return 0;
+    });
+    sr.action_loss = member(v, "action_loss", number);
+    sr.anchor_loss = member(v, "anchor_loss", number);
+    sr.align_loss = member(v, "align_loss", number);
+    sr.align_acc = member(v, "align_train_accuracy", number);
+    sr.vqa_loss = member(v, "vqa_loss", number);
+    sr.train_seconds = member(v, "train_seconds", number);
+    sr.eval_seconds = member(v, "eval_seconds", number);
+    sr.analysis_seconds = member(v, "analysis_seconds", number);
+    return sr;
+}
+
+// Everything that shapes a (variant, seed) run's result except its key: the stored runs count
+// only under an equal fingerprint. `backbone` names the pretrained backbone the runs start from
+// (the mini-VLM's cache key, or a loaded checkpoint's weights and vocabulary); the mini-VLM recipe
+// also names the VQA scenes of the erosion curve and of knowledge insulation. --seeds, --only,
+// --threads, --jobs, --cache, --json and --min-success do not change a run (kernels give the same
+// bits at any thread count). Bump the format when a run computes something else or is stored
+// differently.
+value run_fingerprint(const options& o, const recipes::mini_vlm_recipe& rec, value backbone) {
+    value c = examples::recipe_fingerprint("anchor_align", 1, o);
+    c.set("axis_inits", value::make_number(std::uint64_t(o.axis_inits)));
+    c.set("level", value::make_number(std::uint64_t(o.level)));
+    c.set("normalization", value::make_string(policies::norm_mode_name(o.norm)));
+    c.set("lambda_anchor", value::make_number(o.lambda_anchor));
+    c.set("lambda_align", value::make_number(o.lambda_align));
+    c.set("mini_vlm_recipe", rec.to_json());
+    c.set("backbone", std::move(backbone));
+    value vs = value::make_object();
+    for (const auto& v : variants({})) vs.set(v.key, value::make_string(std::string(recipes::anchor_align_mode_name(v.m))));
+    c.set("variants", std::move(vs));
+    return c;
+}
 
 struct run_result {
     recipes::pooled_rate in_domain, pro, plus;
@@ -380,6 +541,7 @@ int main(int argc, char** argv) {
         if (o.vqa_inits) rec.train_inits = o.vqa_inits;
         pre_t pre;
         std::string pre_source;
+        value backbone_id = value::make_object();  // which backbone the runs start from (in the run fingerprint)
         double pretrain_seconds = 0;
         const double t_pre = now();
         if (!o.pretrained.empty()) {
@@ -387,12 +549,15 @@ int main(int argc, char** argv) {
             pre = std::move(p.model);
             tok = std::move(p.tokenizer);
             pre_source = o.pretrained;
+            backbone_id.set("weights", value::make_string(recipes::weights_fingerprint(pre)));
+            backbone_id.set("vocabulary", value::make_string(tok.to_string()));
         } else {
             const auto log = [](const std::string& m) { std::fprintf(stderr, "anchor_align: %s\n", m.c_str()); };
             auto vlm = recipes::pretrained_mini_vlm<pre_cfg>(o.cache, rec, log);
             pre = std::move(vlm.pre.model);
             tok = std::move(vlm.pre.tokenizer);
             pre_source = vlm.path;
+            backbone_id.set("mini_vlm", value::make_string(vlm.key));
             pretrain_seconds = vlm.built ? vlm.seconds : 0.0;
         }
         const recipes::vqa_set vqa_train = recipes::make_vqa_set(tok, recipes::mini_vlm_vqa_options(rec, false, L));
@@ -426,7 +591,6 @@ int main(int argc, char** argv) {
         std::vector<sim::episode_spec> in_specs;
         for (auto [s, k] : tasks)
             for (int i = o.eval_first; i < o.eval_first + o.eval_inits; ++i) in_specs.push_back({s, k, i, {}});
-        const std::array<sim::axis, 3> pro{sim::axis::language_rephrase, sim::axis::object_swap, sim::axis::position_swap};
         std::vector<std::pair<sim::axis, std::vector<sim::episode_spec>>> axis_specs;
         auto add_axis = [&](sim::axis ax, int level) {
             std::vector<sim::episode_spec> v;
@@ -434,9 +598,7 @@ int main(int argc, char** argv) {
                 for (int i = 0; i < o.axis_inits; ++i) v.push_back({s, k, i, {ax, level, i}});
             axis_specs.push_back({ax, std::move(v)});
         };
-        for (auto ax : pro) add_axis(ax, 1);
-        for (auto ax : sim::plus_axes) add_axis(ax, o.level);
-        auto is_pro = [&](sim::axis ax) { return std::find(pro.begin(), pro.end(), ax) != pro.end(); };
+        for (auto ax : eval_axes) add_axis(ax, is_pro(ax) ? 1 : o.level);
         const policies::execution_config ex{.replan_every = C, .temporal_ensemble = true, .noise_scale = 0.f};
 
         // ---- variants ---------------------------------------------------------------------------
@@ -445,15 +607,20 @@ int main(int argc, char** argv) {
         std::vector<std::uint64_t> curve_steps;
         const int curve_points = o.quick ? 2 : 4;
         for (int q = 0; q <= curve_points; ++q) curve_steps.push_back(o.steps * std::uint64_t(q) / std::uint64_t(curve_points));
-        // One (variant, seed) run per job; run_jobs spreads them over --jobs threads, and the
-        // results are pooled below in (variant, seed) order, so the tables do not depend on --jobs.
+        // One (variant, seed) run per job; run_jobs_resumable loads the runs stored under this
+        // fingerprint, spreads the others over --jobs threads and stores each as it finishes; the
+        // results are pooled below in (variant, seed) order, so the tables do not depend on --jobs
+        // or on which runs were resumed.
         const std::size_t kernel_threads = o.jobs > 1 ? 1 : std::size_t(o.threads);
         const int eval_threads = o.jobs > 1 ? 1 : o.threads;
-        std::vector<seed_result> runs(vars.size() * std::size_t(o.seeds));
+        const std::size_t n_runs = vars.size() * std::size_t(o.seeds);
+        auto run_key = [&](std::size_t job) {
+            return vars[job / std::size_t(o.seeds)].key + "_seed" + std::to_string(job % std::size_t(o.seeds) + 1);
+        };
         auto run_one = [&](std::size_t job) {
             const auto& v = vars[job / std::size_t(o.seeds)];
             const int seed = int(job % std::size_t(o.seeds));
-            seed_result& sr = runs[job];
+            seed_result sr;
             const std::uint64_t sd = std::uint64_t(seed + 1);
             auto m = std::make_unique<model_t>(tok, recipes::anchor_align_config{.mode = v.m,
                                                                                    .lambda_anchor = float(o.lambda_anchor),
@@ -484,7 +651,7 @@ int main(int argc, char** argv) {
                 if (step == o.steps) avg.copy_to(*m);  // the deployed weights: the last curve point and everything after
                 if (ci < curve_steps.size() && curve_steps[ci] == step) {
                     const double te = now();
-                    sr.curve.push_back(recipes::vqa_accuracy(m->policy.backbone, vqa_test).accuracy());
+                    sr.curve.push_back({step, recipes::vqa_accuracy(m->policy.backbone, vqa_test).accuracy()});
                     curve_s += now() - te;
                     ++ci;
                 }
@@ -550,14 +717,19 @@ int main(int argc, char** argv) {
             sr.analysis_seconds += now() - t3;
             std::fprintf(stderr, "anchor_align: %s seed %llu: in-domain %s, train %.0f s, eval %.0f s\n", v.key.c_str(),
                          (unsigned long long)sd, sim::format_rate(sr.in_domain).c_str(), train_s, t3 - t2);
+            return to_json(sr);
         };
         kernels::set_default_threads(kernel_threads);
-        recipes::run_jobs(runs.size(), std::size_t(o.jobs), run_one);
+        const recipes::run_store store(o.out, run_fingerprint(o, rec, std::move(backbone_id)));
+        const auto stored = recipes::run_jobs_resumable(
+            n_runs, std::size_t(o.jobs), run_key, store, run_one,
+            {.fresh = o.fresh, .progress = true, .label = "anchor_align",
+             .validate = [&](const value& v) { (void)seed_result_from_json(v, curve_steps); }});
         for (std::size_t vi = 0; vi < vars.size(); ++vi) {
             run_result& rr = res[vars[vi].key];
             for (std::size_t i = 0; i < curve_steps.size(); ++i) rr.vqa_curve.push_back({curve_steps[i], 0.0});
             for (int seed = 0; seed < o.seeds; ++seed) {
-                const seed_result& sr = runs[vi * std::size_t(o.seeds) + std::size_t(seed)];
+                const seed_result sr = seed_result_from_json(stored[vi * std::size_t(o.seeds) + std::size_t(seed)], curve_steps);
                 rr.in_domain.add(sr.in_domain);
                 rr.pro.add(sr.pro);
                 rr.plus.add(sr.plus);
@@ -567,7 +739,7 @@ int main(int argc, char** argv) {
                     rr.probe[l] += sr.probe[l] / o.seeds;
                     rr.probe_anchor[l] += sr.probe_anchor[l] / o.seeds;
                 }
-                for (std::size_t i = 0; i < curve_steps.size(); ++i) rr.vqa_curve[i].second += sr.curve[i] / o.seeds;
+                for (std::size_t i = 0; i < curve_steps.size(); ++i) rr.vqa_curve[i].second += sr.curve[i].second / o.seeds;
                 for (std::size_t p = 0; p < analysis::n_acl_phases; ++p) {
                     rr.acl.n[p] += sr.acl.n[p];
                     rr.acl.language[p] += sr.acl.language[p];
