@@ -11,7 +11,7 @@ endforeach()
 # MPI (optional): the flagship and the recipe binaries run as MPI jobs under mpiexec
 # (examples/common/comm.hpp) when CMake finds MPI, e.g. Debian's libopenmpi-dev + openmpi-bin.
 # Started directly they never call into MPI. The C API only (the C++ bindings are skipped).
-set(VLAT_EXAMPLES_WITH_MPI train_flow_policy actalign action_heads diva univla)
+set(VLAT_EXAMPLES_WITH_MPI train_flow_policy actalign action_heads anchor_align diva univla)
 set(MPI_CXX_SKIP_MPICXX ON)
 find_package(MPI 3.0 COMPONENTS CXX QUIET)
 file(GLOB _dirs LIST_DIRECTORIES true ${CMAKE_CURRENT_SOURCE_DIR}/*)

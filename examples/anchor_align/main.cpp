@@ -42,6 +42,8 @@
 // same command again resumes: only the runs that are missing, or were stored under other
 // settings, are finetuned, evaluated and analysed (an interrupted run restarts from step 0).
 // --fresh ignores the stored runs and recomputes all.
+// Under mpiexec (a build with MPI, examples/common/comm.hpp) the missing runs are spread over the
+// ranks (recipes/runs.hpp); rank 0 prints the tables and writes the files.
 // Files in DIR (default anchor_align_out): runs/<variant>_seed<k>.json; vqa_over_steps.svg,
 // cka.svg, probe.svg, success.svg (drawn from the pooled numbers on every call, resumed or not);
 // --json FILE: every number of the tables. --min-success P exits with 3 when the action-only
@@ -60,6 +62,7 @@
 
 #include "../common/args.hpp"
 #include "../common/cache.hpp"
+#include "../common/comm.hpp"
 #include "../common/results.hpp"
 #include "vlat/analysis/acl.hpp"
 #include "vlat/analysis/cka.hpp"
@@ -528,6 +531,8 @@ std::string acl_cell(std::size_t hit, std::size_t n) {
 int main(int argc, char** argv) {
     const options o = parse(argc, argv);
     try {
+        examples::launch run(argc, argv);
+        train::communicator& comm = run.comm();
         const double t_start = now();
         std::filesystem::create_directories(o.out);
         kernels::set_default_threads(std::size_t(o.threads));
@@ -553,7 +558,7 @@ int main(int argc, char** argv) {
             backbone_id.set("vocabulary", value::make_string(tok.to_string()));
         } else {
             const auto log = [](const std::string& m) { std::fprintf(stderr, "anchor_align: %s\n", m.c_str()); };
-            auto vlm = recipes::pretrained_mini_vlm<pre_cfg>(o.cache, rec, log);
+            auto vlm = examples::root_first(comm, [&] { return recipes::pretrained_mini_vlm<pre_cfg>(o.cache, rec, log); });
             pre = std::move(vlm.pre.model);
             tok = std::move(vlm.pre.tokenizer);
             pre_source = vlm.path;
@@ -724,7 +729,8 @@ int main(int argc, char** argv) {
         const auto stored = recipes::run_jobs_resumable(
             n_runs, std::size_t(o.jobs), run_key, store, run_one,
             {.fresh = o.fresh, .progress = true, .label = "anchor_align",
-             .validate = [&](const value& v) { (void)seed_result_from_json(v, curve_steps); }});
+             .validate = [&](const value& v) { (void)seed_result_from_json(v, curve_steps); }, .comm = &comm});
+        if (!comm.is_root()) return examples::exit_ok;  // rank 0 reports
         for (std::size_t vi = 0; vi < vars.size(); ++vi) {
             run_result& rr = res[vars[vi].key];
             for (std::size_t i = 0; i < curve_steps.size(); ++i) rr.vqa_curve.push_back({curve_steps[i], 0.0});

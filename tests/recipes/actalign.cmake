@@ -13,4 +13,11 @@ if(VLAT_BUILD_EXAMPLES)
   set_tests_properties(example_actalign_quick_resume PROPERTIES LABELS recipes TIMEOUT 600
                        FIXTURES_REQUIRED actalign_quick_runs
                        PASS_REGULAR_EXPRESSION "\\[actalign\\] 3/3 runs resumed.*evaluation [0-9]+ s in all")
+  # A floor: ActAlign (shared decoder) alone at the flagship's quick budget (3000 x 16 steps) on
+  # the quick data (1 task, 10 demonstrations), ten clean episodes (init ids 10..19): 8/10 at
+  # 279261a (122 s of CPU for training); a policy that learned nothing succeeds in none.
+  add_test(NAME example_actalign_floor
+           COMMAND actalign --quick --only actalign --steps 3000 --batch 16 --eval-inits 10 --min-success 0.3 --fresh
+                   --out ${CMAKE_CURRENT_BINARY_DIR}/actalign_floor)
+  set_tests_properties(example_actalign_floor PROPERTIES LABELS recipes TIMEOUT 900)
 endif()
