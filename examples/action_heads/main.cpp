@@ -67,7 +67,8 @@ using namespace vlat;
 using recipes::head_variant;
 using policies::norm_mode;
 
-// 64x64 agentview + wrist in 16x16 patches (16 tokens each), proprio, 20 words, 1 CLS: T = 54,
+// 64x64 agentview + wrist in 16x16 patches (16 tokens each), proprio, 20 words, 1 CLS: T = 54
+// (61 for xVal, whose backbone reads the 8 proprio numbers as 8 [NUM] tokens: study::xval_policy),
 // D = 128, 4 heads, MLP 512, 3 pre-LN blocks (the flagship's backbone). Heads: chunk 16 x 7, trunk
 // width 128 (4 heads, MLP 512, 2 blocks), 32 anchors.
 constexpr std::size_t D = 128, C = 16, patch = 16, width = 128, anchors = 32, history_k = 4;
@@ -450,6 +451,11 @@ config_result make_config(bb_start start, head_variant v, norm_mode m, bool hist
 }
 
 // ---- one run as JSON (the stored form of a finished run; doubles round-trip exactly) ----
+// How the variant's backbone reads proprio: "xval" for the xVal head (study::xval_policy), else "linear".
+std::string proprio_input_of(head_variant v) {
+    return policies::proprio_input_name(v == head_variant::xval ? study::xval_policy::backbone_t::proprio_in
+                                                                : study::regression_policy::backbone_t::proprio_in);
+}
 io::json::value error_json(const recipes::chunk_error& e);
 
 std::vector<double> doubles_of(const io::json::value& a) {
@@ -481,6 +487,7 @@ io::json::value run_json(const run_result& r) {
     x.set("trunk", value::make_string(r.pooled ? "pooled" : "attention"));
     x.set("demos_percent", value::make_number(std::uint64_t(r.data_pct)));
     x.set("backbone", value::make_string(bb_start_name(r.start)));
+    x.set("proprio_input", value::make_string(proprio_input_of(r.head)));
     x.set("seed", value::make_number(r.seed));
     x.set("successes", value::make_number(std::uint64_t(r.rate.successes)));
     x.set("episodes", value::make_number(std::uint64_t(r.rate.n)));
@@ -516,6 +523,12 @@ run_result run_from_json(const io::json::value& x) {
     if (b == "scratch") r.start = bb_start::scratch;
     else if (b == "frozen") r.start = bb_start::frozen;
     else if (b != "pretrained") throw std::runtime_error("stored run: unknown backbone '" + b + "'");
+    // A run stored before the head's backbone read proprio this way (absent: linear) is not this run.
+    const auto* pi = x.find("proprio_input");
+    const std::string proprio = pi ? pi->as_string() : "linear";
+    if (proprio != proprio_input_of(r.head))
+        throw std::runtime_error("stored run: proprio input '" + proprio + "', this build's " + recipes::head_variant_name(r.head) +
+                                 " head reads '" + proprio_input_of(r.head) + "'");
     r.seed = x.at("seed").as_u64();
     r.rate.successes = int(x.at("successes").as_u64());
     r.rate.n = int(x.at("episodes").as_u64());
@@ -632,6 +645,7 @@ io::json::value config_result_json(const config_result& c) {
     o.set("trunk", value::make_string(c.pooled_trunk ? "pooled" : "attention"));
     o.set("demos_percent", value::make_number(std::uint64_t(c.data_pct)));
     o.set("backbone", value::make_string(bb_start_name(c.start)));
+    o.set("proprio_input", value::make_string(proprio_input_of(c.head)));
     o.set("success", c.pooled.to_json());
     o.set("chunk_mae_normalized", value::make_number(c.mae_norm));
     o.set("chunk_mae_action", value::make_number(c.mae_action));
@@ -747,7 +761,8 @@ int main(int argc, char** argv) {
         else
             std::printf("Backbone: random initialisation (--from-scratch).\n\n");
         std::printf("Backbone D=%zu, 3 blocks, 16x16 patches, wrist camera; chunk %zu; every head on the attention trunk "
-                    "(learned queries, 2 blocks cross-attending over the 54 tokens, width %zu); ACT temporal "
+                    "(learned queries, 2 blocks cross-attending over the 54 tokens; 61 for xVal, whose proprio is 8 "
+                    "[NUM] tokens; width %zu); ACT temporal "
                     "ensembling; %d episodes per seed (init ids %d..%d of each task), pooled over %d seed(s). "
                     "Chunk errors on %zu held-out demonstration steps per run (all %zu x 7 values).\n\n",
                     D, C, width, episodes, o.eval_first, o.eval_first + o.eval_inits - 1, o.seeds, su.heldout.steps(), C);

@@ -5,12 +5,14 @@
 #include <cmath>
 #include <cstdint>
 #include <filesystem>
+#include <map>
 #include <string>
 #include <vector>
 
 #include "support/test_util.hpp"
 #include "vlat/io/params.hpp"
 #include "vlat/policies/backbone.hpp"
+#include "vlat/policies/presets.hpp"
 #include "vlat/policies/tokenizer.hpp"
 #include "vlat/train/grad_check.hpp"
 
@@ -25,6 +27,11 @@ namespace {
 using tiny_cfg = policies::backbone_config<8, 2, 16, 2, 3, 2, 2, true, false, gelu_erf, 8, 4, 8>;
 // Tied LM head, no CLS and no proprio slot (the unmasked path).
 using tiny_tied_cfg = policies::backbone_config<8, 2, 16, 1, 3, 0, 1, false, true, gelu_erf, 8, 4, 0>;
+// tiny_cfg with the proprio numbers as xVal [NUM] tokens: 8 proprio tokens instead of 1 (T = 23).
+using tiny_xval_cfg = policies::with_proprio_input<tiny_cfg, policies::proprio_input::xval>;
+// The option as backbone_config's trailing parameter, with 3 proprio numbers.
+using tiny_xval3_cfg = policies::backbone_config<8, 2, 16, 2, 3, 2, 2, true, false, gelu_erf, 8, 4, 3,
+                                                 lora_config{.rank = 0}, policies::proprio_input::xval>;
 constexpr std::size_t tiny_vocab = 7;
 
 template <class BB>
@@ -65,6 +72,10 @@ BB make_tiny(std::uint64_t seed) {
     r.fill_normal(bb.pos_embed.value.span(), 0.f, 0.5f);
     if constexpr (BB::n_cls > 0) r.fill_normal(bb.cls_token.value.span(), 0.f, 0.5f);
     r.fill_normal(bb.text_embed.weight.value.span(), 0.f, 0.5f);
+    if constexpr (BB::xval_proprio) {
+        r.fill_normal(bb.proprio_xval.num_embed.value.span(), 0.f, 0.5f);
+        r.fill_normal(bb.proprio_xval.slot_embed.value.span(), 0.f, 0.5f);
+    }
     return bb;
 }
 
@@ -72,9 +83,9 @@ BB make_tiny(std::uint64_t seed) {
 // blocks, the final norm, the LM head and an extra gradient on a hidden state (layer-wise
 // alignment losses) together; dL/dout, dL/dz and dL/dh_1 are the fixed random projections.
 template <class BB>
-grad_check_report check_backbone(BB& bb, std::uint64_t seed) {
+grad_check_report check_backbone(BB& bb, std::uint64_t seed, std::size_t batch = 2) {
     constexpr auto lay = BB::layout();
-    tiny_inputs<BB> x(2, seed);
+    tiny_inputs<BB> x(batch, seed);
     const std::size_t n = x.B * BB::T, V = bb.vocab_size();
     auto dy = random_vector(n * BB::D, seed + 10);
     auto dz = random_vector(x.B * V, seed + 11);
@@ -130,6 +141,14 @@ std::vector<float> forward_out(const BB& bb, const typename BB::input& in) {
     typename BB::cache c;
     bb.forward(in, c, ws);
     return {c.out.data(), c.out.data() + c.out.rows() * BB::D};
+}
+
+template <class A, class B>
+bool weights_equal(const A& a, const B& b) {
+    std::map<std::string, std::vector<float>> wa, wb;
+    a.visit_params([&](std::string_view n, const auto& p) { wa[std::string(n)].assign(p.value.begin(), p.value.end()); });
+    b.visit_params([&](std::string_view n, const auto& p) { wb[std::string(n)].assign(p.value.begin(), p.value.end()); });
+    return wa == wb;
 }
 
 double max_diff_rows(const std::vector<float>& a, const std::vector<float>& b, std::size_t r0, std::size_t r1,
@@ -332,4 +351,125 @@ TEST_CASE("backbone: bad input is named", "[policies]") {
     auto in2 = x.in();
     x.text[0] = 99;
     CHECK_THROWS_WITH(bb.forward(in2, c, ws), Catch::Contains("id 99"));
+}
+
+TEST_CASE("backbone: xval proprio -- one [NUM] token per number, layout and names", "[policies][xval]") {
+    using BB = policies::backbone<tiny_xval_cfg>;
+    constexpr auto lay = BB::layout();
+    STATIC_REQUIRE(BB::xval_proprio);
+    STATIC_REQUIRE(!policies::backbone<tiny_cfg>::xval_proprio);
+    STATIC_REQUIRE(lay.proprio.begin == 8);
+    STATIC_REQUIRE(lay.proprio.size() == 8);
+    STATIC_REQUIRE(lay.text.begin == 16);
+    STATIC_REQUIRE(lay.cls.begin == 19);
+    STATIC_REQUIRE(BB::T == policies::backbone<tiny_cfg>::T + 7);
+    STATIC_REQUIRE(policies::backbone<tiny_xval3_cfg>::xval_proprio);
+    STATIC_REQUIRE(policies::backbone<tiny_xval3_cfg>::layout().proprio.size() == 3);
+
+    auto bb = make_tiny<BB>(test_seed(20));
+    std::vector<std::string> names;
+    bb.visit_params([&](std::string_view n, auto&) { names.emplace_back(n); });
+    CHECK(std::count(names.begin(), names.end(), "proprio_xval.num_embed") == 1);
+    CHECK(std::count(names.begin(), names.end(), "proprio_xval.slot_embed") == 1);
+    CHECK(std::count(names.begin(), names.end(), "proprio_proj.weight") == 0);
+
+    // h_0 at proprio token i of sequence b = v[b, i] * num_embed + slot_embed[i] + pos_embed[t].
+    tiny_inputs<BB> x(2, test_seed(21));
+    workspace ws;
+    BB::cache c;
+    bb.forward(x.in(), c, ws);
+    const auto h0 = BB::hidden(c, 0);
+    for (std::size_t b = 0; b < 2; ++b)
+        for (std::size_t i = 0; i < BB::proprio_dim; ++i)
+            for (std::size_t j = 0; j < BB::D; ++j) {
+                const float tok = x.proprio[b * BB::proprio_dim + i] * bb.proprio_xval.num_embed.value[j] +
+                                  bb.proprio_xval.slot_embed.value[i * BB::D + j];
+                const float want = tok + bb.pos_embed.value[(lay.proprio.begin + i) * BB::D + j];
+                CHECK(h0(BB::row(b, lay.proprio.begin + i), j) == want);
+            }
+
+    // The config JSON names the input only when it is not the default (cache keys unchanged).
+    CHECK(policies::backbone_config_json<tiny_xval_cfg>(tiny_vocab).find("proprio_input")->as_string() == "xval");
+    CHECK(policies::backbone_config_json<tiny_cfg>(tiny_vocab).find("proprio_input") == nullptr);
+}
+
+TEST_CASE("backbone: gradients (xval proprio)", "[policies][xval]") {
+    // One sequence of 23 tokens: with two (46 rows) the float central differences sit at the
+    // checker's noise edge (measured over 4 seed pairs: one tensor per pair above the 1%
+    // tolerance, a different one each time and never an xval parameter, 1.1-3.0% on the three
+    // looked at, the error growing as eps^2 above eps 1e-2 and with rounding below); with one
+    // sequence it passed on 6 of 6 seed pairs. The
+    // batch mapping is checked by the closed-form test above (B = 2) and the layer's own
+    // gradient check (B = 2).
+    auto bb = make_tiny<policies::backbone<tiny_xval_cfg>>(test_seed(22));
+    const auto rep = check_backbone(bb, test_seed(23), 1);
+    INFO(rep.str());
+    CHECK(rep.passed());
+    REQUIRE(rep.find("proprio_xval.num_embed"));
+    REQUIRE(rep.find("proprio_xval.slot_embed"));
+    REQUIRE(rep.find("proprio"));
+}
+
+TEST_CASE("backbone: a linear-proprio backbone's weights carry over to its xval twin", "[policies][xval]") {
+    using BL = policies::backbone<tiny_cfg>;
+    using BX = policies::backbone<tiny_xval_cfg>;
+    STATIC_REQUIRE(policies::same_backbone_but_proprio_input<tiny_xval_cfg, tiny_cfg>());
+    STATIC_REQUIRE(!policies::same_backbone_but_proprio_input<tiny_xval_cfg, tiny_tied_cfg>());
+    const auto src = make_tiny<BL>(test_seed(24));
+    auto dst = make_tiny<BX>(test_seed(25));
+    const auto num = dst.proprio_xval.num_embed.value;
+    const auto slot = dst.proprio_xval.slot_embed.value;
+    policies::copy_backbone_weights(dst, src);
+    // Every shared name is copied, the xval tables stay as initialised.
+    std::map<std::string, std::vector<float>> from;
+    src.visit_params([&](std::string_view n, const auto& p) { from[std::string(n)].assign(p.value.begin(), p.value.end()); });
+    dst.visit_params([&](std::string_view n, const auto& p) {
+        if (n == "pos_embed" || n.starts_with("proprio_")) return;
+        INFO(n);
+        CHECK(std::vector<float>(p.value.begin(), p.value.end()) == from.at(std::string(n)));
+    });
+    CHECK(std::equal(num.begin(), num.end(), dst.proprio_xval.num_embed.value.begin()));
+    CHECK(std::equal(slot.begin(), slot.end(), dst.proprio_xval.slot_embed.value.begin()));
+    // Positions per token range; the one pretrained proprio position on every number token.
+    constexpr auto ll = BL::layout(), lx = BX::layout();
+    constexpr std::size_t D = BL::D;
+    auto row = [](const auto& bb, std::size_t t) { return std::vector<float>(bb.pos_embed.value.data() + t * D, bb.pos_embed.value.data() + (t + 1) * D); };
+    for (std::size_t t = 0; t < ll.image.size(); ++t) CHECK(row(dst, lx.image.begin + t) == row(src, ll.image.begin + t));
+    for (std::size_t t = 0; t < ll.wrist.size(); ++t) CHECK(row(dst, lx.wrist.begin + t) == row(src, ll.wrist.begin + t));
+    for (std::size_t t = 0; t < ll.text.size(); ++t) CHECK(row(dst, lx.text.begin + t) == row(src, ll.text.begin + t));
+    for (std::size_t t = 0; t < ll.cls.size(); ++t) CHECK(row(dst, lx.cls.begin + t) == row(src, ll.cls.begin + t));
+    for (std::size_t t = 0; t < lx.proprio.size(); ++t) CHECK(row(dst, lx.proprio.begin + t) == row(src, ll.proprio.begin));
+
+    BX other(tiny_vocab + 1);
+    CHECK_THROWS_WITH(policies::copy_backbone_weights(other, src), Catch::Contains("vocabulary has 8 words, the source's 7"));
+}
+
+TEST_CASE("backbone: xval proprio, bad proprio input is named", "[policies][xval]") {
+    using BB = policies::backbone<tiny_xval_cfg>;
+    const auto bb = make_tiny<BB>(test_seed(26));
+    tiny_inputs<BB> x(2, test_seed(27));
+    auto in = x.in();
+    in.proprio = {x.proprio.data(), 1};
+    workspace ws;
+    BB::cache c;
+    CHECK_THROWS_WITH(bb.forward(in, c, ws), Catch::Contains("proprio has 1 rows, batch is 2"));
+}
+
+TEST_CASE("backbone: xval proprio checkpoints load strictly", "[policies][xval]") {
+    using BX = policies::backbone<tiny_xval_cfg>;
+    const word_tokenizer tok(std::vector<std::string>{"pick up the bowl"});
+    BX bb(tok.size());
+    rng r(test_seed(28));
+    bb.init(r);
+    const auto path = (std::filesystem::temp_directory_path() / "vlat_policies_backbone_xval.safetensors").string();
+    policies::save_pretrained_backbone(path, bb, tok);
+    const auto back = policies::load_pretrained_backbone<tiny_xval_cfg>(path);
+    CHECK(weights_equal(back.model, bb));
+    // A linear-proprio checkpoint is not an xval one: the config says which input it has.
+    policies::backbone<tiny_cfg> lin(tok.size());
+    lin.init(r);
+    policies::save_pretrained_backbone(path, lin, tok);
+    CHECK_THROWS_WITH(policies::load_pretrained_backbone<tiny_xval_cfg>(path),
+                      Catch::Contains("config 'proprio_input' is missing, this build expects \"xval\""));
+    std::filesystem::remove(path);
 }

@@ -2,6 +2,7 @@
 // configuration, the history tokens' gradients, the smoothness metrics and the bin round trip.
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <string>
@@ -11,6 +12,7 @@
 #include "support/test_util.hpp"
 #include "vlat/recipes/harness.hpp"
 #include "vlat/recipes/action_heads.hpp"
+#include "vlat/recipes/pretrained.hpp"
 #include "vlat/policies/tokenizer.hpp"
 #include "vlat/train/grad_check.hpp"
 #include "vlat/train/trainer.hpp"
@@ -104,6 +106,32 @@ TEST_CASE("action heads: every head variant's loss falls on a tiny configuration
     check_falls<study::expectation_policy>(head_variant::expectation);
     check_falls<study::xval_policy>(head_variant::xval);
     check_falls<study::fone_policy>(head_variant::fone);
+}
+
+TEST_CASE("action heads: xVal reads proprio as numbers, and starts from a linear-proprio backbone", "[recipes][action_heads][xval]") {
+    // Numbers in: the xVal policy's backbone has one [NUM] token per proprio number; every other
+    // policy keeps Cfg's backbone (one linear proprio token).
+    using xbb = study::xval_policy::backbone_t;
+    STATIC_REQUIRE(std::is_same_v<study::regression_policy::backbone_t, policies::backbone<tiny_cfg>>);
+    STATIC_REQUIRE(std::is_same_v<study::fone_policy::backbone_t, policies::backbone<tiny_cfg>>);
+    STATIC_REQUIRE(xbb::xval_proprio);
+    STATIC_REQUIRE(xbb::layout().proprio.size() == 8);
+    STATIC_REQUIRE(study::xval_policy::T == study::regression_policy::T + 7);
+
+    policies::pretrained_backbone<tiny_cfg> pre;
+    pre.tokenizer = tiny_tokenizer();
+    pre.model.set_vocab(pre.tokenizer.size());
+    rng r(41);
+    pre.model.init(r);
+    study::xval_policy p(tiny_tokenizer());
+    p.init(r);
+    const auto num = p.backbone.proprio_xval.num_embed.value;
+    recipes::load_backbone_weights(p, pre);
+    CHECK(std::equal(pre.model.final_norm.weight.value.begin(), pre.model.final_norm.weight.value.end(),
+                     p.backbone.final_norm.weight.value.begin()));
+    CHECK(std::equal(pre.model.blocks[0].attn.q_proj.weight.value.begin(), pre.model.blocks[0].attn.q_proj.weight.value.end(),
+                     p.backbone.blocks[0].attn.q_proj.weight.value.begin()));
+    CHECK(std::equal(num.begin(), num.end(), p.backbone.proprio_xval.num_embed.value.begin()));  // new: as initialised
 }
 
 TEST_CASE("action heads: the history-conditioned policy learns (L1 and bins)", "[recipes][action_heads]") {

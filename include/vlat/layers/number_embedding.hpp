@@ -16,6 +16,16 @@
 //   tokens). xval_number_head<D, Hidden> is its number head, an MLP D -> Hidden -> 1 (GELU).
 //   xval_log_encode / xval_log_decode are the FoNE repo's variant: sign(x) s log(1 + |x|) with
 //   s = 5 / log(1 + max_num), and its inverse.
+// xval_number_embedding<N, D> (xVal's input side for a fixed vector of N numbers, e.g. the
+//   proprio state): every number is one [NUM] token, its embedding the shared learned [NUM]
+//   embedding scaled by the value, plus a learned embedding of which number it is:
+//     y[b N + i] = v[b, i] * num_embed + slot_embed[i]
+//   numformer.py builds x = token_embed([NUM]) * x_num + position_embed; slot_embed is the
+//   position part of the N number slots. Values are expected pre-normalized (xVal: about
+//   [-5, 5]). init() draws both from N(0, 0.02^2), the backbone's scale for token tables and
+//   positions, so the value-carrying and the slot part start at equal scale as in numformer.py
+//   (there both are nn.Embedding at N(0, 1)): after a LayerNorm the value survives as the
+//   direction between the two.
 #pragma once
 
 #include <cmath>
@@ -26,6 +36,7 @@
 #include <vector>
 
 #include "vlat/core/assert.hpp"
+#include "vlat/core/concepts.hpp"
 #include "vlat/core/param.hpp"
 #include "vlat/core/rng.hpp"
 #include "vlat/core/tensor.hpp"
@@ -193,6 +204,85 @@ struct xval_embedding {
         token.visit_params(f);
     }
 };
+
+template <std::size_t N, std::size_t D>
+struct xval_number_embedding {
+    static_assert(N > 0 && D > 0, "xval_number_embedding: number of values and width must be > 0");
+    using scalar = float;
+    static constexpr std::size_t n_values = N;
+    static constexpr std::size_t in_dim = N;  // one sample's N numbers per input row
+    static constexpr std::size_t out_dim = D;  // one token per number: N output rows per input row
+
+    param<float, D> num_embed;      // (D) the [NUM] embedding
+    param<float, N, D> slot_embed;  // (N, D) which number, one row per slot
+
+    struct cache {
+        matrix_view<const float, N> v;  // (B, N), kept alive by the caller
+    };
+
+    void init(rng& r) {
+        r.fill_normal(num_embed.value.span(), 0.f, 0.02f);
+        r.fill_normal(slot_embed.value.span(), 0.f, 0.02f);
+    }
+
+    // v: (B, N) -> y: (B*N, D). Overwrites y.
+    void forward(matrix_view<const float, N> v, matrix_view<float, D> y, cache& c, workspace&) const {
+        VLAT_CHECK(y.rows() == v.rows() * N, "xval_number_embedding::forward: values (" << v.rows() << ", " << N << ") give "
+                                                 << v.rows() * N << " tokens but y has " << y.rows() << " rows");
+        const float* e = num_embed.value.data();
+        for (std::size_t b = 0; b < v.rows(); ++b)
+            for (std::size_t i = 0; i < N; ++i) {
+                const float x = v(b, i);
+                const float* p = slot_embed.value.data() + i * D;
+                float* out = y.row(b * N + i);
+                for (std::size_t j = 0; j < D; ++j) out[j] = x * e[j] + p[j];
+            }
+        c.v = v;
+    }
+    // dy: (B*N, D) -> dv: (B, N). Overwrites dv (skipped when dv has no data):
+    // dv[b, i] = <dy[b N + i], num_embed>. ACCUMULATES num_embed.grad += sum v[b, i] dy[b N + i]
+    // and slot_embed.grad[i] += sum_b dy[b N + i] unless frozen.
+    void backward(const cache& c, matrix_view<const float, D> dy, matrix_view<float, N> dv, workspace&) {
+        const std::size_t B = c.v.rows();
+        VLAT_CHECK(dy.rows() == B * N, "xval_number_embedding::backward: dy has " << dy.rows() << " rows, the cached values ("
+                                           << B << ", " << N << ") gave " << B * N << " tokens");
+        const bool want_dv = wanted(dv);
+        if (want_dv)
+            VLAT_CHECK(dv.rows() == B, "xval_number_embedding::backward: dv has " << dv.rows() << " rows, the cached values " << B);
+        const float* e = num_embed.value.data();
+        for (std::size_t b = 0; b < B; ++b)
+            for (std::size_t i = 0; i < N; ++i) {
+                const float* d = dy.row(b * N + i);
+                const float x = c.v(b, i);
+                if (!num_embed.frozen) {
+                    float* ge = num_embed.grad.data();
+                    for (std::size_t j = 0; j < D; ++j) ge[j] += x * d[j];
+                }
+                if (!slot_embed.frozen) {
+                    float* gp = slot_embed.grad.data() + i * D;
+                    for (std::size_t j = 0; j < D; ++j) gp[j] += d[j];
+                }
+                if (want_dv) {
+                    double s = 0;
+                    for (std::size_t j = 0; j < D; ++j) s += double(d[j]) * e[j];
+                    dv(b, i) = static_cast<float>(s);
+                }
+            }
+    }
+
+    template <class F>
+    void visit_params(F&& f) {
+        f("num_embed", num_embed);
+        f("slot_embed", slot_embed);
+    }
+    template <class F>
+    void visit_params(F&& f) const {
+        f("num_embed", num_embed);
+        f("slot_embed", slot_embed);
+    }
+};
+
+static_assert(trainable<xval_number_embedding<8, 16>>);
 
 // xVal's number head: D -> Hidden -> 1 with GELU (numformer.py num_head).
 template <std::size_t D, std::size_t Hidden>

@@ -2,11 +2,16 @@
 //
 // Tokens of one sequence, in this order (token_layout() returns the index ranges):
 //   [ image patches | wrist patches (Cfg::wrist) | proprio | text | CLS ... ]
-//     n_patches       n_patches                    1         L      n_cls * cls_repeat
+//     n_patches       n_patches                    1 or P    L      n_cls * cls_repeat
 // Embeddings (h0, (B*T, D)):
 //   image:   patch_embedding (Conv2d(3, D, P, stride P)) of the H x W RGB frame in HWC order
 //            (the world's byte order, scaled to [0, 1] by pixels_to_float)
-//   proprio: linear(proprio_dim, D) of the 8-D LIBERO state (eef pos 3, axis-angle 3, gripper 2);
+//   proprio: the P = proprio_dim numbers of the 8-D LIBERO state (eef pos 3, axis-angle 3,
+//            gripper 2), as Cfg::proprio_in (the trailing backbone_config parameter) says:
+//              proprio_input::linear  one token, linear(proprio_dim, D) (the default)
+//              proprio_input::xval    P tokens, one [NUM] token per number (xVal, Golkar et al.
+//                                     2023): v_i * num_embed + slot_embed[i]
+//                                     (layers/number_embedding.hpp xval_number_embedding)
 //            ProprioDim = 0 drops the slot (RefPolicy-S: 64 patches + 16 words = 80 tokens)
 //   text:    embedding lookup (V, D) of word_tokenizer ids, V set at run time (dparam)
 //   CLS:     cls_token (n_cls, D) learned queries; token k of the CLS slot uses query k % n_cls,
@@ -25,7 +30,8 @@
 // Cfg::tied_lm_head, the text embedding table (GPT-2's weight tying). It is applied by the caller
 // to the rows it needs (lm_forward), e.g. the answer position of a VQA question.
 //
-// Names: "patch_embed.proj.{weight,bias}", "wrist_patch_embed.proj.*", "proprio_proj.*",
+// Names: "patch_embed.proj.{weight,bias}", "wrist_patch_embed.proj.*", "proprio_proj.*" (linear) or
+// "proprio_xval.{num_embed,slot_embed}" (xval),
 // "text_embed.weight", "cls_token", "pos_embed", "blocks.<l>.{norm1,attn.q_proj,...,mlp.fc1,...}",
 // "final_norm.{weight,bias}", "lm_head.weight" (untied only).
 // LoRA (Cfg::lora.rank > 0, the trailing backbone_config parameter): every linear of every block
@@ -35,9 +41,12 @@
 #pragma once
 
 #include <array>
+#include <algorithm>
 #include <cstddef>
 #include <cstdint>
 #include <cstring>
+#include <functional>
+#include <map>
 #include <span>
 #include <string>
 #include <string_view>
@@ -57,15 +66,21 @@
 #include "vlat/layers/linear.hpp"
 #include "vlat/layers/lora.hpp"
 #include "vlat/layers/norm.hpp"
+#include "vlat/layers/number_embedding.hpp"
 #include "vlat/layers/transformer_block.hpp"
 
 namespace vlat::policies {
 
-// The backbone's compile-time shape. Any type with these members works as Cfg.
+// How the proprio numbers enter the sequence (see the file header).
+enum class proprio_input : std::uint8_t { linear, xval };
+constexpr const char* proprio_input_name(proprio_input p) noexcept { return p == proprio_input::xval ? "xval" : "linear"; }
+
+// The backbone's compile-time shape. Any type with these members works as Cfg (lora and
+// proprio_in are optional: rank 0 and proprio_input::linear when absent).
 template <std::size_t Dim, std::size_t Heads, std::size_t MlpDim, std::size_t Blocks, std::size_t TextTokens,
           std::size_t Cls = 1, std::size_t ClsRepeat = 1, bool Wrist = false, bool TiedLmHead = false,
           activation Act = gelu_erf, std::size_t Image = 64, std::size_t Patch = 8, std::size_t ProprioDim = 8,
-          lora_config Lora = lora_config{.rank = 0}>
+          lora_config Lora = lora_config{.rank = 0}, proprio_input ProprioIn = proprio_input::linear>
 struct backbone_config {
     static constexpr std::size_t dim = Dim, n_heads = Heads, mlp_dim = MlpDim, n_blocks = Blocks;
     static constexpr std::size_t text_tokens = TextTokens;          // L, fixed text slot (padded)
@@ -75,6 +90,13 @@ struct backbone_config {
     using act = Act;
     static constexpr std::size_t image_size = Image, patch = Patch, proprio_dim = ProprioDim;
     static constexpr lora_config lora = Lora;  // on every linear of every block; rank 0 = plain linears
+    static constexpr proprio_input proprio_in = ProprioIn;
+};
+
+// Cfg with the proprio input replaced (every other member as Cfg's): the xval twin of a config.
+template <class Cfg, proprio_input P>
+struct with_proprio_input : Cfg {
+    static constexpr proprio_input proprio_in = P;
 };
 
 namespace detail {
@@ -85,6 +107,14 @@ constexpr lora_config backbone_lora() {
         return Cfg::lora;
     else
         return lora_config{.rank = 0};
+}
+// Cfg::proprio_in when the config has one, else linear.
+template <class Cfg>
+constexpr proprio_input backbone_proprio_input() {
+    if constexpr (requires { Cfg::proprio_in; })
+        return Cfg::proprio_in;
+    else
+        return proprio_input::linear;
 }
 }  // namespace detail
 
@@ -100,12 +130,16 @@ struct token_layout {
 
 template <class Cfg>
 struct backbone {
+    using config = Cfg;
     static constexpr std::size_t D = Cfg::dim;
     static constexpr std::size_t n_blocks = Cfg::n_blocks;
     static constexpr std::size_t image_size = Cfg::image_size;
     static constexpr std::size_t proprio_dim = Cfg::proprio_dim;
     static constexpr bool has_proprio = proprio_dim > 0;  // ProprioDim = 0: no proprio slot
     static constexpr std::size_t proprio_cols = has_proprio ? proprio_dim : 1;  // view width (unused when 0)
+    static constexpr proprio_input proprio_in = detail::backbone_proprio_input<Cfg>();
+    static constexpr bool xval_proprio = has_proprio && proprio_in == proprio_input::xval;
+    static constexpr std::size_t n_proprio_tokens = has_proprio ? (xval_proprio ? proprio_dim : 1) : 0;
     static constexpr std::size_t text_tokens = Cfg::text_tokens;
     static constexpr std::size_t n_cls = Cfg::n_cls;
     static constexpr std::size_t n_cls_tokens = Cfg::n_cls * Cfg::cls_repeat;
@@ -129,7 +163,7 @@ struct backbone {
         t += n_patches;
         l.wrist = {t, t + (has_wrist ? n_patches : 0)};
         t = l.wrist.end;
-        l.proprio = {t, t + (has_proprio ? 1 : 0)};
+        l.proprio = {t, t + n_proprio_tokens};
         t = l.proprio.end;
         l.text = {t, t + text_tokens};
         t += text_tokens;
@@ -141,8 +175,10 @@ struct backbone {
 
     patch_t patch_embed;
     [[no_unique_address]] std::conditional_t<has_wrist, patch_t, no_param> wrist_patch_embed;
-    using proprio_t = std::conditional_t<has_proprio, linear<proprio_cols, D>, no_param>;
-    [[no_unique_address]] proprio_t proprio_proj;
+    using proprio_t = std::conditional_t<has_proprio && !xval_proprio, linear<proprio_cols, D>, no_param>;
+    using proprio_xval_t = std::conditional_t<xval_proprio, xval_number_embedding<proprio_cols, D>, no_param>;
+    [[no_unique_address]] proprio_t proprio_proj;        // linear: (proprio_dim) -> 1 token
+    [[no_unique_address]] proprio_xval_t proprio_xval;   // xval: (proprio_dim) -> proprio_dim tokens
     dembedding<D> text_embed;                                                        // (V, D)
     [[no_unique_address]] std::conditional_t<(n_cls > 0), param<float, (n_cls > 0 ? n_cls : 1), D>, no_param> cls_token;
     param<float, T, D> pos_embed;                                                    // (T, D)
@@ -185,12 +221,16 @@ struct backbone {
     }
 
     // Weights as timm's ViT and GPT-2: patches and linears at torch defaults, token tables,
-    // positions and CLS ~ N(0, 0.02^2), LM head ~ N(0, 0.02^2).
+    // positions and CLS ~ N(0, 0.02^2), LM head ~ N(0, 0.02^2); xval proprio: both tables
+    // N(0, 0.02^2) (xval_number_embedding::init).
     void init(rng& r) {
         VLAT_CHECK(vocab_size() > 0, "backbone::init: vocabulary size not set (construct with it or call set_vocab)");
         patch_embed.init(r);
         if constexpr (has_wrist) wrist_patch_embed.init(r);
-        if constexpr (has_proprio) proprio_proj.init(r);
+        if constexpr (xval_proprio)
+            proprio_xval.init(r);
+        else if constexpr (has_proprio)
+            proprio_proj.init(r);
         r.fill_normal(text_embed.weight.value.span(), 0.f, 0.02f);
         if constexpr (n_cls > 0) r.fill_normal(cls_token.value.span(), 0.f, 0.02f);
         r.fill_normal(pos_embed.value.span(), 0.f, 0.02f);
@@ -226,6 +266,7 @@ struct backbone {
     struct cache {
         typename patch_t::cache patch, wrist;
         typename linear<proprio_cols, D>::cache proprio;
+        typename xval_number_embedding<proprio_cols, D>::cache proprio_xval;
         typename dembedding<D>::cache text;
         std::array<typename block_t::cache, n_blocks> block;
         typename layer_norm<D>::cache fn;
@@ -267,7 +308,11 @@ struct backbone {
                 wrist_patch_embed.forward(in.wrist, we, c.wrist, ws);
                 scatter_rows(we, lay.wrist, h0);
             }
-            if constexpr (has_proprio) {
+            if constexpr (xval_proprio) {
+                auto pr = ws.alloc_matrix<float, D>(B * n_proprio_tokens);
+                proprio_xval.forward(in.proprio, pr, c.proprio_xval, ws);
+                scatter_rows(pr, lay.proprio, h0);
+            } else if constexpr (has_proprio) {
                 auto pr = ws.alloc_matrix<float, D>(B);
                 proprio_proj.forward(in.proprio, pr, c.proprio, ws);
                 scatter_rows(pr, lay.proprio, h0);
@@ -342,7 +387,10 @@ struct backbone {
             auto dt = gather_rows(dh, lay.text, B, ws);
             text_embed.backward(c.text, dt, ws);
         }
-        if constexpr (has_proprio) {
+        if constexpr (xval_proprio) {
+            auto dp = gather_rows(dh, lay.proprio, B, ws);
+            proprio_xval.backward(c.proprio_xval, dp, g.dproprio, ws);
+        } else if constexpr (has_proprio) {
             auto dp = gather_rows(dh, lay.proprio, B, ws);
             proprio_proj.backward(c.proprio, dp, g.dproprio, ws);
         }
@@ -400,7 +448,10 @@ private:
     static void visit_all(Self& s, F& f) {
         visit_prefixed("patch_embed", s.patch_embed, f);
         if constexpr (has_wrist) visit_prefixed("wrist_patch_embed", s.wrist_patch_embed, f);
-        if constexpr (has_proprio) visit_prefixed("proprio_proj", s.proprio_proj, f);
+        if constexpr (xval_proprio)
+            visit_prefixed("proprio_xval", s.proprio_xval, f);
+        else if constexpr (has_proprio)
+            visit_prefixed("proprio_proj", s.proprio_proj, f);
         visit_prefixed("text_embed", s.text_embed, f);
         if constexpr (n_cls > 0) f(std::string_view("cls_token"), s.cls_token);
         f(std::string_view("pos_embed"), s.pos_embed);
@@ -476,5 +527,72 @@ private:
         return m;
     }
 };
+
+// True when backbones of configs A and B have the same shape in everything but the proprio
+// input (width, heads, blocks, text slot, CLS, wrist, LM head, activation, image, patch,
+// proprio_dim, LoRA): the weights of one carry over to the other (copy_backbone_weights).
+template <class A, class B>
+constexpr bool same_backbone_but_proprio_input() {
+    using BA = backbone<A>;
+    using BB = backbone<B>;
+    return A::dim == B::dim && A::n_heads == B::n_heads && A::mlp_dim == B::mlp_dim && A::n_blocks == B::n_blocks &&
+           A::text_tokens == B::text_tokens && A::n_cls == B::n_cls && A::cls_repeat == B::cls_repeat && A::wrist == B::wrist &&
+           A::tied_lm_head == B::tied_lm_head && std::is_same_v<typename A::act, typename B::act> &&
+           A::image_size == B::image_size && A::patch == B::patch && A::proprio_dim == B::proprio_dim &&
+           BA::lora.rank == BB::lora.rank && BA::lora.alpha == BB::lora.alpha && BA::lora.rslora == BB::lora.rslora;
+}
+
+// Copies the weights of src into dst, whose config may differ in the proprio input only (a
+// pretrained linear-proprio backbone into its xval twin). Every parameter of the same name is
+// copied (shapes are equal by construction); the proprio parameters of the other kind
+// ("proprio_proj.*" vs "proprio_xval.*") are dropped from src and left as they are in dst (as
+// initialised: they are new). pos_embed is copied per token range (image, wrist, text, CLS);
+// the proprio rows are copied row by row when both have the same number of proprio tokens, else
+// every proprio row of dst gets the mean of src's proprio rows (for 1 -> P: the pretrained
+// proprio position on each of the P number tokens). Frozen flags and grads of dst are kept.
+template <class DstCfg, class SrcCfg>
+void copy_backbone_weights(backbone<DstCfg>& dst, const backbone<SrcCfg>& src) {
+    static_assert(same_backbone_but_proprio_input<DstCfg, SrcCfg>(),
+                  "copy_backbone_weights: the configs differ in more than the proprio input");
+    using BD = backbone<DstCfg>;
+    using BS = backbone<SrcCfg>;
+    constexpr std::size_t D = BD::D;
+    VLAT_CHECK(dst.vocab_size() == src.vocab_size(), "copy_backbone_weights: the destination's vocabulary has "
+                                                         << dst.vocab_size() << " words, the source's " << src.vocab_size());
+    struct view {
+        const float* data;
+        std::size_t size;
+    };
+    std::map<std::string, view, std::less<>> from;
+    src.visit_params([&](std::string_view n, const auto& p) { from.emplace(std::string(n), view{p.value.data(), p.size()}); });
+    dst.visit_params([&](std::string_view n, auto& p) {
+        if (n == "pos_embed") return;  // below, per token range
+        const auto it = from.find(n);
+        if (n.starts_with("proprio_") && (it == from.end() || it->second.size != p.size())) return;  // new in dst
+        VLAT_CHECK(it != from.end(), "copy_backbone_weights: source has no parameter '" << n << "'");
+        VLAT_CHECK(it->second.size == p.size(),
+                   "copy_backbone_weights: '" << n << "' has " << p.size() << " values, the source's " << it->second.size);
+        std::copy_n(it->second.data, p.size(), p.value.data());
+    });
+    constexpr token_layout ld = BD::layout(), ls = BS::layout();
+    auto copy_range = [&](token_range d, token_range s) {
+        for (std::size_t t = 0; t < d.size(); ++t)
+            std::copy_n(src.pos_embed.value.data() + (s.begin + t) * D, D, dst.pos_embed.value.data() + (d.begin + t) * D);
+    };
+    copy_range(ld.image, ls.image);
+    copy_range(ld.wrist, ls.wrist);
+    copy_range(ld.text, ls.text);
+    copy_range(ld.cls, ls.cls);
+    if (ld.proprio.size() == ls.proprio.size()) {
+        copy_range(ld.proprio, ls.proprio);
+    } else if (ld.proprio.size() > 0 && ls.proprio.size() > 0) {
+        for (std::size_t j = 0; j < D; ++j) {
+            double m = 0;
+            for (std::size_t t = ls.proprio.begin; t < ls.proprio.end; ++t) m += src.pos_embed.value.data()[t * D + j];
+            const float mean = static_cast<float>(m / double(ls.proprio.size()));
+            for (std::size_t t = ld.proprio.begin; t < ld.proprio.end; ++t) dst.pos_embed.value.data()[t * D + j] = mean;
+        }
+    }
+}
 
 }  // namespace vlat::policies

@@ -102,6 +102,9 @@ io::json::value backbone_config_json(std::size_t vocab_size) {
     v.set("image_size", num(Cfg::image_size));
     v.set("patch", num(Cfg::patch));
     v.set("proprio_dim", num(Cfg::proprio_dim));
+    // Only when not the default, so that the JSON (and the mini-VLM cache keys made from it) of
+    // every linear-proprio config stays as it was.
+    if constexpr (backbone<Cfg>::xval_proprio) v.set("proprio_input", value::make_string(proprio_input_name(backbone<Cfg>::proprio_in)));
     v.set("vocab_size", num(vocab_size));
     return v;
 }

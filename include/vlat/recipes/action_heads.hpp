@@ -15,9 +15,15 @@
 //                          bins         bin_token_head       256 classes per (step, dim), CE (OpenVLA)
 //                          mse/rmse/l1/huber  regression_head  loss_kind = mse, rmse, l1, huber (delta 1)
 //                          expectation  expectation_head     K = 32 anchors, MSE + 1e-3 * entropy
-//                          xval         xval_head            MSE of one number per (step, dim)
+//                          xval         xval_head            MSE of one number per (step, dim), on
+//                                                            the xval backbone (below)
 //                          fone         fone_head            per-digit CE over 1 + 3 digits of a + 1
-//                        heads::pooled_trunk as Trunk gives the mean-pooled reading instead
+//                        heads::pooled_trunk as Trunk gives the mean-pooled reading instead.
+//                        xVal is numbers in and numbers out (Golkar et al. 2023): xval_policy's
+//                        backbone is Cfg with proprio_input::xval (xval_backbone_t), where each of
+//                        the proprio_dim normalized proprio numbers is one [NUM] token,
+//                        v_i * num_embed + slot_embed[i] (T = Cfg's T + proprio_dim - 1); every
+//                        other policy reads proprio as Cfg says (one linear token by default)
 //   head_variant         the nine variants above; set_head_variant() writes the runtime part
 //                        (regression loss kind)
 //   history_policy<P, K> P with the last K executed actions as K extra conditioning tokens
@@ -120,6 +126,7 @@ struct head_study {
     static constexpr std::size_t chunk_len = C, action_dim = A, width = Width, anchors = K;
     using trunk_tag = Trunk;
     using backbone_t = backbone<Cfg>;
+    using xval_backbone_t = backbone<policies::with_proprio_input<Cfg, policies::proprio_input::xval>>;
     using flow_head = heads::flow_matching_head<D, C, A, Width, 4, 4 * Width, 2>;
     using bin_head = heads::bin_token_head<D, C, A, Width, mlp<Width, 2 * Width, heads::uniform_bins::num_classes, gelu_erf>, Trunk>;
     using regression_head = heads::regression_head<D, C, A, Width, mlp<Width, 2 * Width, A, gelu_erf>, Trunk>;
@@ -131,7 +138,7 @@ struct head_study {
     using bin_policy = policy<backbone_t, bin_head>;
     using regression_policy = policy<backbone_t, regression_head>;  // MSE, RMSE, L1, Huber at run time
     using expectation_policy = policy<backbone_t, expectation_head>;
-    using xval_policy = policy<backbone_t, xval_head>;
+    using xval_policy = policy<xval_backbone_t, xval_head>;  // proprio as xVal numbers
     using fone_policy = policy<backbone_t, fone_head>;
 };
 

@@ -23,7 +23,13 @@
 //                    "vqa.majority.<type>"), so a cache hit reports what the pretraining reached.
 // load_backbone_weights(policy, mini_vlm)
 //                    copies the pretrained backbone into a policy whose backbone has the same
-//                    config and vocabulary (checked), leaving the head as initialised.
+//                    config and vocabulary (checked), leaving the head as initialised. A policy
+//                    whose backbone differs only in the proprio input (the xval twin,
+//                    policies::with_proprio_input) gets every other weight by name and the
+//                    pretrained positions per token range (policies::copy_backbone_weights); its
+//                    proprio parameters stay as initialised, since the mini-VLM has none of
+//                    that kind (its proprio_proj, trained in the VQA pretraining on raw proprio,
+//                    is not used).
 #pragma once
 
 #include <algorithm>
@@ -322,15 +328,21 @@ mini_vlm<Cfg> pretrained_mini_vlm(const std::string& cache_dir, const mini_vlm_r
     return out;
 }
 
-// Copies the pretrained backbone into policy p (p.backbone has config Cfg and the same vocabulary).
+// Copies the pretrained backbone into policy p (p.backbone has config Cfg, or Cfg with another
+// proprio input, and the same vocabulary).
 template <class Policy, class Cfg>
 void load_backbone_weights(Policy& p, const policies::pretrained_backbone<Cfg>& pre) {
-    static_assert(std::is_same_v<std::remove_cvref_t<decltype(p.backbone)>, policies::backbone<Cfg>>,
+    using dst_t = std::remove_cvref_t<decltype(p.backbone)>;
+    static_assert(std::is_same_v<dst_t, policies::backbone<Cfg>> ||
+                      policies::same_backbone_but_proprio_input<typename dst_t::config, Cfg>(),
                   "load_backbone_weights: the policy's backbone config differs from the pretrained one");
     VLAT_CHECK(p.backbone.vocab_size() == pre.model.vocab_size(), "load_backbone_weights: the policy's vocabulary has "
                                                                        << p.backbone.vocab_size() << " words, the pretrained backbone's "
                                                                        << pre.model.vocab_size());
-    p.backbone = pre.model;
+    if constexpr (std::is_same_v<dst_t, policies::backbone<Cfg>>)
+        p.backbone = pre.model;
+    else
+        policies::copy_backbone_weights(p.backbone, pre.model);
 }
 
 }  // namespace vlat::recipes
