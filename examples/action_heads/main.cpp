@@ -17,7 +17,7 @@
 // cache or produced into it on first use; --quick uses the quick mini-VLM) unless
 // --from-scratch, which initialises it at random as the flagship does. Every head reads the backbone
 // tokens through the same trunk (learned queries, 2 blocks of self-attention, cross-attention over
-// all 54 tokens and MLP, width 128, 4 heads: the flagship flow head's network) and trains the same
+// all 54 tokens (61 for xVal) and MLP, width 128, 4 heads: the flagship flow head's network) and trains the same
 // steps x batch (the flagship's --quick budget, 3000 x 16). Evaluation: init ids
 // eval-first .. eval-first + eval-inits - 1 of each task (held out from training; default 10..19:
 // ids 0..9 are the tuning ids on which the budget was chosen, the reported numbers use others); reconstruction errors on `heldout` further demonstrations per task
