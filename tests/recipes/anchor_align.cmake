@@ -15,4 +15,11 @@ if(VLAT_BUILD_EXAMPLES)
   set_tests_properties(example_anchor_align_quick_resume PROPERTIES LABELS recipes TIMEOUT 600
                        FIXTURES_REQUIRED anchor_align_quick_runs
                        PASS_REGULAR_EXPRESSION "\\[anchor_align\\] 6/6 runs resumed.*analyses [0-9]+ s, wall [0-9]+ s")
+  # A floor: the action-only baseline alone at the flagship's quick budget (3000 x 16 steps) on the
+  # quick data (task 0, 8 demonstrations, the quick mini-VLM), ten clean episodes (init ids
+  # 10..19): 3/10 at b8d6545 (119 s of CPU); a policy that learned nothing succeeds in none.
+  add_test(NAME example_anchor_align_floor
+           COMMAND anchor_align --quick --only action_only --steps 3000 --batch 16 --eval-inits 10 --min-success 0.1 --fresh
+                   --out ${CMAKE_CURRENT_BINARY_DIR}/anchor_align_floor)
+  set_tests_properties(example_anchor_align_floor PROPERTIES LABELS recipes TIMEOUT 900)
 endif()
