@@ -32,6 +32,7 @@
 // (only the head trains).
 // Output: Markdown tables on stdout; DIR/trajectory_<head>.svg (end-effector x/y/z of the first
 // seed on task 0, the first evaluation init, against the expert's demonstration of that init); --json FILE: all runs.
+// --min-success P exits with 3 when a head of --heads pooled over the seeds succeeds less often than P.
 // Under mpiexec (a build with MPI, examples/common/comm.hpp) the missing runs are spread over the
 // ranks (recipes/runs.hpp); rank 0 prints the tables and writes the files.
 #include <algorithm>
@@ -96,7 +97,7 @@ struct options {
     int seeds = 0, tasks = 0, demos = 0, eval_inits = 0, eval_first = 10, heldout = 0, threads = 2, jobs = 2, latency_repeats = 0;
     std::uint64_t steps = 0;
     std::size_t batch = 0;
-    double lr = 1e-3;
+    double lr = 1e-3, min_success = -1;
     std::vector<head_variant> heads, ablation_heads;
     std::vector<int> data_percents;  // the data-efficiency ablation: percent of --demos per task
     std::string out = "action_heads_out", json, cache = examples::default_cache_dir();
@@ -106,7 +107,7 @@ const char* usage_text =
     "usage: action_heads [--quick] [--seeds N] [--steps N] [--batch N] [--lr X] [--tasks N] [--demos N]\n"
     "                    [--eval-inits N] [--heldout N] [--heads LIST] [--ablation-heads LIST] [--no-ablations]\n"
     "                    [--data-percents LIST] [--latency-repeats N] [--threads N] [--jobs N] [--from-scratch]\n"
-    "                    [--cache DIR] [--out DIR] [--json FILE] [--help]\n"
+    "                    [--cache DIR] [--out DIR] [--json FILE] [--min-success P] [--help]\n"
     "  --quick              CI-sized run: 1 task, 8 demos, 200 steps x batch 8, 1 seed, 3 eval inits,\n"
     "                       ablations on l1 only\n"
     "  --seeds N            seeds 1..N (default 3; quick 1)\n"
@@ -137,7 +138,9 @@ const char* usage_text =
     "                       (configuration, seed) run (default action_heads_out); a re-run with the\n"
     "                       same settings resumes from them and trains only what is missing\n"
     "  --fresh              ignore stored runs (they are overwritten)\n"
-    "  --json FILE          every run's numbers and the configuration\n";
+    "  --json FILE          every run's numbers and the configuration\n"
+    "  --min-success P      exit with status 3 when a head of --heads, pooled over the seeds, succeeds\n"
+    "                       less often than P (0..1)\n";
 
 [[noreturn]] void usage(const std::string& why, int code = 2) {
     if (!why.empty()) std::fprintf(stderr, "action_heads: %s\n", why.c_str());
@@ -216,6 +219,11 @@ options parse(int argc, char** argv) {
         .with_value("--data-percents", [&o](const std::string& f, const std::string& v) { o.data_percents = parse_percents(f, v); })
         .text("--out", o.out)
         .text("--json", o.json)
+        .with_value("--min-success",
+                    [&o](const std::string&, const std::string& v) {
+                        if (!examples::parse_real(v, o.min_success).empty() || !(o.min_success >= 0 && o.min_success <= 1))
+                            usage("--min-success: '" + v + "' is not a number in [0, 1]");
+                    })
         .help([] { usage("", 0); })
         .parse(argc, argv);
     if (o.seeds == 0) o.seeds = o.quick ? 1 : 3;
@@ -961,7 +969,15 @@ int main(int argc, char** argv) {
             const std::string text = root.dump() + "\n";
             io::atomic_write_file(o.json, std::as_bytes(std::span(text)));
         }
-        return 0;
+        bool floor_ok = true;
+        if (o.min_success >= 0)
+            for (const auto& c : main_runs)
+                if (c.pooled.p() < o.min_success) {
+                    std::fprintf(stderr, "action_heads: %s success %.3f is below --min-success %.3f\n", recipes::head_variant_label(c.head),
+                                 c.pooled.p(), o.min_success);
+                    floor_ok = false;
+                }
+        return floor_ok ? examples::exit_ok : examples::exit_below_min_success;
     } catch (const std::exception& e) {
         std::fprintf(stderr, "action_heads: %s\n", e.what());
         return 1;

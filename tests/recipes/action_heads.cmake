@@ -19,4 +19,13 @@ if(VLAT_BUILD_EXAMPLES)
                        FIXTURES_REQUIRED action_heads_quick_runs
                        PASS_REGULAR_EXPRESSION "\\[action_heads\\] 15/15 runs resumed.*Total [0-9]+ s"
                        FAIL_REGULAR_EXPRESSION "action_heads: |unusable stored result|it will be run again")
+  # A floor: the MSE head alone at the flagship's quick budget (3000 x 16 steps) on the quick data
+  # (task 0, 8 demonstrations, the quick mini-VLM), ten episodes (init ids 10..19): 3/10 at
+  # 8ce313f + --min-success (101 s of training); a policy that learned nothing succeeds in none.
+  # After the quick run, which leaves the quick mini-VLM in the build's cache.
+  add_test(NAME example_action_heads_floor
+           COMMAND action_heads --quick --heads mse --no-ablations --steps 3000 --batch 16 --eval-inits 10 --min-success 0.1
+                   --fresh --out ${CMAKE_CURRENT_BINARY_DIR}/action_heads_floor)
+  set_tests_properties(example_action_heads_floor PROPERTIES LABELS recipes TIMEOUT 900
+                       FIXTURES_REQUIRED action_heads_quick_runs)
 endif()
