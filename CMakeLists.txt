@@ -9,6 +9,7 @@ option(VLAT_INSTALL          "Generate install and export rules"          ${PROJ
 option(VLAT_NATIVE           "Compile vlat's own tests, benches and examples with -march=native" ON)
 option(VLAT_WERROR           "Turn warnings into errors in vlat's own tests, benches and examples" OFF)
 option(VLAT_SLOW_TESTS       "Register [slow] test cases with ctest"      OFF)
+option(VLAT_EXTERN_KERNELS   "Compile the native GEMM and attention kernels once for vlat's own tests and examples" ON)
 
 include(GNUInstallDirs)
 
@@ -42,10 +43,25 @@ endif()
 # Flags for vlat's own executables only. The INTERFACE target carries no compile options: a
 # consumer chooses its own -march (a binary built with -march=native on one machine may not run
 # on the next), and its own warning level.
+# With VLAT_EXTERN_KERNELS (docs/building.md, "Compile time") a target is compiled with the macro
+# of that name and linked to vlat_kernel_instances, the one TU that holds the native GEMM engine
+# and fused attention kernels, instead of compiling them itself; HEADER_ONLY opts a target out
+# (header hygiene, ISA flag sets, fuzzers, benchmarks: they build exactly what a user's TU does).
 function(vlat_target_defaults target)
+  cmake_parse_arguments(arg "HEADER_ONLY" "" "" ${ARGN})
   target_link_libraries(${target} PRIVATE vlat::vlat)
   target_compile_options(${target} PRIVATE -Wall -Wextra -Wpedantic
     $<$<BOOL:${VLAT_NATIVE}>:-march=native> $<$<BOOL:${VLAT_WERROR}>:-Werror>)
+  if(VLAT_EXTERN_KERNELS AND NOT arg_HEADER_ONLY)
+    if(NOT TARGET vlat_kernel_instances)
+      file(CONFIGURE OUTPUT ${PROJECT_BINARY_DIR}/vlat_kernel_instances.cpp
+           CONTENT "// Generated: the compiled-once kernels of VLAT_EXTERN_KERNELS.\n#include <vlat/kernels/instantiate.hpp>\n")
+      add_library(vlat_kernel_instances STATIC ${PROJECT_BINARY_DIR}/vlat_kernel_instances.cpp)
+      vlat_target_defaults(vlat_kernel_instances HEADER_ONLY)
+    endif()
+    target_compile_definitions(${target} PRIVATE VLAT_EXTERN_KERNELS)
+    target_link_libraries(${target} PRIVATE vlat_kernel_instances)
+  endif()
 endfunction()
 
 if(VLAT_BUILD_TESTS)

@@ -11,7 +11,7 @@ endif()
 
 function(vlat_add_benchmark name src)
   add_executable(${name} ${src})
-  vlat_target_defaults(${name})
+  vlat_target_defaults(${name} HEADER_ONLY)
   target_link_libraries(${name} PRIVATE benchmark::benchmark)
   target_compile_options(${name} PRIVATE -O3)
   if(BLAS_FOUND)

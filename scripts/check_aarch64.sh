@@ -54,6 +54,9 @@ echo "check_aarch64: $("$CXX" --version | head -n1)"
 mkdir -p "$OUT/src"
 write_if_changed() { if ! printf '%s\n' "${@:2}" | cmp -s - "$1"; then printf '%s\n' "${@:2}" >"$1"; fi; }
 write_if_changed "$OUT/src/vlat_hpp.cpp" '#include <vlat/vlat.hpp>'
+# The test TUs are compiled with VLAT_EXTERN_KERNELS and share one TU of kernel instances, as in
+# the x86 build (docs/building.md, "Compile time"); the two syntax checks see the default headers.
+write_if_changed "$OUT/src/kernel_instances.cpp" '#include <vlat/kernels/instantiate.hpp>'
 write_if_changed "$OUT/src/native_abi.cpp" '#include <type_traits>' '#include <vlat/kernels/simd/vec.hpp>' \
   'static_assert(std::is_same_v<vlat::simd::abi::native, vlat::simd::abi::neon>, "NEON is not the native ABI");'
 
@@ -70,7 +73,7 @@ nf="$OUT/build.ninja.tmp"
   echo "cxx = $CXX"
   printf 'flags ='; printf ' %q' "${flags[@]}"; echo " -DVLAT_TEST_DATA_DIR=\"\\\"$ROOT/tests/data\\\"\""
   echo "rule cxx"
-  echo '  command = $cxx $flags -MMD -MF $out.d -c $in -o $out'
+  echo '  command = $cxx $flags -DVLAT_EXTERN_KERNELS -MMD -MF $out.d -c $in -o $out'
   echo '  depfile = $out.d'
   echo '  deps = gcc'
   echo '  description = aarch64 cxx $in'
@@ -85,6 +88,7 @@ nf="$OUT/build.ninja.tmp"
   echo '  command = $cxx -static -pthread $in -o $out'
   echo '  description = aarch64 link $out'
   echo "build obj/catch_main.o: cxx $ROOT/tests/catch_main.cpp"
+  echo "build obj/kernel_instances.o: cxx $OUT/src/kernel_instances.cpp"
   for g in "${order[@]}"; do
     objs=""
     for src in ${groups[$g]}; do
@@ -92,7 +96,7 @@ nf="$OUT/build.ninja.tmp"
       echo "build $o: cxx $ROOT/$src"
       objs+=" $o"
     done
-    echo "build $g: link$objs obj/catch_main.o"
+    echo "build $g: link$objs obj/catch_main.o obj/kernel_instances.o"
   done
 } >"$nf"
 # Rewrite only on change, so ninja does not see a new manifest on every run.

@@ -45,7 +45,15 @@ if(_opts)
   message(FATAL_ERROR "vlat::vlat carries compile options '${_opts}'; it must carry none")
 endif()
 
-add_executable(consumer_app main.cpp)
+# CONSUMER_EXTERN_KERNELS: the opt-in compiled-once kernels (docs/building.md, "Compile time"):
+# the macro on every TU and vlat/kernels/instantiate.hpp in exactly one of them.
+option(CONSUMER_EXTERN_KERNELS "Build consumer_app with VLAT_EXTERN_KERNELS and instances.cpp" OFF)
+if(CONSUMER_EXTERN_KERNELS)
+  add_executable(consumer_app main.cpp instances.cpp)
+  target_compile_definitions(consumer_app PRIVATE VLAT_EXTERN_KERNELS)
+else()
+  add_executable(consumer_app main.cpp)
+endif()
 target_link_libraries(consumer_app PRIVATE vlat::vlat)
 # vlat's headers must be warning-free for users with strict flags (under add_subdirectory they
 # are plain -I, not -isystem, so any warning in them fails this build).

@@ -43,6 +43,6 @@ if(VLAT_INSTALL)
     COMMAND ${CMAKE_COMMAND} -DVLAT_BUILD_DIR=${PROJECT_BINARY_DIR} -DPREFIX=${_prefix} -P ${_consumer_src}/install.cmake)
   set_tests_properties(consumer_install PROPERTIES FIXTURES_SETUP vlat_installed LABELS consumer)
   vlat_add_consumer_test(find_package_installed -DCONSUMER_MODE=find_package
-    -DCMAKE_PREFIX_PATH=${_prefix} -DVLAT_EXPECTED_DIR_PREFIX=${_prefix})
+    -DCMAKE_PREFIX_PATH=${_prefix} -DVLAT_EXPECTED_DIR_PREFIX=${_prefix} -DCONSUMER_EXTERN_KERNELS=ON)
   set_tests_properties(consumer_find_package_installed PROPERTIES FIXTURES_REQUIRED vlat_installed)
 endif()

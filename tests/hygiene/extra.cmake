@@ -31,7 +31,7 @@ endif()
 
 if(_hygiene_tus)
   add_library(vlat_header_hygiene OBJECT ${_hygiene_tus})
-  vlat_target_defaults(vlat_header_hygiene)
+  vlat_target_defaults(vlat_header_hygiene HEADER_ONLY)
   # These TUs only prove that headers compile; -O0 (last -O wins) spares the optimiser's time,
   # which matters once heavy headers (Eigen-based sim/) take tens of seconds each.
   target_compile_options(vlat_header_hygiene PRIVATE -O0)

@@ -656,6 +656,20 @@ void attention_backward_fused(const attention_shape& s, strided4<const float> q,
     });
 }
 
+// VLAT_EXTERN_KERNELS (opt-in, as for the GEMM engine in kernels/gemm.hpp): the fused kernels of
+// the native ABI are compiled once, in the TU that includes vlat/kernels/instantiate.hpp.
+#if defined(VLAT_EXTERN_KERNELS)
+extern template void attention_forward_fused<simd::abi::native>(const attention_shape&, strided4<const float>,
+                                                                 strided4<const float>, strided4<const float>,
+                                                                 strided4<float>, float*, const attention_mask&, float);
+extern template void attention_backward_fused<simd::abi::native>(const attention_shape&, strided4<const float>,
+                                                                  strided4<const float>, strided4<const float>,
+                                                                  strided4<const float>, const float*,
+                                                                  strided4<const float>, strided4<float>,
+                                                                  strided4<float>, strided4<float>,
+                                                                  const attention_mask&, float);
+#endif
+
 // q (B, H, Tq, Dh), k and v (B, H, Tk, Dh) -> o (B, H, Tq, Dh), lse (B, H, Tq) (may be null).
 inline void attention_forward(const attention_shape& s, strided4<const float> q, strided4<const float> k,
                               strided4<const float> v, strided4<float> o, float* lse, const attention_mask& m,

@@ -85,4 +85,11 @@ inline void gemm_tn(dmatrix_view<const float> a, dmatrix_view<const float> b, dm
          c.data(), c.ld());
 }
 
+// VLAT_EXTERN_KERNELS (opt-in, defined for every TU of a program): the engine of the native ABI is
+// declared here and compiled once, in the one TU that includes vlat/kernels/instantiate.hpp,
+// instead of in every TU that calls a GEMM (about 6 s of -O2 each). See docs/building.md.
+#if defined(VLAT_EXTERN_KERNELS)
+extern template struct gemm_detail::engine<gemm_traits<simd::abi::native>>;
+#endif
+
 }  // namespace vlat::kernels
