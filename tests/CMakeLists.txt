@@ -9,6 +9,13 @@ add_library(vlat_catch_main OBJECT catch_main.cpp)
 target_link_libraries(vlat_catch_main PUBLIC Catch2::Catch2)
 target_compile_features(vlat_catch_main PUBLIC cxx_std_20)
 
+# Release builds compile the unit tests and doc examples at -O2 instead of -O3 (the last -O
+# wins): a quarter less optimiser time, and these run for seconds in all. The examples, whose
+# ctest runs train policies for minutes, keep -O3; at -O2 their training loops ran 28% slower
+# (docs/building.md, "Compile time").
+set(VLAT_TEST_OPT $<$<CONFIG:Release>:-O2>)
+target_compile_options(vlat_catch_main PRIVATE ${VLAT_TEST_OPT})
+
 set(VLAT_TEST_DATA_DIR ${CMAKE_CURRENT_SOURCE_DIR}/data)
 if(VLAT_SLOW_TESTS)
   set(VLAT_TEST_SPEC "")
@@ -22,6 +29,7 @@ function(vlat_add_test_executable name)
   target_link_libraries(${name} PRIVATE vlat_catch_main)
   target_include_directories(${name} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/tests)
   target_compile_definitions(${name} PRIVATE VLAT_TEST_DATA_DIR="${VLAT_TEST_DATA_DIR}")
+  target_compile_options(${name} PRIVATE ${VLAT_TEST_OPT})
   # Each TEST_CASE carries the executable's name as its label (ctest -L '^vlat_tests_io$').
   vlat_catch_discover(${name} SPEC "${VLAT_TEST_SPEC}" TIMEOUT 600 LABELS ${name})
 endfunction()
