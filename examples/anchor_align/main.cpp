@@ -292,10 +292,27 @@ features extract(model_t& m, const sim::dataset& d, const std::vector<std::size_
     return f;
 }
 
+// The ACL diagnostic's counts: `phase` asks every sample its phase's question (analysis/acl.hpp)
+// in place of the instruction; `instruction` reads the direction word where L_align reads it (the
+// pre-action token of the instruction), on the direction-phase samples.
+struct acl_result {
+    analysis::acl_counts phase, instruction;
+};
+
 // ACL diagnostic over every second step of the held-out demonstrations.
-analysis::acl_counts acl_diagnostic(model_t& m, const sim::dataset& d) {
+acl_result acl_diagnostic(model_t& m, const sim::dataset& d) {
     const policies::demo_set<policy_t> set(d, m.policy, {.shift = 0});
     const auto refs = sample_refs(d);
+    // The completion question names the episode's goal as the VQA task_done question does.
+    std::vector<std::string> goal(d.episodes.size());
+    {
+        sim::world w;
+        for (std::size_t e = 0; e < d.episodes.size(); ++e) {
+            const auto& ep = d.episodes[e];
+            sim::make_init_state(w, sim::get_task(sim::suite(ep.suite), ep.task), ep.init_id);
+            goal[e] = sim::vocab::goal_phrase(w);
+        }
+    }
     std::vector<std::size_t> picks;
     std::vector<int> phase;
     for (std::size_t i = 0; i < refs.size(); i += 2) {
@@ -316,12 +333,16 @@ analysis::acl_counts acl_diagnostic(model_t& m, const sim::dataset& d) {
     }
     const auto dir_ids = m.direction_ids();
     const std::array<int, 2> yn_ids{int(m.policy.tokenizer.id("yes", true)), int(m.policy.tokenizer.id("no", true))};
-    analysis::acl_counts counts;
-    policy_t::batch b;
+    const auto candidates = [&](analysis::acl_phase ph) {
+        return analysis::acl_words(ph).size() == dir_ids.size() ? std::span<const int>(dir_ids) : std::span<const int>(yn_ids);
+    };
+    acl_result out;
+    policy_t::batch b, q;
     workspace ws;
     rng r(0);
     const std::size_t Bm = 32;
     std::vector<float> pred;
+    std::vector<std::span<const int>> cand;
     for (std::size_t s = 0; s < picks.size(); s += Bm) {
         const std::size_t nb = std::min(Bm, picks.size() - s);
         b.resize(nb);
@@ -329,8 +350,15 @@ analysis::acl_counts acl_diagnostic(model_t& m, const sim::dataset& d) {
         ws.reset();
         pred.assign(nb * C * A, 0.f);
         m.policy.predict(b, {pred.data(), nb * C}, ws, r);
-        const auto lang_dir = m.language_words(b, dir_ids, ws);
-        const auto lang_yn = m.language_words(b, yn_ids, ws);
+        const auto lang_instr = m.language_words(b, dir_ids, ws);
+        q = b;
+        cand.clear();
+        for (std::size_t j = 0; j < nb; ++j) {
+            const auto ph = analysis::acl_phase(phase[s + j]);
+            m.set_text(q, j, analysis::acl_question(ph, goal[refs[picks[s + j]].first]));
+            cand.push_back(candidates(ph));
+        }
+        const auto lang = m.language_answers(q, cand, ws);
         for (std::size_t j = 0; j < nb; ++j) {
             const auto ph = analysis::acl_phase(phase[s + j]);
             const auto truth_chunk = m.raw_chunk(b, j);
@@ -339,11 +367,11 @@ analysis::acl_counts acl_diagnostic(model_t& m, const sim::dataset& d) {
                 for (std::size_t k = 0; k < A; ++k) pc[c * A + k] = m.policy.action_norm.unnormalize(pred[(j * C + c) * A + k], k);
             const int truth = analysis::acl_label(ph, truth_chunk, A, m.cfg.acl);
             const int act = analysis::acl_label(ph, pc, A, m.cfg.acl);
-            const bool directional = ph == analysis::acl_phase::direction || ph == analysis::acl_phase::orientation;
-            counts.add(ph, truth, directional ? lang_dir[j] : lang_yn[j], act);
+            out.phase.add(ph, truth, lang[j], act);
+            if (ph == analysis::acl_phase::direction) out.instruction.add(ph, truth, lang_instr[j], act);
         }
     }
-    return counts;
+    return out;
 }
 
 // The perturbation axes a run is evaluated on: the three LIBERO-PRO axes (level 1), then the
@@ -364,10 +392,51 @@ struct seed_result {
     std::map<sim::axis, sim::rate> per_axis;
     std::array<double, NB + 1> cka{}, probe{}, probe_anchor{};
     std::vector<std::pair<std::uint64_t, double>> curve;  // (finetuning step, held-out VQA accuracy)
-    analysis::acl_counts acl;
+    acl_result acl;
     double action_loss = 0, anchor_loss = 0, align_loss = 0, align_acc = 0, vqa_loss = 0;  // last 10% of steps
     double train_seconds = 0, eval_seconds = 0, analysis_seconds = 0;
 };
+
+// ACL counts as stored: per phase n, the three hit counts, and the label / answer histograms.
+value acl_to_json(const analysis::acl_counts& a) {
+    value acl = value::make_object();
+    const auto words = [](const std::array<std::size_t, analysis::acl_counts::max_words>& h) {
+        value x = value::make_array();
+        for (auto c : h) x.push_back(value::make_number(std::uint64_t(c)));
+        return x;
+    };
+    for (auto ph : analysis::all_acl_phases) {
+        const auto p = std::size_t(ph);
+        value e = value::make_object();
+        e.set("n", value::make_number(std::uint64_t(a.n[p])));
+        e.set("language", value::make_number(std::uint64_t(a.language[p])));
+        e.set("action", value::make_number(std::uint64_t(a.action[p])));
+        e.set("aligned", value::make_number(std::uint64_t(a.aligned[p])));
+        e.set("truth_words", words(a.truth_words[p]));
+        e.set("language_words", words(a.language_words[p]));
+        acl.set(std::string(analysis::acl_phase_name(ph)), std::move(e));
+    }
+    return acl;
+}
+analysis::acl_counts acl_from_json(const value& x) {
+    analysis::acl_counts a;
+    const auto words = [](const value& v, std::array<std::size_t, analysis::acl_counts::max_words>& h) {
+        const auto& arr = v.as_array();
+        VLAT_CHECK(arr.size() == h.size(), arr.size() << " words, expected " << h.size());
+        for (std::size_t w = 0; w < h.size(); ++w) h[w] = std::size_t(arr[w].as_u64());
+    };
+    for (auto ph : analysis::all_acl_phases) {
+        const auto p = std::size_t(ph);
+        const value& e = x.at(analysis::acl_phase_name(ph));
+        a.n[p] = std::size_t(e.at("n").as_u64());
+        a.language[p] = std::size_t(e.at("language").as_u64());
+        a.action[p] = std::size_t(e.at("action").as_u64());
+        a.aligned[p] = std::size_t(e.at("aligned").as_u64());
+        words(e.at("truth_words"), a.truth_words[p]);
+        words(e.at("language_words"), a.language_words[p]);
+    }
+    return a;
+}
 
 // A run as stored in DIR/runs/ (doubles round-trip exactly through the shortest decimal text, so
 // a resumed run pools to the same tables as a computed one).
@@ -395,17 +464,8 @@ value to_json(const seed_result& sr) {
         vc.push_back(std::move(e));
     }
     o.set("vqa_over_steps", std::move(vc));
-    value acl = value::make_object();
-    for (auto ph : analysis::all_acl_phases) {
-        const auto p = std::size_t(ph);
-        value e = value::make_object();
-        e.set("n", value::make_number(std::uint64_t(sr.acl.n[p])));
-        e.set("language", value::make_number(std::uint64_t(sr.acl.language[p])));
-        e.set("action", value::make_number(std::uint64_t(sr.acl.action[p])));
-        e.set("aligned", value::make_number(std::uint64_t(sr.acl.aligned[p])));
-        acl.set(std::string(analysis::acl_phase_name(ph)), std::move(e));
-    }
-    o.set("acl_counts", std::move(acl));
+    o.set("acl_counts", acl_to_json(sr.acl.phase));
+    o.set("acl_instruction_counts", acl_to_json(sr.acl.instruction));
     o.set("action_loss", value::make_number(sr.action_loss));
     o.set("anchor_loss", value::make_number(sr.anchor_loss));
     o.set("align_loss", value::make_number(sr.align_loss));
@@ -465,17 +525,8 @@ seed_result seed_result_from_json(const value& v, const std::vector<std::uint64_
         }
         return 0;
     });
-    member(v, "acl_counts", [&](const value& x) {
-        for (auto ph : analysis::all_acl_phases) {
-            const auto p = std::size_t(ph);
-            const value& e = x.at(analysis::acl_phase_name(ph));
-            sr.acl.n[p] = std::size_t(e.at("n").as_u64());
-            sr.acl.language[p] = std::size_t(e.at("language").as_u64());
-            sr.acl.action[p] = std::size_t(e.at("action").as_u64());
-            sr.acl.aligned[p] = std::size_t(e.at("aligned").as_u64());
-        }
-        return 0;
-    });
+    sr.acl.phase = member(v, "acl_counts", acl_from_json);
+    sr.acl.instruction = member(v, "acl_instruction_counts", acl_from_json);
     sr.action_loss = member(v, "action_loss", number);
     sr.anchor_loss = member(v, "anchor_loss", number);
     sr.align_loss = member(v, "align_loss", number);
@@ -495,7 +546,7 @@ seed_result seed_result_from_json(const value& v, const std::vector<std::uint64_
 // bits at any thread count). Bump the format when a run computes something else or is stored
 // differently.
 value run_fingerprint(const options& o, const recipes::mini_vlm_recipe& rec, value backbone) {
-    value c = examples::recipe_fingerprint("anchor_align", 1, o);
+    value c = examples::recipe_fingerprint("anchor_align", 2, o);
     c.set("axis_inits", value::make_number(std::uint64_t(o.axis_inits)));
     c.set("level", value::make_number(std::uint64_t(o.level)));
     c.set("normalization", value::make_string(policies::norm_mode_name(o.norm)));
@@ -514,7 +565,7 @@ struct run_result {
     std::map<sim::axis, recipes::pooled_rate> per_axis;
     std::array<double, NB + 1> cka{}, probe{}, probe_anchor{};  // averaged over seeds
     std::vector<std::pair<std::uint64_t, double>> vqa_curve;      // (step, accuracy averaged over seeds)
-    analysis::acl_counts acl;                                      // pooled over seeds
+    acl_result acl;                                                // pooled over seeds
     double action_loss = 0, anchor_loss = 0, align_loss = 0, align_acc = 0, vqa_loss = 0;  // last 10% of steps, seed mean
     double train_seconds = 0, eval_seconds = 0, analysis_seconds = 0;
 };
@@ -746,12 +797,8 @@ int main(int argc, char** argv) {
                     rr.probe_anchor[l] += sr.probe_anchor[l] / o.seeds;
                 }
                 for (std::size_t i = 0; i < curve_steps.size(); ++i) rr.vqa_curve[i].second += sr.curve[i].second / o.seeds;
-                for (std::size_t p = 0; p < analysis::n_acl_phases; ++p) {
-                    rr.acl.n[p] += sr.acl.n[p];
-                    rr.acl.language[p] += sr.acl.language[p];
-                    rr.acl.action[p] += sr.acl.action[p];
-                    rr.acl.aligned[p] += sr.acl.aligned[p];
-                }
+                rr.acl.phase.merge(sr.acl.phase);
+                rr.acl.instruction.merge(sr.acl.instruction);
                 rr.action_loss += sr.action_loss / o.seeds;
                 rr.anchor_loss += sr.anchor_loss / o.seeds;
                 rr.align_loss += sr.align_loss / o.seeds;
@@ -855,18 +902,39 @@ int main(int argc, char** argv) {
             }
             std::printf("%s\n", recipes::markdown_table(header, rows).c_str());
         }
-        std::printf("### ACL diagnostic (held-out demonstrations, every 2nd step, pooled over seeds): language / action / alignment accuracy\n\n");
+        std::printf("### ACL diagnostic (held-out demonstrations, every 2nd step, pooled over seeds): each phase asks its own question, "
+                    "answered at its last word through the LM head; chance = the best constant answer\n\n");
         {
             std::vector<std::vector<std::string>> rows;
-            for (const auto& v : vars) {
-                const auto& a = res[v.key].acl;
+            const auto add_rows = [&](const std::string& key, const analysis::acl_counts& a, bool instruction) {
                 for (auto ph : analysis::all_acl_phases) {
                     const auto p = std::size_t(ph);
-                    rows.push_back({v.key, std::string(analysis::acl_phase_name(ph)), std::to_string(a.n[p]), acl_cell(a.language[p], a.n[p]),
+                    if (instruction && ph != analysis::acl_phase::direction) continue;
+                    const auto words = analysis::acl_words(ph);
+                    std::string lang = acl_cell(a.language[p], a.n[p]);
+                    std::string answers = "-";
+                    if (a.n[p]) {
+                        answers = std::to_string(a.distinct_answers(ph)) + " of " + std::to_string(words.size());
+                        if (a.constant_language(ph)) {
+                            const int w = a.modal_answer(ph);
+                            answers += w >= 0 ? " (always \"" + std::string(words[std::size_t(w)]) + "\")" : " (none)";
+                            lang += " = chance";
+                        }
+                    }
+                    rows.push_back({key, std::string(analysis::acl_phase_name(ph)),
+                                    instruction ? std::string("(the instruction; L_align's readout)") : "\"" + analysis::acl_question(ph, "<goal>") + "\"",
+                                    std::to_string(a.n[p]), a.n[p] ? pct(a.chance(ph)) : std::string("-"), lang, answers,
                                     acl_cell(a.action[p], a.n[p]), acl_cell(a.aligned[p], a.n[p])});
                 }
+            };
+            for (const auto& v : vars) {
+                add_rows(v.key, res[v.key].acl.phase, false);
+                add_rows(v.key, res[v.key].acl.instruction, true);
             }
-            std::printf("%s\n", recipes::markdown_table({"variant", "phase", "n", "language acc", "action acc", "alignment acc"}, rows).c_str());
+            std::printf("%s\n", recipes::markdown_table({"variant", "phase", "question", "n", "chance", "language acc", "answers used",
+                                                         "action acc", "alignment acc"},
+                                                        rows)
+                                    .c_str());
         }
         double train_s = 0, eval_s = 0, an_s = 0;
         for (auto& [k, r] : res) {
@@ -984,17 +1052,26 @@ int main(int argc, char** argv) {
                     vc.push_back(std::move(e));
                 }
                 x.set("vqa_over_steps", std::move(vc));
-                value acl = value::make_object();
-                for (auto ph : analysis::all_acl_phases) {
-                    const auto p = std::size_t(ph);
-                    value e = value::make_object();
-                    e.set("n", value::make_number(std::uint64_t(r.acl.n[p])));
-                    e.set("language", value::make_number(analysis::acl_counts::rate(r.acl.language[p], r.acl.n[p])));
-                    e.set("action", value::make_number(analysis::acl_counts::rate(r.acl.action[p], r.acl.n[p])));
-                    e.set("alignment", value::make_number(analysis::acl_counts::rate(r.acl.aligned[p], r.acl.n[p])));
-                    acl.set(std::string(analysis::acl_phase_name(ph)), std::move(e));
-                }
-                x.set("acl", std::move(acl));
+                const auto acl_json = [](const analysis::acl_counts& a, bool direction_only) {
+                    value acl = value::make_object();
+                    for (auto ph : analysis::all_acl_phases) {
+                        if (direction_only && ph != analysis::acl_phase::direction) continue;
+                        const auto p = std::size_t(ph);
+                        value e = value::make_object();
+                        e.set("n", value::make_number(std::uint64_t(a.n[p])));
+                        e.set("language", value::make_number(analysis::acl_counts::rate(a.language[p], a.n[p])));
+                        e.set("action", value::make_number(analysis::acl_counts::rate(a.action[p], a.n[p])));
+                        e.set("alignment", value::make_number(analysis::acl_counts::rate(a.aligned[p], a.n[p])));
+                        e.set("chance", value::make_number(a.chance(ph)));
+                        e.set("answers_used", value::make_number(std::uint64_t(a.distinct_answers(ph))));
+                        e.set("constant_language", value::make_bool(a.constant_language(ph)));
+                        if (!direction_only) e.set("question", value::make_string(analysis::acl_question(ph, "<goal>")));
+                        acl.set(std::string(analysis::acl_phase_name(ph)), std::move(e));
+                    }
+                    return acl;
+                };
+                x.set("acl", acl_json(r.acl.phase, false));
+                x.set("acl_instruction", acl_json(r.acl.instruction, true));
                 x.set("action_loss", value::make_number(r.action_loss));
                 x.set("anchor_loss", value::make_number(r.anchor_loss));
                 x.set("align_loss", value::make_number(r.align_loss));

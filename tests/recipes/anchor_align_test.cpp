@@ -297,3 +297,113 @@ TEST_CASE("anchor_align: pretrained weights load into the LoRA backbone; modes r
     m.freeze();
     CHECK_THROWS_WITH(m.loss_and_backward(b, ws, r), Catch::Contains("VQA batch"));
 }
+
+TEST_CASE("acl: chance is the best constant answer; a constant language channel is flagged; counts pool", "[recipes]") {
+    using analysis::acl_phase;
+    analysis::acl_counts a;
+    // Grasp: labels yes, yes, no; the language channel always says "yes" (index 0).
+    a.add(acl_phase::grasp, 0, 0, 0);
+    a.add(acl_phase::grasp, 0, 0, 1);
+    a.add(acl_phase::grasp, 1, 0, 1);
+    CHECK(a.n[std::size_t(acl_phase::grasp)] == 3);
+    CHECK(a.language[std::size_t(acl_phase::grasp)] == 2);
+    CHECK(a.chance(acl_phase::grasp) == Approx(2.0 / 3.0));
+    CHECK(a.constant_language(acl_phase::grasp));
+    CHECK(a.modal_answer(acl_phase::grasp) == 0);
+    // Direction: two different answers, labels left and right.
+    a.add(acl_phase::direction, 2, 2, 2);
+    a.add(acl_phase::direction, 3, 1, 3);
+    CHECK(a.distinct_answers(acl_phase::direction) == 2);
+    CHECK_FALSE(a.constant_language(acl_phase::direction));
+    CHECK(a.chance(acl_phase::direction) == Approx(0.5));
+    CHECK(a.aligned[std::size_t(acl_phase::direction)] == 1);
+    // A phase without samples is neither constant nor above chance.
+    CHECK_FALSE(a.constant_language(acl_phase::orientation));
+    CHECK(a.chance(acl_phase::orientation) == 0.0);
+    CHECK(a.modal_answer(acl_phase::orientation) == -1);
+    // A missing answer (-1) is a miss and no word.
+    a.add(acl_phase::completion, 1, -1, 1);
+    CHECK(a.distinct_answers(acl_phase::completion) == 0);
+    CHECK(a.language[std::size_t(acl_phase::completion)] == 0);
+    // Pooling doubles every count and keeps the shares.
+    analysis::acl_counts b = a;
+    b.merge(a);
+    CHECK(b.n[std::size_t(acl_phase::grasp)] == 6);
+    CHECK(b.truth_words[std::size_t(acl_phase::grasp)][0] == 4);
+    CHECK(b.language_words[std::size_t(acl_phase::direction)][1] == 2);
+    CHECK(b.chance(acl_phase::grasp) == Approx(2.0 / 3.0));
+    // Labels outside the phase's words are rejected with the phase's name.
+    CHECK_THROWS_WITH(a.add(acl_phase::grasp, 2, 0, 0), Catch::Contains("grasp"));
+    CHECK_THROWS_WITH(a.add(acl_phase::direction, 0, 6, 0), Catch::Contains("direction"));
+    // The questions: the completion one is the VQA task_done template.
+    CHECK(analysis::acl_question(acl_phase::completion, "bowl on plate") == sim::vocab::q_task_done("bowl on plate"));
+    CHECK(analysis::acl_question(acl_phase::direction) != analysis::acl_question(acl_phase::orientation));
+}
+
+namespace {
+// A text slot of 8 words, so that every ACL question fits.
+using q_cfg = policies::backbone_config<8, 2, 16, 2, 8, 1, 1, true, false, gelu_erf, 8, 4, 8, lora_config{.rank = 2, .alpha = 4}>;
+using q_policy_t = policies::policy<policies::backbone<q_cfg>, head_t>;
+using q_model_t = recipes::anchor_align<q_policy_t>;
+}  // namespace
+
+TEST_CASE("anchor_align: each phase's question is answered at its own last word through the LM head (constructed weights)",
+          "[recipes]") {
+    using analysis::acl_phase;
+    const policies::word_tokenizer tok(
+        std::vector<std::string>{"which way is the gripper to move turn closed next task done bowl", "front back left right up down yes no"});
+    q_model_t m(tok, {.mode = recipes::anchor_align_mode::action_only});
+    rng r(test_seed(30));
+    m.init(r);
+    const auto id = [&](std::string_view w) { return std::size_t(m.policy.tokenizer.id(w, true)); };
+    // Every block is the identity (all its weights, biases and adapters 0, norms kept), positions
+    // are 0, and only four words have an embedding: one-hot rows e0..e3. After the final LayerNorm
+    // the last word's state is largest along its own axis, so the LM head rows below make the
+    // answer of each question a known word: "move" -> left, "next" -> no, "bowl" -> yes, "turn" -> up.
+    const std::array<std::pair<std::string_view, std::string_view>, 4> keyed{
+        {{"move", "left"}, {"next", "no"}, {"bowl", "yes"}, {"turn", "up"}}};
+    m.policy.backbone.visit_params([&](std::string_view n, auto& p) {
+        const std::string name(n);
+        const bool block = name.rfind("blocks.", 0) == 0;
+        if (block && name.find("norm") == std::string::npos) p.value.fill(0.f);
+        if (name == "pos_embed" || name == "text_embed.weight" || name == "lm_head.weight") p.value.fill(0.f);
+        for (std::size_t k = 0; k < keyed.size(); ++k) {
+            if (name == "text_embed.weight") p.value.data()[id(keyed[k].first) * 8 + k] = 1.f;
+            if (name == "lm_head.weight") p.value.data()[id(keyed[k].second) * 8 + k] = 1.f;
+        }
+    });
+    q_policy_t::batch b;
+    b.resize(5);
+    b.image = random_vector(b.image.size(), test_seed(31), 0.f, 1.f);
+    b.wrist = random_vector(b.wrist.size(), test_seed(32), 0.f, 1.f);
+    b.proprio = random_vector(b.proprio.size(), test_seed(33));
+    b.actions = random_vector(b.actions.size(), test_seed(34));
+    const std::array<acl_phase, 5> ph{acl_phase::direction, acl_phase::grasp, acl_phase::completion, acl_phase::orientation,
+                                      acl_phase::direction};
+    const std::array<std::string_view, 5> want{"left", "no", "yes", "up", "left"};
+    const auto dir = m.direction_ids();
+    const std::array<int, 2> yn{int(id("yes")), int(id("no"))};
+    std::vector<std::span<const int>> cand;
+    for (std::size_t i = 0; i < ph.size(); ++i) {
+        m.set_text(b, i, analysis::acl_question(ph[i], "the bowl"));
+        cand.push_back(analysis::acl_words(ph[i]).size() == 6 ? std::span<const int>(dir) : std::span<const int>(yn));
+    }
+    // The questions have 7, 5, 4, 7 and 7 words: each is read where it ends, not at a fixed slot.
+    REQUIRE(b.text_valid[2 * 8 + 3] == 1);
+    REQUIRE(b.text_valid[2 * 8 + 4] == 0);
+    workspace ws;
+    const auto ans = m.language_answers(b, cand, ws);
+    REQUIRE(ans.size() == 5);
+    for (std::size_t i = 0; i < ph.size(); ++i) {
+        INFO("sample " << i << ", phase " << analysis::acl_phase_name(ph[i]));
+        REQUIRE(ans[i] >= 0);
+        CHECK(analysis::acl_words(ph[i])[std::size_t(ans[i])] == want[i]);
+    }
+    // The question counts, not the instruction: ending on another word changes the answer.
+    m.set_text(b, 0, "which way is the gripper to turn");
+    CHECK(analysis::acl_words(ph[0])[std::size_t(m.language_answers(b, cand, ws)[0])] == "up");
+    // Questions that do not fit, and empty ones, are rejected with the text.
+    CHECK_THROWS_WITH(m.set_text(b, 1, "which way is the gripper to move the bowl"), Catch::Contains("the text slot holds 8"));
+    CHECK_THROWS_WITH(m.set_text(b, 1, ""), Catch::Contains("set_text"));
+    CHECK_THROWS_WITH(m.language_answers(b, std::span(cand).first(4), ws), Catch::Contains("4 candidate lists"));
+}

@@ -9,8 +9,10 @@
 #include <vector>
 
 #include "support/test_util.hpp"
+#include "vlat/analysis/acl.hpp"
 #include "vlat/policies/presets.hpp"
 #include "vlat/policies/vocabulary.hpp"
+#include "vlat/recipes/anchor_align.hpp"
 #include "vlat/recipes/vqa.hpp"
 #include "vlat/sim/tasks.hpp"
 #include "vlat/sim/world.hpp"
@@ -283,4 +285,60 @@ TEST_CASE("vqa: the tiny VLM pretrains above the baseline on held-out scenes", "
     const auto m = recipes::vqa_majority_baseline(eval_set);
     INFO("held-out accuracy " << acc.accuracy() << ", majority " << m.overall);
     CHECK(acc.accuracy() > m.overall + 0.10);
+}
+
+TEST_CASE("vqa: the erosion measurement falls when the adapters destroy the language knowledge", "[policies]") {
+    // The measurement of the erosion curve (examples/anchor_align): held-out VQA accuracy of the
+    // finetuned LoRA backbone. Pretrain, copy into the LoRA twin, then overwrite the adapters.
+    using lora_cfg = policies::backbone_config<32, 2, 64, 1, 20, 1, 1, true, false, gelu_erf, 64, 16, 8, lora_config{.rank = 4, .alpha = 8}>;
+    const auto& set = small_set();
+    policies::backbone<small_cfg> pre(tok().size());
+    rng r(test_seed(21));
+    pre.init(r);
+    recipes::vqa_train_options o;
+    o.steps = 500;
+    o.batch = 16;
+    o.warmup = 20;
+    o.lr = 2e-3;
+    o.seed = 5;
+    recipes::train_vqa(pre, set, o, [](const recipes::vqa_step_log&) {});
+    const double base = recipes::vqa_accuracy(pre, set).accuracy();
+    const double majority = recipes::vqa_majority_baseline(set).overall;
+    REQUIRE(base > majority + 0.10);
+
+    policies::backbone<lora_cfg> ft(tok().size());
+    ft.init(r);
+    recipes::copy_base_weights(pre, ft);
+    ft.init_adapters(r);
+    CHECK(recipes::vqa_accuracy(ft, set).accuracy() == base);  // B = 0: the pretrained backbone exactly
+    std::size_t k = 0;
+    ft.visit_params([&](std::string_view n, auto& p) {
+        if (n.find("lora_B") == std::string_view::npos) return;
+        const auto v = random_vector(p.value.size(), test_seed(40 + k++), -2.f, 2.f);
+        std::copy(v.begin(), v.end(), p.value.data());
+    });
+    REQUIRE(k > 0);
+    const double eroded = recipes::vqa_accuracy(ft, set).accuracy();
+    INFO("pretrained " << base << ", destroyed " << eroded << ", majority " << majority);
+    CHECK(eroded < base - 0.25);
+    CHECK(eroded < majority + 0.05);
+    // With the adapters off the measurement reads the pretrained backbone again.
+    ft.set_adapters_enabled(false);
+    CHECK(recipes::vqa_accuracy(ft, set).accuracy() == base);
+}
+
+TEST_CASE("vqa: every ACL question is made of world-vocabulary words and fits the text slot", "[policies]") {
+    sim::world w;
+    for (sim::suite s : sim::all_suites)
+        for (int k = 0; k < sim::tasks_per_suite; ++k) {
+            sim::make_init_state(w, sim::get_task(s, k), 0);
+            for (auto ph : analysis::all_acl_phases) {
+                const std::string q = analysis::acl_question(ph, sim::vocab::goal_phrase(w));
+                INFO(q);
+                const auto words = word_tokenizer::split(q);
+                CHECK(words.size() <= small_cfg::text_tokens);
+                for (const auto& wd : words) CHECK(tok().id(wd) != word_tokenizer::unk_id);
+                for (auto a : analysis::acl_words(ph)) CHECK(tok().id(a) != word_tokenizer::unk_id);
+            }
+        }
 }

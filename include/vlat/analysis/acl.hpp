@@ -16,17 +16,31 @@
 //   grasp        the demonstrated gripper command changes sign within [t, t + C)
 //   orientation  the demonstrated chunk's orientation label is defined
 //   direction    t < 0.6 n and the direction label is defined (early translational motion)
+// The question of each phase (acl_question), posed in the text slot in place of the instruction
+// on the same observation and answered at its own last valid text token through the LM head (the
+// VQA convention of recipes/vqa.hpp), the answer being the phase's most likely label word:
+//   direction    "which way is the gripper to move"   -> one of the six direction words
+//   grasp        "is the gripper closed next"         -> yes / no
+//   completion   "task done <goal phrase>"            -> yes / no (the VQA task_done template,
+//                                                        sim::vocab::q_task_done)
+//   orientation  "which way is the gripper to turn"   -> one of the six direction words
+// (every word is in the world vocabulary, sim::world_corpus).
 // Diagnostic metrics per phase: language accuracy (the language channel's word = the
 // demonstrated chunk's label), action accuracy (the label of the policy's predicted chunk = the
 // demonstrated label), alignment accuracy (language word = the predicted chunk's label,
-// regardless of correctness).
+// regardless of correctness). Chance per phase (acl_counts::chance) is the accuracy of the best
+// constant answer: the largest share one label has among the phase's demonstrated labels. A
+// language channel that gave one word to every sample of a phase (acl_counts::constant_language)
+// is at chance by construction, whatever its accuracy reads.
 #pragma once
 
+#include <algorithm>
 #include <array>
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
 #include <span>
+#include <string>
 #include <string_view>
 
 #include "vlat/core/assert.hpp"
@@ -58,6 +72,18 @@ inline constexpr std::array<std::string_view, 2> yes_no_words{"yes", "no"};
 inline std::span<const std::string_view> acl_words(acl_phase p) {
     if (p == acl_phase::direction || p == acl_phase::orientation) return sim::vocab::direction_words;
     return yes_no_words;
+}
+
+// The phase's question; goal_phrase is sim::vocab::goal_phrase of the episode's world (used by
+// the completion question only).
+inline std::string acl_question(acl_phase p, std::string_view goal_phrase = {}) {
+    switch (p) {
+        case acl_phase::completion: return sim::vocab::q_task_done(goal_phrase);
+        case acl_phase::direction: return "which way is the gripper to move";
+        case acl_phase::grasp: return "is the gripper closed next";
+        case acl_phase::orientation: return "which way is the gripper to turn";
+    }
+    return {};
 }
 
 namespace detail {
@@ -126,17 +152,59 @@ inline int acl_phase_of(std::size_t t, std::size_t n, std::span<const float> chu
 
 // Counts of the diagnostic, one per phase.
 struct acl_counts {
+    static constexpr std::size_t max_words = 6;  // the largest label set (the direction words)
     std::array<std::size_t, n_acl_phases> n{}, language{}, action{}, aligned{};
+    // Per phase and label word: how often it was the demonstrated label / the language answer.
+    std::array<std::array<std::size_t, max_words>, n_acl_phases> truth_words{}, language_words{};
     // truth: the demonstrated label; language: the language channel's word index; action: the
     // label of the predicted chunk (-1 = undefined, counted as a miss).
     void add(acl_phase p, int truth, int language_word, int action_label) {
         const auto k = std::size_t(p);
+        const auto words = acl_words(p).size();
+        VLAT_CHECK(truth >= 0 && std::size_t(truth) < words, "acl_counts::add: the demonstrated label " << truth << " of phase '"
+                                                                << acl_phase_name(p) << "' is not one of its " << words << " words");
+        VLAT_CHECK(language_word >= -1 && language_word < int(words),
+                   "acl_counts::add: language answer " << language_word << " of phase '" << acl_phase_name(p) << "' (" << words << " words)");
         ++n[k];
         language[k] += language_word == truth;
         action[k] += action_label == truth;
         aligned[k] += language_word == action_label;
+        ++truth_words[k][std::size_t(truth)];
+        if (language_word >= 0) ++language_words[k][std::size_t(language_word)];
+    }
+    // Adds every count of o (pooling runs).
+    void merge(const acl_counts& o) {
+        for (std::size_t k = 0; k < n_acl_phases; ++k) {
+            n[k] += o.n[k];
+            language[k] += o.language[k];
+            action[k] += o.action[k];
+            aligned[k] += o.aligned[k];
+            for (std::size_t w = 0; w < max_words; ++w) {
+                truth_words[k][w] += o.truth_words[k][w];
+                language_words[k][w] += o.language_words[k][w];
+            }
+        }
     }
     static double rate(std::size_t hit, std::size_t total) { return total ? double(hit) / double(total) : 0.0; }
+    // Accuracy of the best constant answer in phase p (0 without samples).
+    double chance(acl_phase p) const {
+        const auto& t = truth_words[std::size_t(p)];
+        return rate(*std::max_element(t.begin(), t.end()), n[std::size_t(p)]);
+    }
+    // How many different words the language channel answered in phase p.
+    std::size_t distinct_answers(acl_phase p) const {
+        std::size_t k = 0;
+        for (auto c : language_words[std::size_t(p)]) k += c > 0;
+        return k;
+    }
+    // The language channel's most frequent answer in phase p (-1 without answers).
+    int modal_answer(acl_phase p) const {
+        const auto& a = language_words[std::size_t(p)];
+        const auto it = std::max_element(a.begin(), a.end());
+        return *it ? int(it - a.begin()) : -1;
+    }
+    // One word for every sample of phase p: the language channel is at chance.
+    bool constant_language(acl_phase p) const { return n[std::size_t(p)] > 0 && distinct_answers(p) <= 1; }
 };
 
 }  // namespace vlat::analysis

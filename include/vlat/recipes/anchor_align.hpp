@@ -58,6 +58,7 @@
 #include "vlat/layers/linear.hpp"
 #include "vlat/policies/backbone.hpp"
 #include "vlat/policies/policy.hpp"
+#include "vlat/policies/presets.hpp"
 #include "vlat/policies/tokenizer.hpp"
 #include "vlat/sim/language.hpp"
 #include "vlat/recipes/vqa.hpp"
@@ -240,10 +241,19 @@ struct anchor_align {
         return run(b, ws, r, false, vqa);
     }
 
-    // Language channel: for every sample, the index into `word_ids` of the largest LM logit (through
-    // W_proj) at its pre-action token, -1 without text. Adapters as they are (on for the policy).
-    std::vector<int> language_words(const batch& b, std::span<const int> word_ids, workspace& ws) const {
-        VLAT_CHECK(!word_ids.empty(), "anchor_align::language_words: no candidate words");
+    // Language channel: for every sample i, the index into cand[i] of the largest LM logit (through
+    // W_proj) at its last valid text token, -1 when its text slot is empty. The answer is read
+    // where the sample's own text ends, so a question set with set_text is answered at its last
+    // word and an instruction at its pre-action token. Adapters as they are (on for the policy).
+    std::vector<int> language_answers(const batch& b, std::span<const std::span<const int>> cand, workspace& ws) const {
+        VLAT_CHECK(cand.size() == b.size, "anchor_align::language_answers: " << cand.size() << " candidate lists for a batch of " << b.size);
+        const std::size_t V = policy.backbone.vocab_size();
+        for (std::size_t i = 0; i < b.size; ++i) {
+            VLAT_CHECK(!cand[i].empty(), "anchor_align::language_answers: sample " << i << " has no candidate words");
+            for (int w : cand[i])
+                VLAT_CHECK(w >= 0 && std::size_t(w) < V, "anchor_align::language_answers: sample " << i << ": word id " << w
+                                                             << " is outside the vocabulary of " << V);
+        }
         workspace_scope scope(ws);
         typename backbone_t::cache c;
         policy.backbone.forward(policy.backbone_input(b), c, ws);
@@ -256,17 +266,35 @@ struct anchor_align {
         auto z = ws.alloc_matrix<float, D>(b.size);
         typename linear<D, D, false>::cache pc;
         w_proj.forward(h, z, pc, ws);
-        auto logits = ws.alloc_dmatrix<float>(b.size, policy.backbone.vocab_size());
+        auto logits = ws.alloc_dmatrix<float>(b.size, V);
         typename backbone_t::lm_cache lc;
         policy.backbone.lm_forward(z, logits, lc, ws);
         for (std::size_t i = 0; i < b.size; ++i) {
             if (pre_action_token(b, i) < 0) continue;
+            const auto ids = cand[i];
             int best = 0;
-            for (std::size_t k = 1; k < word_ids.size(); ++k)
-                if (logits(i, std::size_t(word_ids[k])) > logits(i, std::size_t(word_ids[std::size_t(best)]))) best = int(k);
+            for (std::size_t k = 1; k < ids.size(); ++k)
+                if (logits(i, std::size_t(ids[k])) > logits(i, std::size_t(ids[std::size_t(best)]))) best = int(k);
             out[i] = best;
         }
         return out;
+    }
+    // The same candidate words for every sample.
+    std::vector<int> language_words(const batch& b, std::span<const int> word_ids, workspace& ws) const {
+        VLAT_CHECK(!word_ids.empty(), "anchor_align::language_words: no candidate words");
+        const std::vector<std::span<const int>> cand(b.size, word_ids);
+        return language_answers(b, cand, ws);
+    }
+    // Writes `text` into sample i's text slot (the slot rule of policies/presets.hpp, the policy's
+    // tokenizer), leaving its frames, proprio and actions as they are. Throws naming the text when
+    // it is empty or longer than the slot (a cut question would be answered at the wrong word).
+    void set_text(batch& b, std::size_t i, std::string_view text) const {
+        VLAT_CHECK(i < b.size, "anchor_align::set_text: sample " << i << " of a batch of " << b.size);
+        std::size_t dropped = 0;
+        const std::size_t kept = policies::encode_text_slot(policy.tokenizer, text, {b.text.data() + i * L, L},
+                                                            {b.text_valid.data() + i * L, L}, &dropped);
+        VLAT_CHECK(kept > 0 && dropped == 0, "anchor_align::set_text: \"" << text << "\" has " << kept + dropped
+                                                 << " words, the text slot holds " << L);
     }
 
     // Anchoring mask of sample rows: 1 on image / wrist patches and valid text tokens, (B*T).
