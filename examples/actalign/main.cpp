@@ -5,6 +5,7 @@
 //   actalign [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N] [--demos N]
 //            [--steps N] [--batch N] [--lr X] [--eval-inits N] [--eval-first N] [--axis-inits N] [--level L]
 //            [--flow-steps N] [--threads N] [--jobs N] [--only KEY[,KEY...]] [--out DIR] [--fresh] [--json FILE] [--min-success P]
+//            [--sweep-levels SPEC] [--sweep-first N] [--fresh-sweep]
 //
 // Training set: the first --tasks tasks of each --suite (task 0 of libero_spatial and of
 // libero_object by default), --demos expert demonstrations per task. Every variant trains the same
@@ -38,6 +39,12 @@
 // Files in DIR (default actalign_out): runs/<variant>_seed<k>.json,
 // <variant>/seed<k>/{loss.csv,loss.svg,checkpoint.safetensors}, pca_<variant>_{object,action}.svg
 // (written by the runs computed, not by resumed ones); --json FILE: every number of the tables.
+// --sweep-levels SPEC ("1,3,4": every axis at those levels; "camera=4,light=5": single points)
+// evaluates the stored checkpoints of the ablation variants (flow, separate, actalign) at those
+// (axis, level) points on init ids --sweep-first .. + axis-inits - 1 (default 0), without
+// retraining; stored under DIR/sweep/runs/ (resumable; --fresh-sweep, or --fresh, recomputes
+// them). Every table also gives each axis's rate
+// relative to the variant's own in-domain rate.
 #include <algorithm>
 #include <array>
 #include <cmath>
@@ -96,6 +103,11 @@ struct options {
     std::string out = "actalign_out", json;
     std::vector<std::string> only;  // variant keys; empty = all
     bool fresh = false;             // ignore the runs stored in out/runs/
+    // --sweep-levels: (axis, level) points evaluated from the stored checkpoints of the ablation
+    // variants on init ids sweep_first .. sweep_first + axis_inits - 1 of every task.
+    std::vector<std::pair<sim::axis, int>> sweep;
+    int sweep_first = 0;
+    bool fresh_sweep = false;  // ignore the sweep results stored in out/sweep/runs/
 };
 
 [[noreturn]] void usage(const std::string& why) {
@@ -105,8 +117,34 @@ struct options {
                         "  [--steps N] [--batch N] [--lr X] [--eval-inits N] [--eval-first N] [--axis-inits N] [--level 1..5]\n"
                         "  [--flow-steps N] [--threads N] [--jobs N]"
                         "  [--only KEY[,KEY...]] [--out DIR] [--fresh] [--json FILE] [--min-success P]\n"
+                        "  [--sweep-levels SPEC] [--sweep-first N] [--fresh-sweep]\n"
                         "  variant keys: flow, separate, actalign, lambda0.3, lambda0.5\n"
+                        "  SPEC: comma-separated levels (every axis) or AXIS=LEVEL items, e.g. 1,3,4 or camera=4,light=5\n"
                         "  flags: docs/recipes/actalign.md\n");
+}
+
+// --sweep-levels SPEC: "L" adds every LIBERO-Plus axis at level L, "AXIS=L" one axis (names as
+// sim::axis_name); duplicates are dropped, the order is axis then level, and the clean episodes
+// of the same ids come first ("clean@0").
+std::vector<std::pair<sim::axis, int>> parse_sweep(const std::string& spec) {
+    std::set<std::pair<sim::axis, int>> pts;
+    for (const auto& item : examples::split_list(spec)) {
+        const auto eq = item.find('=');
+        const std::string lv = eq == std::string::npos ? item : item.substr(eq + 1);
+        if (lv.size() != 1 || lv[0] < '1' || lv[0] > '5') usage("--sweep-levels: '" + item + "' needs a level 1..5");
+        const int level = lv[0] - '0';
+        if (eq == std::string::npos) {
+            for (sim::axis ax : sim::plus_axes) pts.insert({ax, level});
+            continue;
+        }
+        const std::string name = item.substr(0, eq);
+        const auto it = std::find_if(sim::plus_axes.begin(), sim::plus_axes.end(), [&](sim::axis a) { return sim::axis_name(a) == name; });
+        if (it == sim::plus_axes.end()) usage("--sweep-levels: unknown axis '" + name + "' (camera, robot_init, language, light, background, sensor_noise, distractors, displacement)");
+        pts.insert({*it, level});
+    }
+    if (pts.empty()) usage("--sweep-levels: no points in '" + spec + "'");
+    pts.insert({sim::axis::none, 0});  // the clean episodes of the same ids: the sweep's own reference
+    return {pts.begin(), pts.end()};
 }
 
 options parse(int argc, char** argv) {
@@ -116,6 +154,9 @@ options parse(int argc, char** argv) {
     flags.toggle("--fresh", o.fresh);
     flags.number("--eval-first", o.eval_first);
     flags.number("--flow-steps", o.flow_steps);
+    flags.with_value("--sweep-levels", [&](const std::string&, const std::string& v) { o.sweep = parse_sweep(v); });
+    flags.number("--sweep-first", o.sweep_first);
+    flags.toggle("--fresh-sweep", o.fresh_sweep);
     flags.parse(argc, argv);
     examples::default_suites(o.suites, o.quick);
     if (o.tasks == 0) o.tasks = 1;
@@ -129,6 +170,9 @@ options parse(int argc, char** argv) {
         usage("an option is out of range (tasks 1..10, demos 1..50, inits 1..50, level 1..5, seeds/threads/jobs/batch/steps >= 1)");
     if (o.flow_steps < 1 || o.flow_steps > 1000) usage("--flow-steps " + std::to_string(o.flow_steps) + " is out of range 1..1000");
     examples::check_eval_window(o.eval_first, o.eval_inits, usage);
+    if (o.sweep_first < 0 || o.sweep_first + o.axis_inits > sim::demo_pool_begin)
+        usage("--sweep-first " + std::to_string(o.sweep_first) + " with --axis-inits " + std::to_string(o.axis_inits) +
+              " leaves the evaluation ids 0.." + std::to_string(sim::demo_pool_begin - 1));
     return o;
 }
 
@@ -428,19 +472,25 @@ int main(int argc, char** argv) {
         auto run_key = [&](std::size_t job) {
             return vars[job / std::size_t(o.seeds)].key + "_seed" + std::to_string(job % std::size_t(o.seeds) + 1);
         };
-        auto run_one = [&](std::size_t job) {
-            const auto& v = vars[job / std::size_t(o.seeds)];
-            const int seed = int(job % std::size_t(o.seeds));
-            seed_result sr;
-            const std::uint64_t sd = std::uint64_t(seed + 1);
+        // The model of (v, seed sd) before training: the same for a run and for its sweep.
+        auto make_model = [&](const variant& v, std::uint64_t sd) {
             auto m = std::make_unique<model_t>(policies::world_tokenizer(), v.cfg);
             rng init_rng(sd);
             m->init(init_rng);
             m->policy.head.cfg.num_steps = o.flow_steps;
             recipes::sincos_patch_positions(m->policy);
             recipes::fit_normalizers(m->policy, demos);
+            return m;
+        };
+        auto run_dir = [&](const variant& v, std::uint64_t sd) { return o.out + "/" + v.key + "/seed" + std::to_string(sd); };
+        auto run_one = [&](std::size_t job) {
+            const auto& v = vars[job / std::size_t(o.seeds)];
+            const int seed = int(job % std::size_t(o.seeds));
+            seed_result sr;
+            const std::uint64_t sd = std::uint64_t(seed + 1);
+            auto m = make_model(v, sd);
             const policies::demo_set<policy_t> data(demos, m->policy, {.shift = 0});
-            const std::string dir = o.out + "/" + v.key + "/seed" + std::to_string(sd);
+            const std::string dir = run_dir(v, sd);
             auto tc = recipes::recipe_trainer_config(o.steps, o.lr, sd, dir);
             train::trainer<model_t> tr(*m, tc);
             workspace ws;
@@ -513,6 +563,77 @@ int main(int argc, char** argv) {
             }
         }
 
+        // ---- level sweep from the stored checkpoints ---------------------------------------------
+        // Every ablation variant's (variant, seed) checkpoint (the EMA weights the run evaluated)
+        // is loaded into the same model and evaluated at each --sweep-levels point; the results
+        // are stored per run under DIR/sweep/runs/ with the run fingerprint plus the points and
+        // ids, so a repeated command resumes. A point at --level on the main table's ids must
+        // reproduce the stored run's number exactly, which checks that the checkpoint is that run's.
+        std::vector<variant> swept;
+        for (const auto& v : vars)
+            if (v.in_ablation) swept.push_back(v);
+        std::map<std::string, std::map<std::pair<sim::axis, int>, recipes::pooled_rate>> sweep_res;
+        const auto point_key = [](const std::pair<sim::axis, int>& pt) { return std::string(sim::axis_name(pt.first)) + "@" + std::to_string(pt.second); };
+        if (!o.sweep.empty() && !swept.empty()) {
+            value fp = run_fingerprint(o);
+            value pts = value::make_array();
+            for (const auto& pt : o.sweep) pts.push_back(value::make_string(point_key(pt)));
+            fp.set("sweep_points", std::move(pts));
+            fp.set("sweep_first", value::make_number(std::uint64_t(o.sweep_first)));
+            const recipes::run_store sweep_store(o.out + "/sweep", fp);
+            const std::size_t n_sweep = swept.size() * std::size_t(o.seeds);
+            auto sweep_key = [&](std::size_t job) {
+                return swept[job / std::size_t(o.seeds)].key + "_seed" + std::to_string(job % std::size_t(o.seeds) + 1);
+            };
+            auto sweep_one = [&](std::size_t job) {
+                const auto& v = swept[job / std::size_t(o.seeds)];
+                const std::uint64_t sd = std::uint64_t(job % std::size_t(o.seeds) + 1);
+                auto m = make_model(v, sd);
+                const std::string ckpt = run_dir(v, sd) + "/checkpoint.safetensors";
+                VLAT_CHECK(std::filesystem::exists(ckpt), "--sweep-levels: " << ckpt << " is missing (the run's checkpoint; rerun it with --fresh --only "
+                                                                                << v.key << ")");
+                train::load_trained_weights(ckpt, *m);
+                const double t = now();
+                value pv = value::make_object();
+                for (const auto& [ax, level] : o.sweep) {
+                    std::vector<sim::episode_spec> specs;
+                    for (auto [s, k] : tasks)
+                        for (int i = o.sweep_first; i < o.sweep_first + o.axis_inits; ++i) specs.push_back({s, k, i, {ax, level, i}});
+                    pv.set(point_key({ax, level}),
+                           examples::rate_to_json(recipes::success_of(recipes::evaluate(m->policy, specs, ex, sd, eval_threads, kernel_threads))));
+                }
+                std::fprintf(stderr, "actalign: sweep %s seed %llu: %zu points in %.0f s\n", v.key.c_str(), (unsigned long long)sd, o.sweep.size(),
+                             now() - t);
+                value out = value::make_object();
+                out.set("points", std::move(pv));
+                return out;
+            };
+            const auto sweep_stored = recipes::run_jobs_resumable(
+                n_sweep, std::size_t(o.jobs), sweep_key, sweep_store, sweep_one,
+                {.fresh = o.fresh || o.fresh_sweep, .progress = true, .label = "actalign sweep", .validate = [&](const value& x) {
+                     for (const auto& pt : o.sweep) (void)examples::rate_from_json(x.at("points").at(point_key(pt)));
+                 }, .comm = &comm});
+            if (!comm.is_root()) return examples::exit_ok;
+            for (std::size_t vi = 0; vi < swept.size(); ++vi)
+                for (int seed = 0; seed < o.seeds; ++seed) {
+                    const value& x = sweep_stored[vi * std::size_t(o.seeds) + std::size_t(seed)];
+                    const seed_result sr = seed_result_from_json(stored[std::size_t(std::find_if(vars.begin(), vars.end(), [&](const variant& w) {
+                                                                                          return w.key == swept[vi].key;
+                                                                                      }) - vars.begin()) * std::size_t(o.seeds) + std::size_t(seed)]);
+                    for (const auto& pt : o.sweep) {
+                        const sim::rate r = examples::rate_from_json(x.at("points").at(point_key(pt)));
+                        if (pt.second == o.level && o.sweep_first == 0 && sr.per_axis.count(pt.first)) {
+                            const sim::rate& st = sr.per_axis.at(pt.first);
+                            VLAT_CHECK(st.successes == r.successes && st.n == r.n,
+                                       "--sweep-levels: " << swept[vi].key << " seed " << seed + 1 << " " << point_key(pt) << " gives "
+                                                          << sim::format_rate(r) << " from its checkpoint, the stored run "
+                                                          << sim::format_rate(st) << ": the checkpoint is not that run's");
+                        }
+                        sweep_res[swept[vi].key][pt].add(r);
+                    }
+                }
+        }
+
         // ---- tables ---------------------------------------------------------------------------
         std::string suites;
         for (auto s : o.suites) suites += (suites.empty() ? "" : " + ") + std::string(sim::suite_name(s));
@@ -563,6 +684,56 @@ int main(int argc, char** argv) {
             rows.push_back(std::move(clean));
             std::printf("%s\n", recipes::markdown_table(header, rows).c_str());
         }
+        // Out-of-domain success as a fraction of the variant's own in-domain success: what a
+        // variant keeps under a perturbation, apart from how well it does without one.
+        const auto ratio = [](const recipes::pooled_rate& ood, const recipes::pooled_rate& in) {
+            return in.p() > 0 ? recipes::fixed(ood.p() / in.p(), 2) + "x" : std::string("-");
+        };
+        std::printf("### Out-of-domain success relative to in-domain success (level %d; pooled rate / the variant's pooled in-domain rate)\n\n",
+                    o.level);
+        {
+            std::vector<std::string> header = {"axis"};
+            for (const auto& v : swept) header.push_back(v.label);
+            std::vector<std::vector<std::string>> rows;
+            for (const auto& [ax, specs] : axis_specs) {
+                std::vector<std::string> row = {std::string(sim::axis_name(ax))};
+                for (const auto& v : swept) row.push_back(ratio(res[v.key].per_axis[ax], res[v.key].in_domain));
+                rows.push_back(std::move(row));
+            }
+            std::vector<std::string> all = {"all 8 axes"};
+            for (const auto& v : swept) all.push_back(ratio(res[v.key].ood, res[v.key].in_domain));
+            rows.push_back(std::move(all));
+            std::printf("%s\n", recipes::markdown_table(header, rows).c_str());
+        }
+        if (!sweep_res.empty()) {
+            std::printf("### Success per axis and level (from the stored checkpoints; init ids %d..%d of each task; rel = / in-domain; "
+                        "rel clean = / the clean rate of the same ids; band = the flow policy's pooled rate in 20-70%%)\n\n",
+                        o.sweep_first, o.sweep_first + o.axis_inits - 1);
+            std::vector<std::string> header = {"axis", "level"};
+            for (const auto& v : swept) {
+                header.push_back(v.label);
+                header.push_back("seed mean [t95]");
+                header.push_back("rel");
+                header.push_back("rel clean");
+            }
+            header.push_back("band");
+            std::vector<std::vector<std::string>> rows;
+            for (const auto& pt : o.sweep) {
+                std::vector<std::string> row = {std::string(sim::axis_name(pt.first)), std::to_string(pt.second)};
+                for (const auto& v : swept) {
+                    auto& r = sweep_res[v.key][pt];
+                    row.push_back(r.cell());
+                    row.push_back(r.seed_cell());
+                    row.push_back(ratio(r, res[v.key].in_domain));
+                    row.push_back(ratio(r, sweep_res[v.key][{sim::axis::none, 0}]));
+                }
+                const auto it = sweep_res.find("flow");
+                const double pf = it != sweep_res.end() ? it->second[pt].p() : -1;
+                row.push_back(pf < 0 ? "-" : (pf >= 0.2 && pf <= 0.7 ? "yes" : "no"));
+                rows.push_back(std::move(row));
+            }
+            std::printf("%s\n", recipes::markdown_table(header, rows).c_str());
+        }
         if (!o.quick) {
             std::printf("### Loss weight lambda\n\n");
             std::vector<std::vector<std::string>> rows;
@@ -607,6 +778,7 @@ int main(int argc, char** argv) {
             cfg.set("axis_inits", value::make_number(std::uint64_t(o.axis_inits)));
             cfg.set("level", value::make_number(std::uint64_t(o.level)));
             cfg.set("seeds", value::make_number(std::uint64_t(o.seeds)));
+            if (!o.sweep.empty()) cfg.set("sweep_first_init", value::make_number(std::uint64_t(o.sweep_first)));
             value sl = value::make_array();
             for (auto s : o.suites) sl.push_back(value::make_string(std::string(sim::suite_name(s))));
             cfg.set("suites", std::move(sl));
@@ -630,6 +802,11 @@ int main(int argc, char** argv) {
                 x.set("knn_action", value::make_number(r.knn_action));
                 x.set("train_seconds", value::make_number(r.train_seconds));
                 x.set("eval_seconds", value::make_number(r.eval_seconds));
+                if (const auto it = sweep_res.find(v.key); it != sweep_res.end()) {
+                    value sw = value::make_object();
+                    for (auto& [pt, pr] : it->second) sw.set(point_key(pt), pr.to_json());
+                    x.set("sweep", std::move(sw));
+                }
                 vs.set(v.key, std::move(x));
             }
             root.set("variants", std::move(vs));

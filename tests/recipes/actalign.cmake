@@ -13,6 +13,14 @@ if(VLAT_BUILD_EXAMPLES)
   set_tests_properties(example_actalign_quick_resume PROPERTIES LABELS recipes TIMEOUT 600
                        FIXTURES_REQUIRED actalign_quick_runs
                        PASS_REGULAR_EXPRESSION "\\[actalign\\] 3/3 runs resumed.*evaluation [0-9]+ s in all")
+  # The level sweep from the quick runs' checkpoints: every axis at level 2 on the main table's
+  # ids must reproduce the stored runs' numbers exactly (else the command fails naming the run),
+  # plus one point at level 5; the sweep's own store lives in DIR/sweep/.
+  add_test(NAME example_actalign_quick_sweep COMMAND actalign --quick --out ${CMAKE_CURRENT_BINARY_DIR}/actalign_quick
+                   --json ${CMAKE_CURRENT_BINARY_DIR}/actalign_quick/sweep.json --sweep-levels 2,robot_init=5 --fresh-sweep)
+  set_tests_properties(example_actalign_quick_sweep PROPERTIES LABELS recipes TIMEOUT 600
+                       FIXTURES_REQUIRED actalign_quick_runs
+                       PASS_REGULAR_EXPRESSION "actalign sweep\\] 3/3 runs done.*Success per axis and level.*robot_init \\| 5 .*evaluation [0-9]+ s in all")
   # A floor: ActAlign (shared decoder) alone at the flagship's quick budget (3000 x 16 steps) on
   # the quick data (1 task, 10 demonstrations), ten clean episodes (init ids 10..19): 8/10 at
   # 279261a (122 s of CPU for training); a policy that learned nothing succeeds in none.
