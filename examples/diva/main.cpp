@@ -5,7 +5,7 @@
 //   diva [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N] [--demos N]
 //        [--steps N] [--batch N] [--lr X] [--eval-inits N] [--eval-first N] [--flow-steps N]
 //        [--threads N] [--jobs N] [--latency-reps N] [--only KEY[,KEY...]] [--out DIR] [--fresh]
-//        [--json FILE] [--min-success P]
+//        [--json FILE] [--min-success P] [--mask uniform|fixed] [--mask-ratio ALPHA]
 //
 // Training set: the first --tasks tasks of each --suite (task 0 of libero_spatial and of
 // libero_object by default; --quick: task 0 of libero_spatial), --demos expert demonstrations per
@@ -20,6 +20,9 @@
 // eval-inits - 1 of every training task (default 10..19; ids 0..9 are for choosing defaults,
 // --eval-first 0; --quick: 10..11), SGU (G = 4) unless stated; the latent models also with PD
 // and STU (8 steps). The DP head integrates --flow-steps Euler steps per chunk (default 40).
+// Masking in stage 2 (recipes::mask_schedule): --mask uniform (default; p = (1 - eps) t + eps,
+// t ~ U(0, 1), LLaDA's forward process) or --mask fixed (p = --mask-ratio, default 0.5: the
+// paper's appendix A).
 // Rates are pooled over seeds with Wilson 95% intervals beside the mean over seeds with a
 // Student-t 95% interval.
 // Latency: batch 1, kernels on one thread, median over --latency-reps calls after 3 warm-ups,
@@ -94,6 +97,8 @@ struct options {
     std::uint64_t steps = 0;
     std::size_t batch = 0;
     std::size_t flow_steps = 40;  // the DP head's Euler steps per chunk at inference
+    recipes::mask_schedule mask = recipes::mask_schedule::uniform;  // --mask uniform|fixed
+    double mask_ratio = 0.5;                                         // --mask-ratio: alpha of --mask fixed
     double lr = 1e-3, min_success = -1;
     std::string out = "diva_out", json;
     std::vector<std::string> only;  // variant keys; empty = all
@@ -105,6 +110,7 @@ struct options {
                         "usage: diva [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N] [--demos N]\n"
                         "  [--steps N] [--batch N] [--lr X] [--eval-inits N] [--eval-first N] [--flow-steps N] [--threads N]\n"
                         "  [--jobs N] [--latency-reps N] [--only KEY[,KEY...]] [--out DIR] [--fresh] [--json FILE] [--min-success P]\n"
+                        "  [--mask uniform|fixed] [--mask-ratio ALPHA]\n"
                         "  variant keys: plain-conv, plain-dp, tokens, latent-conv, latent-dp\n"
                         "  flags: docs/recipes/diva.md\n");
 }
@@ -116,7 +122,13 @@ options parse(int argc, char** argv) {
     flags.toggle("--fresh", o.fresh);
     flags.number("--eval-first", o.eval_first);
     flags.number("--flow-steps", o.flow_steps);
-    flags.number("--latency-reps", o.latency_reps).parse(argc, argv);
+    flags.number("--latency-reps", o.latency_reps);
+    flags.with_value("--mask", [&](const std::string&, const std::string& v) {
+        if (v == "uniform") o.mask = recipes::mask_schedule::uniform;
+        else if (v == "fixed") o.mask = recipes::mask_schedule::fixed;
+        else usage("--mask: '" + v + "' is neither uniform nor fixed");
+    });
+    flags.number("--mask-ratio", o.mask_ratio).parse(argc, argv);
     examples::default_suites(o.suites, o.quick);
     if (o.tasks == 0) o.tasks = 1;
     if (o.demos == 0) o.demos = o.quick ? 10 : 50;
@@ -129,6 +141,7 @@ options parse(int argc, char** argv) {
         o.steps < 1 || o.latency_reps < 1)
         usage("an option is out of range (tasks 1..10, demos 1..50, inits 1..50, seeds/threads/jobs/batch/steps/reps >= 1)");
     if (o.flow_steps < 1 || o.flow_steps > 1000) usage("--flow-steps " + std::to_string(o.flow_steps) + " is out of range 1..1000");
+    if (!(o.mask_ratio > 0 && o.mask_ratio <= 1)) usage("--mask-ratio " + std::to_string(o.mask_ratio) + " is outside (0, 1]");
     examples::check_eval_window(o.eval_first, o.eval_inits, usage);
     return o;
 }
@@ -247,6 +260,8 @@ value run_fingerprint(const options& o) {
     value c = examples::recipe_fingerprint("diva", 1, o);
     c.set("flow_steps", value::make_number(std::uint64_t(o.flow_steps)));
     c.set("latency_reps", value::make_number(std::uint64_t(o.latency_reps)));
+    c.set("mask_schedule", value::make_string(std::string(recipes::mask_schedule_name(o.mask))));
+    if (o.mask == recipes::mask_schedule::fixed) c.set("mask_ratio", value::make_number(o.mask_ratio));
     return c;
 }
 
@@ -290,7 +305,10 @@ struct trained {
 template <class M>
 trained<M> train_variant(const variant& v, const sim::dataset& demos, const tok_t& tok, std::uint64_t sd, const options& o) {
     trained<M> t;
-    t.model = std::make_unique<M>(policies::world_tokenizer(), recipes::diva_config{.mode = v.mode});
+    recipes::diva_config dc{.mode = v.mode};
+    dc.schedule = o.mask;
+    dc.mask_ratio = float(o.mask_ratio);
+    t.model = std::make_unique<M>(policies::world_tokenizer(), dc);
     M& m = *t.model;
     rng init_rng(sd);
     m.init(init_rng);
@@ -557,6 +575,8 @@ int main(int argc, char** argv) {
             cfg.set("eval_inits", value::make_number(std::uint64_t(o.eval_inits)));
             cfg.set("eval_first_init", value::make_number(std::uint64_t(o.eval_first)));
             cfg.set("flow_steps", value::make_number(std::uint64_t(o.flow_steps)));
+            cfg.set("mask_schedule", value::make_string(std::string(recipes::mask_schedule_name(o.mask))));
+            if (o.mask == recipes::mask_schedule::fixed) cfg.set("mask_ratio", value::make_number(o.mask_ratio));
             cfg.set("seeds", value::make_number(std::uint64_t(o.seeds)));
             cfg.set("jobs", value::make_number(std::uint64_t(o.jobs)));
             cfg.set("action_tokens", value::make_number(std::uint64_t(La)));

@@ -281,3 +281,49 @@ TEST_CASE("diva: a tiny model trains with all three losses falling", "[recipes]"
     CHECK(last.recon < 0.7f * first.recon);
     CHECK(last.reg < 0.7f * first.reg);
 }
+
+TEST_CASE("diva: the masking schedules follow their formulas", "[recipes]") {
+    recipes::diva_config c;
+    // Uniform (the default): p = (1 - eps) t + eps with t the generator's next uniform.
+    REQUIRE(c.schedule == recipes::mask_schedule::uniform);
+    rng r(test_seed(40)), twin(test_seed(40));
+    double lo = 1, hi = 0;
+    for (int i = 0; i < 2000; ++i) {
+        const double p = c.mask_probability(r);
+        CHECK(p == (1.0 - double(c.mask_eps)) * twin.uniform_d() + double(c.mask_eps));
+        lo = std::min(lo, p);
+        hi = std::max(hi, p);
+    }
+    CHECK(lo >= double(c.mask_eps));
+    CHECK(lo < 0.01);
+    CHECK(hi > 0.99);
+    // Fixed (the paper's appendix, alpha = 0.5): p = alpha, and no draw from the generator.
+    c.schedule = recipes::mask_schedule::fixed;
+    rng before = r;
+    CHECK(c.mask_probability(r) == 0.5);
+    CHECK(r.uniform_d() == before.uniform_d());
+    c.mask_ratio = 0.f;
+    CHECK_THROWS_WITH(c.mask_probability(r), Catch::Contains("mask_ratio"));
+    c.mask_ratio = 1.5f;
+    CHECK_THROWS_WITH(c.mask_probability(r), Catch::Contains("mask_ratio"));
+
+    // In training: the masked share of the action slot is alpha under the fixed schedule and
+    // every token under alpha = 1; the plain mode masks by construction and counts nothing.
+    auto m = make_model<conv_model>(test_seed(41), recipes::diva_mode::tokens);
+    m.cfg.schedule = recipes::mask_schedule::fixed;
+    const auto b = random_batch<conv_model>(64, test_seed(42));
+    workspace ws;
+    rng noise(test_seed(43));
+    const auto half = m.eval_losses(b, ws, noise);
+    REQUIRE(half.positions == 64 * La);
+    const double share = double(half.masked) / double(half.positions);
+    INFO("masked " << half.masked << " of " << half.positions);
+    CHECK(std::abs(share - 0.5) < 4 * std::sqrt(0.25 / double(half.positions)));
+    m.cfg.mask_ratio = 1.f;
+    ws.reset();
+    const auto all = m.eval_losses(b, ws, noise);
+    CHECK(all.masked == all.positions);
+    auto plain = make_model<conv_model>(test_seed(41), recipes::diva_mode::plain);
+    ws.reset();
+    CHECK(plain.eval_losses(b, ws, noise).positions == 0);
+}

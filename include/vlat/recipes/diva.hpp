@@ -18,7 +18,9 @@
 //   codebook from the encoder's latents, then VQ training with dead-code restart until the
 //   reconstruction MSE on a fixed subset improves by less than `tol` (relative) between checks.
 // Stage 2 (diva::loss_and_backward), per sample, x_0 = tokenizer codes of the target chunk S_A:
-//   t ~ U(0, 1), p = (1 - eps) t + eps (eps = 1e-3); each action token masked with probability p.
+//   p = diva_config::mask_probability: t ~ U(0, 1), p = (1 - eps) t + eps (eps = 1e-3; the default
+//   schedule) or p = alpha (the paper's appendix, alpha = 0.5); each action token masked with
+//   probability p.
 //   L_ce    = sum over masked tokens of CE(code logits, x_0) / p, divided by B * L_act   (Eq. 4)
 //   L_recon = MSE(D_lat(H_A), S_A) + MSE(sg[H_A], H'_A) + MSE(H_A, sg[H'_A])               (Eq. 5)
 //             H_A = text-embedding rows of the ground-truth codes (the action token embeddings),
@@ -129,11 +131,32 @@ inline const char* diva_mode_name(diva_mode m) {
     return "?";
 }
 
+// The masking ratio of a training sample's action slot (mask_probability):
+//   uniform  p = (1 - eps) t + eps, t ~ U(0, 1): LLaDA's forward process, and the DIVA paper's
+//            Sec. 3.1 ("masked ... in probability t, t in [0, 1]")
+//   fixed    p = alpha: the DIVA paper's appendix A ("the masking ratio alpha [is] set as ... 0.5")
+enum class mask_schedule : std::uint8_t { uniform, fixed };
+
 struct diva_config {
     diva_mode mode = diva_mode::latent;
-    float mask_eps = 1e-3f;  // LLaDA's eps
+    float mask_eps = 1e-3f;  // LLaDA's eps (uniform schedule)
     heads::decode_options decoding{heads::unmask_strategy::group, 0, 4};
+    mask_schedule schedule = mask_schedule::uniform;
+    float mask_ratio = 0.5f;  // alpha of the fixed schedule, in (0, 1]
+
+    // The probability with which each action token of one sample is masked; draws one uniform
+    // from r under the uniform schedule and none under the fixed one.
+    double mask_probability(rng& r) const {
+        if (schedule == mask_schedule::fixed) {
+            VLAT_CHECK(mask_ratio > 0.f && mask_ratio <= 1.f, "diva_config: mask_ratio " << mask_ratio << " is outside (0, 1]");
+            return double(mask_ratio);
+        }
+        VLAT_CHECK(mask_eps > 0.f && mask_eps < 1.f, "diva_config: mask_eps " << mask_eps << " is outside (0, 1)");
+        return (1.0 - double(mask_eps)) * r.uniform_d() + double(mask_eps);
+    }
 };
+
+inline std::string_view mask_schedule_name(mask_schedule s) { return s == mask_schedule::fixed ? "fixed" : "uniform"; }
 
 template <class Backbone, class Tokenizer, class Head, std::size_t Words>
 struct diva {
@@ -221,6 +244,7 @@ struct diva {
         float ce = 0, recon = 0, reg = 0;  // terms that are off in a mode stay 0
         float recon_chunk = 0, recon_to_embed = 0, recon_to_hidden = 0;  // the three terms of L_recon
         float total = 0;
+        std::size_t masked = 0, positions = 0;  // masked action tokens / action tokens of the batch (0 / 0 in plain mode)
     };
 
     // The stop-gradient sides of L_recon's last two terms held fixed: the first eval_losses call
@@ -424,16 +448,18 @@ private:
         auto ids = ws.alloc_span<std::int32_t>(n);
         auto labels = ws.alloc_span<std::int32_t>(n);
         auto w = ws.alloc_span<float>(n);
+        std::size_t n_masked = 0;
         for (std::size_t s = 0; s < B; ++s) {
             if (!tokens_on) {
                 for (std::size_t i = 0; i < L_act; ++i) ids[s * L_act + i] = mask_token();
                 continue;
             }
             action_tokenizer.encode(target.middle_rows(s * C, C), x0.subspan(s * L_act, L_act), ws);
-            const double p = (1.0 - double(cfg.mask_eps)) * r.uniform_d() + double(cfg.mask_eps);
+            const double p = cfg.mask_probability(r);
             for (std::size_t i = 0; i < L_act; ++i) {
                 const std::size_t k = s * L_act + i;
                 const bool masked = r.uniform_d() < p;
+                n_masked += masked;
                 ids[k] = masked ? mask_token() : code_id(x0[k]);
                 labels[k] = masked ? x0[k] : heads::ignore_index;
                 w[k] = float(1.0 / p);
@@ -446,6 +472,10 @@ private:
         auto dh = ws.alloc_matrix<float, D>(n);
         std::memset(dh.data(), 0, dh.size() * sizeof(float));
         losses Ls;
+        if (tokens_on) {
+            Ls.masked = n_masked;
+            Ls.positions = n;
+        }
         auto& emb = backbone.text_embed.weight;
         if (tokens_on) {
             auto z = ws.alloc_dmatrix<float>(n, K);
