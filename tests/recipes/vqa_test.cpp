@@ -51,6 +51,17 @@ const recipes::vqa_set& small_set() {
     return s;
 }
 
+// The short training run of the tests below: 500 steps of batch 16 at lr 2e-3.
+recipes::vqa_train_options short_run() {
+    recipes::vqa_train_options o;
+    o.steps = 500;
+    o.batch = 16;
+    o.warmup = 20;
+    o.lr = 2e-3;
+    o.seed = 5;
+    return o;
+}
+
 }  // namespace
 
 TEST_CASE("vqa: ground truth on a hand-built scene", "[policies]") {
@@ -222,12 +233,7 @@ TEST_CASE("vqa: a short training run beats the majority baseline", "[policies]")
     rng r(test_seed(21));
     bb.init(r);
     const auto before = recipes::vqa_accuracy(bb, set);
-    recipes::vqa_train_options o;
-    o.steps = 500;
-    o.batch = 16;
-    o.warmup = 20;
-    o.lr = 2e-3;
-    o.seed = 5;
+    const recipes::vqa_train_options o = short_run();
     float first = 0;
     const double last = recipes::train_vqa(bb, set, o, [&](const recipes::vqa_step_log& l) {
         if (l.step == 0) first = l.loss;
@@ -295,12 +301,7 @@ TEST_CASE("vqa: the erosion measurement falls when the adapters destroy the lang
     policies::backbone<small_cfg> pre(tok().size());
     rng r(test_seed(21));
     pre.init(r);
-    recipes::vqa_train_options o;
-    o.steps = 500;
-    o.batch = 16;
-    o.warmup = 20;
-    o.lr = 2e-3;
-    o.seed = 5;
+    const recipes::vqa_train_options o = short_run();
     recipes::train_vqa(pre, set, o, [](const recipes::vqa_step_log&) {});
     const double base = recipes::vqa_accuracy(pre, set).accuracy();
     const double majority = recipes::vqa_majority_baseline(set).overall;
