@@ -4,8 +4,8 @@
 //
 //   univla [--quick] [--seeds N] [--tasks N] [--demos N] [--lam-steps N] [--pretrain-steps N]
 //          [--decoder-steps N] [--batch N] [--lr X] [--eval-inits N] [--eval-first N] [--threads N]
-//          [--jobs N] [--no-baseline] [--lam-only] [--only KEY[,KEY...]] [--out DIR] [--fresh]
-//          [--json FILE] [--min-success P]
+//          [--jobs N] [--no-baseline] [--lam-only] [--only KEY[,KEY...]] [--cache DIR] [--out DIR]
+//          [--fresh] [--json FILE] [--min-success P]
 //
 // Task subset: the first --tasks tasks of libero_spatial (2; --quick 1). Data per task:
 //   video A   the Panda (the demonstrations' world), init ids 50 .. 50 + demos - 1 (50; --quick 10), with
@@ -15,8 +15,11 @@
 //   demos     the Panda's expert demonstrations of those init ids (plain render, with actions):
 //             the labelled set; the decoder sees 10%, 25%, 50% or 100% of them per task
 // Per seed (1..N; --quick: 1):
-//   features  a frozen, freshly initialised vision backbone (seed 2024 for every run: D = 32,
-//             one block, 16 x 16 patches): 16 per-patch tokens of width 32 per agentview frame
+//   features  the pretrained mini-VLM (recipes/pretrained.hpp: policies::tiny_vlm, VQA-pretrained,
+//             frozen; read from the cache in --cache DIR, default $VLAT_CACHE_DIR, else
+//             <build>/vlat_cache, or pretrained into it on first use; --quick: the quick recipe)
+//             on the agentview frame alone: 16 per-patch tokens of width 128 per frame; the LAM
+//             table adds, as a reference, the same probes from the feature change f_{t+8} - f_t
 //   LAM       frame pairs (o_t, o_{t+8}) of both videos: stage 1 (language to the decoder),
 //             stage 2 (task-centric codebook, the stage-1 codebook frozen) and, for comparison,
 //             a single-stage (Genie) model trained for the steps of both stages
@@ -45,6 +48,7 @@
 // ranks (recipes/runs.hpp); rank 0 prints the tables and writes the files.
 // Files in DIR (default univla_out): runs/, data_efficiency.svg; --json FILE: every number of the tables.
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -54,11 +58,14 @@
 #include <map>
 #include <memory>
 #include <mutex>
-#include <set>
 #include <string>
+#include <thread>
+#include <tuple>
+#include <utility>
 #include <vector>
 
 #include "../common/args.hpp"
+#include "../common/cache.hpp"
 #include "../common/comm.hpp"
 #include "../common/results.hpp"
 #include "vlat/analysis/probe.hpp"
@@ -68,10 +75,12 @@
 #include "vlat/kernels/thread_pool.hpp"
 #include "vlat/policies/backbone.hpp"
 #include "vlat/policies/policy.hpp"
+#include "vlat/policies/presets.hpp"
 #include "vlat/policies/runner.hpp"
 #include "vlat/policies/vocabulary.hpp"
 #include "vlat/recipes/harness.hpp"
 #include "vlat/recipes/latent_action_model.hpp"
+#include "vlat/recipes/pretrained.hpp"
 #include "vlat/recipes/univla.hpp"
 #include "vlat/sim.hpp"
 #include "vlat/sim/distractor_video.hpp"
@@ -82,10 +91,9 @@ namespace {
 using namespace vlat;
 using io::json::value;
 
-// Frozen feature encoder: 64x64 agentview in 16x16 patches, D = 32, 2 heads, 1 block, a 1-word
-// text slot (always padding), no proprio, no CLS.
-using fx_bb = policies::backbone<policies::backbone_config<32, 2, 64, 1, 1, 0, 1, false, false, gelu_erf, 64, 16, 0>>;
-using features_t = recipes::backbone_patch_features<fx_bb>;
+// Frozen feature encoder: the pretrained mini-VLM (D = 128, 3 blocks) on the 64x64 agentview in
+// 16x16 patches, the wrist camera and proprio zero, the text slot all padding.
+using features_t = recipes::backbone_patch_features<policies::tiny_vlm>;
 constexpr std::size_t NF = features_t::tokens, FD = features_t::dim;
 // LAM: width 64, 4 heads, MLP 128, 2 + 2 blocks, 4 queries, 16 codes of width 16.
 using lam_t = recipes::latent_action_model<recipes::lam_config<NF, FD, 64, 4, 128, 2, 2, FD, 4, 16, 16>>;
@@ -108,7 +116,7 @@ struct options {
     std::uint64_t lam_steps = 0, pretrain_steps = 0, decoder_steps = 0;
     std::size_t batch = 0;
     double lr = 1e-3, min_success = -1;
-    std::string out = "univla_out", json;
+    std::string out = "univla_out", json, cache = examples::default_cache_dir();
     std::vector<std::string> only;  // variant keys; empty = all
 };
 
@@ -117,7 +125,8 @@ struct options {
     examples::usage_exit("univla", why,
                         "usage: univla [--quick] [--seeds N] [--tasks N] [--demos N] [--lam-steps N] [--pretrain-steps N]\n"
                         "  [--decoder-steps N] [--batch N] [--lr X] [--eval-inits N] [--eval-first N] [--threads N] [--jobs N]\n"
-                        "  [--no-baseline] [--lam-only] [--only KEY[,KEY...]] [--out DIR] [--fresh] [--json FILE] [--min-success P]\n"
+                        "  [--no-baseline] [--lam-only] [--only KEY[,KEY...]] [--cache DIR] [--out DIR] [--fresh] [--json FILE]\n"
+                        "  [--min-success P]\n"
                         "  variant keys: tc, ti, genie, tc_novisual, tc_history, tc_10, tc_25, tc_50, scratch_10, scratch_25,\n"
                         "  scratch_50, scratch_100\n"
                         "  flags: docs/recipes/univla.md\n");
@@ -133,6 +142,7 @@ options parse(int argc, char** argv) {
         .toggle("--fresh", o.fresh)
         .toggle("--no-baseline", o.baseline, false)
         .toggle("--lam-only", o.lam_only)
+        .text("--cache", o.cache)
         .parse(argc, argv);
     if (o.tasks == 0) o.tasks = o.quick ? 1 : 2;
     if (o.demos == 0) o.demos = o.quick ? 10 : 50;
@@ -256,22 +266,21 @@ struct labelled {
     lam_report rep;
 };
 
-// Held-out R^2 of ridge probes (lambda 1) from the one-hot codes of a pair (Q x K) to (a) the mean
+// Held-out R^2 of ridge probes (lambda 1) from a pair's inputs x(t) (width d) to (a) the mean
 // normalized expert action over a[t .. t+k) on the labelled demos and (b) the moving object's
 // displacement y(t+k) - y(t) on the Panda's distractor video; fit on even episodes, tested on odd.
-void code_probes(labelled& lab, const sim::dataset& demos, const std::vector<sim::video_episode>& video) {
+// x_demo(e, t, x) / x_video(e, t, x) append the inputs of pair t of demo / video episode e.
+template <class XDemo, class XVideo>
+std::pair<double, double> pair_probes(std::size_t d, const sim::dataset& demos, const std::vector<sim::video_episode>& video,
+                                      XDemo&& x_demo, XVideo&& x_video) {
     const policies::normalizer an(sim::action_stats(demos), policies::norm_mode::q01_q99);
-    constexpr std::size_t d = Q * K;
-    auto onehot = [](const std::vector<std::int32_t>& ids, std::size_t t, std::vector<double>& x) {
-        for (std::size_t q = 0; q < Q; ++q)
-            for (std::size_t k = 0; k < K; ++k) x.push_back(ids[t * Q + q] == std::int32_t(k) ? 1.0 : 0.0);
-    };
+    std::pair<double, double> r2;
     {
         std::vector<double> xs[2], ys[2];
         for (std::size_t e = 0; e < demos.episodes.size(); ++e) {
             const auto& acts = demos.episodes[e].actions;
             for (std::size_t t = 0; t < acts.size(); ++t) {
-                onehot(lab.demos[e], t, xs[e % 2]);
+                x_demo(e, t, xs[e % 2]);
                 for (std::size_t j = 0; j < 7; ++j) {
                     double m = 0;
                     for (std::size_t i = t; i < std::min(acts.size(), t + GAP); ++i) m += an.normalize(acts[i][j], j);
@@ -279,7 +288,7 @@ void code_probes(labelled& lab, const sim::dataset& demos, const std::vector<sim
                 }
             }
         }
-        lab.rep.action_r2 = analysis::ridge_probe_r2(xs[0], ys[0], xs[1], ys[1], d, 7, 1.0);
+        r2.first = analysis::ridge_probe_r2(xs[0], ys[0], xs[1], ys[1], d, 7, 1.0);
     }
     {
         std::vector<double> xs[2], ys[2];
@@ -290,14 +299,50 @@ void code_probes(labelled& lab, const sim::dataset& demos, const std::vector<sim
             const auto& v = video[e];
             const int T = int(v.size());
             for (int t = 0; t < T; ++t) {
-                onehot(lab.video[e], std::size_t(t), xs[n % 2]);
+                x_video(e, std::size_t(t), xs[n % 2]);
                 ys[n % 2].push_back(sim::distractor_object_y(ds, v.seed, std::min(t + int(GAP), T - 1)) -
                                     sim::distractor_object_y(ds, v.seed, t));
             }
             ++n;
         }
-        lab.rep.distractor_r2 = analysis::ridge_probe_r2(xs[0], ys[0], xs[1], ys[1], d, 1, 1.0);
+        r2.second = analysis::ridge_probe_r2(xs[0], ys[0], xs[1], ys[1], d, 1, 1.0);
     }
+    return r2;
+}
+
+// The probes from the one-hot codes of a pair (Q x K).
+void code_probes(labelled& lab, const sim::dataset& demos, const std::vector<sim::video_episode>& video) {
+    auto onehot = [](const std::vector<std::int32_t>& ids, std::size_t t, std::vector<double>& x) {
+        for (std::size_t q = 0; q < Q; ++q)
+            for (std::size_t k = 0; k < K; ++k) x.push_back(ids[t * Q + q] == std::int32_t(k) ? 1.0 : 0.0);
+    };
+    std::tie(lab.rep.action_r2, lab.rep.distractor_r2) =
+        pair_probes(Q * K, demos, video, [&](std::size_t e, std::size_t t, std::vector<double>& x) { onehot(lab.demos[e], t, x); },
+                    [&](std::size_t e, std::size_t t, std::vector<double>& x) { onehot(lab.video[e], t, x); });
+}
+
+// The same probes from the feature change itself, f_{t+k} - f_t, without a LAM: per patch
+// (NF x FD inputs) or averaged over the patches (FD inputs). What the frozen features hold about
+// the action and the distractor, the reference for the codes' probes.
+std::pair<double, double> feature_probes(bool pooled, const std::vector<lam_episode>& lam_demos, const std::vector<lam_episode>& lam_video,
+                                         const sim::dataset& demos, const std::vector<sim::video_episode>& video) {
+    auto change = [pooled](const lam_episode& e, std::size_t t, std::vector<double>& x) {
+        const std::size_t k = std::min(t + GAP, e.steps - 1);
+        const float* a = e.feat.data() + t * NF * FD;
+        const float* b = e.feat.data() + k * NF * FD;
+        if (!pooled) {
+            for (std::size_t i = 0; i < NF * FD; ++i) x.push_back(double(b[i]) - double(a[i]));
+            return;
+        }
+        for (std::size_t j = 0; j < FD; ++j) {
+            double m = 0;
+            for (std::size_t p = 0; p < NF; ++p) m += double(b[p * FD + j]) - double(a[p * FD + j]);
+            x.push_back(m / double(NF));
+        }
+    };
+    return pair_probes(pooled ? FD : NF * FD, demos, video,
+                       [&](std::size_t e, std::size_t t, std::vector<double>& x) { change(lam_demos[e], t, x); },
+                       [&](std::size_t e, std::size_t t, std::vector<double>& x) { change(lam_video[e], t, x); });
 }
 
 double tail_mean(const std::vector<double>& v) {
@@ -400,14 +445,18 @@ seed_result seed_result_from_json(const value& v) {
     return r;
 }
 
+// The mini-VLM whose vision side gives the frame features.
+recipes::mini_vlm_recipe mini_vlm_recipe_of(const options& o) { return o.quick ? recipes::mini_vlm_recipe::quick() : recipes::mini_vlm_recipe{}; }
+
 // Everything that shapes a (variant, seed) run's result except its key (--seeds, --only,
-// --threads, --jobs and --json do not). Bump "format" when a run computes something else or is
-// stored differently.
+// --threads, --jobs, --cache and --json do not; the feature encoder enters as the mini-VLM's
+// cache key). Bump "format" when a run computes something else or is stored differently.
 value run_fingerprint(const options& o) {
     value c = value::make_object();
     c.set("program", value::make_string("univla"));
-    c.set("format", value::make_number(std::uint64_t(2)));
+    c.set("format", value::make_number(std::uint64_t(3)));
     c.set("quick", value::make_bool(o.quick));
+    c.set("features", value::make_string("mini_vlm-" + recipes::mini_vlm_key(mini_vlm_recipe_of(o), policies::world_tokenizer())));
     c.set("tasks", value::make_number(std::uint64_t(o.tasks)));
     c.set("demos_per_task", value::make_number(std::uint64_t(o.demos)));
     c.set("lam_steps", value::make_number(o.lam_steps));
@@ -630,50 +679,60 @@ int main(int argc, char** argv) {
         std::fprintf(stderr, "univla: %zu demonstrations (%zu steps), %zu video episodes (%zu frames, 2 embodiments) in %.1f s\n",
                      demos.episodes.size(), demos.steps(), video.size(), video_frames, now() - t_start);
 
-        // ---- frozen features ------------------------------------------------------------------
-        const auto tok = policies::world_tokenizer();
-        features_t fx;
-        {
-            rng r(2024);
-            fx.backbone.set_vocab(tok.size());
-            fx.backbone.init(r);
-        }
+        // ---- frozen features: the pretrained mini-VLM's vision side ----------------------------
+        kernels::set_default_threads(std::size_t(o.threads));  // a first-use pretraining uses them all
+        const auto log = [](const std::string& m) { std::fprintf(stderr, "univla: %s\n", m.c_str()); };
+        auto vlm = examples::root_first(comm, [&] { return recipes::pretrained_mini_vlm(o.cache, mini_vlm_recipe_of(o), log); });
+        std::fprintf(stderr, "univla: frame features from the mini-VLM %s (%s; held-out VQA accuracy %.1f %%, per-type majority %.1f %%)\n",
+                     vlm.key.c_str(), vlm.path.c_str(), 100 * vlm.scores.heldout_all, 100 * vlm.scores.majority_all);
+        kernels::set_default_threads(1);
+        const features_t fx{std::move(vlm.pre.model)};
+        const policies::word_tokenizer tok = std::move(vlm.pre.tokenizer);
         const double tf = now();
-        std::vector<lam_episode> lam_video, lam_demos;
+        std::vector<lam_episode> lam_video(video.size()), lam_demos(demos.episodes.size());
         {
-            workspace ws;
-            auto make = [&](const std::vector<sim::rgb_image>& frames, const std::string& lang) {
-                lam_episode e;
+            // Episodes spread over --jobs threads (kernels on one thread each); deterministic.
+            auto make = [&](lam_episode& e, const std::vector<sim::rgb_image>& frames, const std::string& lang, workspace& ws) {
                 e.feat = episode_features(fx, frames, ws);
                 e.lang.resize(FD);
                 recipes::instruction_embedding(fx.backbone, tok, lang, e.lang);
                 e.steps = frames.size();
-                return e;
             };
-            for (const auto& v : video) lam_video.push_back(make(v.agentview, v.language));
-            for (const auto& d : demos.episodes) lam_demos.push_back(make(d.agentview, d.language));
+            const std::size_t n = video.size() + demos.episodes.size();
+            std::atomic<std::size_t> next{0};
+            auto work = [&] {
+                workspace ws;
+                for (std::size_t i; (i = next.fetch_add(1)) < n;) {
+                    if (i < video.size()) make(lam_video[i], video[i].agentview, video[i].language, ws);
+                    else {
+                        const auto& d = demos.episodes[i - video.size()];
+                        make(lam_demos[i - video.size()], d.agentview, d.language, ws);
+                    }
+                }
+            };
+            std::vector<std::thread> pool;
+            for (int j = 1; j < o.jobs; ++j) pool.emplace_back(work);
+            work();
+            for (auto& t : pool) t.join();
         }
+        kernels::set_default_threads(kernel_threads);
         std::fprintf(stderr, "univla: features of %zu frames in %.1f s\n", video_frames + demos.steps(), now() - tf);
+        // The reference probes: the feature change itself, per patch and averaged over patches.
+        const double tp = now();
+        const auto feat_probe = feature_probes(false, lam_demos, lam_video, demos, video);
+        const auto pooled_probe = feature_probes(true, lam_demos, lam_video, demos, video);
+        std::fprintf(stderr, "univla: feature-change probes in %.1f s (R2 -> action %.3f per patch, %.3f pooled)\n", now() - tp,
+                     feat_probe.first, pooled_probe.first);
 
         experiment X{o, demos, video, recipes::task_specs(sim::suite::spatial, o.tasks, o.eval_first, o.eval_first + o.eval_inits),
                      kernel_threads, eval_threads};
-        std::map<std::string, lam_report> lam_rep;  // averaged over the seeds that report it
-        std::map<std::string, int> lam_seeds;
+        std::map<std::string, std::map<int, lam_report>> lam_by_seed;  // LAM -> seed -> its report
         std::map<std::string, run_result> res;
         const auto vars = variants(o);
         if (o.lam_only) {
             for (int seed = 0; seed < o.seeds; ++seed) {
                 const auto L = train_lams(std::uint64_t(seed + 1), o, lam_video, lam_demos, demos, video);
-                for (const auto& [k, l] : L.labs) {
-                    auto& a = lam_rep[k];
-                    a.recon += l.rep.recon;
-                    a.recon_copy += l.rep.recon_copy;
-                    a.used += l.rep.used;
-                    a.perplexity += l.rep.perplexity;
-                    a.action_r2 += l.rep.action_r2;
-                    a.distractor_r2 += l.rep.distractor_r2;
-                    ++lam_seeds[k];
-                }
+                for (const auto& [k, l] : L.labs) lam_by_seed[k][seed + 1] = l.rep;
             }
         } else {
             // ---- policies: one (variant, seed) run per job ------------------------------------
@@ -713,7 +772,6 @@ int main(int argc, char** argv) {
                                                              .validate = [](const value& v) { (void)seed_result_from_json(v); }, .comm = &comm});
             if (!comm.is_root()) return examples::exit_ok;  // rank 0 reports
             // The LAM table from the runs that learned each LAM's codes, one report per seed.
-            std::map<std::string, std::set<int>> lam_seen;
             for (std::size_t vi = 0; vi < vars.size(); ++vi) {
                 run_result& rr = res[vars[vi].key];
                 for (int seed = 0; seed < o.seeds; ++seed) {
@@ -723,28 +781,48 @@ int main(int argc, char** argv) {
                     rr.ce += sr.ce / o.seeds;
                     rr.l1 += sr.l1 / o.seeds;
                     rr.seconds += sr.seconds;
-                    if (lam_seen[vars[vi].lam].insert(seed).second) {
-                        auto& a = lam_rep[vars[vi].lam];
-                        a.recon += sr.lam.recon;
-                        a.recon_copy += sr.lam.recon_copy;
-                        a.used += sr.lam.used;
-                        a.perplexity += sr.lam.perplexity;
-                        a.action_r2 += sr.lam.action_r2;
-                        a.distractor_r2 += sr.lam.distractor_r2;
-                        ++lam_seeds[vars[vi].lam];
-                    }
+                    lam_by_seed[vars[vi].lam].emplace(seed + 1, sr.lam);
                 }
             }
         }
-        for (auto& [k, a] : lam_rep) {
-            const double n = double(lam_seeds[k]);
-            a.recon /= n;
-            a.recon_copy /= n;
-            a.used /= n;
-            a.perplexity /= n;
-            a.action_r2 /= n;
-            a.distractor_r2 /= n;
+        // Means over the seeds that report each LAM, and the per-seed probe values.
+        std::map<std::string, lam_report> lam_rep;
+        std::map<std::string, std::vector<double>> action_r2, distractor_r2;  // in seed order
+        for (const auto& [k, per] : lam_by_seed) {
+            auto& a = lam_rep[k];
+            const double n = double(per.size());
+            for (const auto& [sd, r] : per) {
+                a.recon += r.recon / n;
+                a.recon_copy += r.recon_copy / n;
+                a.used += r.used / n;
+                a.perplexity += r.perplexity / n;
+                a.action_r2 += r.action_r2 / n;
+                a.distractor_r2 += r.distractor_r2 / n;
+                action_r2[k].push_back(r.action_r2);
+                distractor_r2[k].push_back(r.distractor_r2);
+            }
         }
+        // "0.073 ± 0.021 (t95, 3 seeds)" / "0.073 (1 seed)"; per seed "0.05 / 0.08 / 0.09".
+        auto mean_cell = [](const std::vector<double>& xs) {
+            double m = 0;
+            for (double x : xs) m += x / double(xs.size());
+            if (xs.size() < 2) return recipes::fixed(m, 3) + " (1 seed)";
+            const auto [lo, hi] = recipes::mean_t95(xs);
+            return recipes::fixed(m, 3) + " ± " + recipes::fixed((hi - lo) / 2, 3) + " (t95, " + std::to_string(xs.size()) + " seeds)";
+        };
+        auto seeds_cell = [](const std::vector<double>& xs) {
+            std::string c;
+            for (double x : xs) c += (c.empty() ? "" : " / ") + recipes::fixed(x, 3);
+            return c;
+        };
+        // Paired over the seeds both LAMs report: a - b per seed.
+        auto paired = [&](const std::string& a, const std::string& b) {
+            std::vector<double> d;
+            if (!lam_by_seed.count(a) || !lam_by_seed.count(b)) return d;
+            for (const auto& [sd, r] : lam_by_seed[a])
+                if (const auto it = lam_by_seed[b].find(sd); it != lam_by_seed[b].end()) d.push_back(r.action_r2 - it->second.action_r2);
+            return d;
+        };
         auto has = [&](const std::string& key) { return res.count(key) > 0; };
 
         // ---- tables -------------------------------------------------------------------------------
@@ -761,14 +839,34 @@ int main(int argc, char** argv) {
                 if (!lam_rep.count(k)) continue;
                 const auto& r = lam_rep[k];
                 rows.push_back({lam_name(k), recipes::fixed(r.recon, 4), recipes::fixed(r.recon_copy, 4), recipes::fixed(100 * r.used, 0) + "%",
-                                recipes::fixed(r.perplexity, 2), recipes::fixed(r.action_r2, 3), recipes::fixed(r.distractor_r2, 3)});
+                                recipes::fixed(r.perplexity, 2), mean_cell(action_r2[k]), seeds_cell(action_r2[k]),
+                                mean_cell(distractor_r2[k])});
             }
+            rows.push_back({"reference: f_{t+8} - f_t, per patch (no codes)", "-", "-", "-", "-", recipes::fixed(feat_probe.first, 3), "-",
+                            recipes::fixed(feat_probe.second, 3)});
+            rows.push_back({"reference: f_{t+8} - f_t, mean over patches (no codes)", "-", "-", "-", "-", recipes::fixed(pooled_probe.first, 3),
+                            "-", recipes::fixed(pooled_probe.second, 3)});
             std::printf("%s\n", recipes::markdown_table({"latent action model", "recon MSE", "copy-f_t MSE", "codes used", "perplexity",
-                                                          "R2 codes -> expert action", "R2 codes -> distractor motion"},
+                                                          "R2 codes -> expert action", "per seed", "R2 codes -> distractor motion"},
                                                          rows)
                                     .c_str());
-            std::printf("(R2: held-out ridge probes from the one-hot codes; expert action = mean normalized action over the 8 steps "
-                        "of the pair, on the labelled demos; distractor motion = the moving box's y(t+8) - y(t), on the Panda video.)\n\n");
+            std::printf("(R2: held-out ridge probes from the one-hot codes, or from the feature change in the reference rows; expert action = mean normalized action over the 8 steps "
+                        "of the pair, on the labelled demos; distractor motion = the moving box's y(t+8) - y(t), on the Panda video; "
+                        "mean over seeds with a Student-t 95%% interval.)\n\n");
+            std::vector<std::vector<std::string>> diffs;
+            for (const auto& [a, b] : std::vector<std::pair<std::string, std::string>>{{"TC", "TI"}, {"TC", "Genie"}, {"Genie", "TI"}}) {
+                const auto d = paired(a, b);
+                if (d.empty()) continue;
+                std::string verdict = "1 seed: no interval";
+                if (d.size() >= 2) {
+                    const auto [lo, hi] = recipes::mean_t95(d);
+                    verdict = lo > 0 ? "yes (interval above 0)" : hi < 0 ? "no: reversed (interval below 0)" : "cannot tell (interval holds 0)";
+                }
+                diffs.push_back({std::string(a) + " - " + b, seeds_cell(d), mean_cell(d), verdict});
+            }
+            if (!diffs.empty())
+                std::printf("%s\n", recipes::markdown_table({"R2 -> expert action, paired by seed", "per seed", "mean [t95]", "first > second?"}, diffs)
+                                        .c_str());
         }
         if (!o.lam_only) {
             auto row = [&](const std::string& label, const std::string& key) {
@@ -852,9 +950,22 @@ int main(int argc, char** argv) {
             cfg.set("queries", value::make_number(std::uint64_t(Q)));
             cfg.set("frame_gap", value::make_number(std::uint64_t(GAP)));
             cfg.set("chunk", value::make_number(std::uint64_t(C)));
+            cfg.set("features", value::make_string("mini_vlm-" + recipes::mini_vlm_key(mini_vlm_recipe_of(o), policies::world_tokenizer())));
             root.set("config", std::move(cfg));
             value lj = value::make_object();
-            for (auto& [k, r] : lam_rep) lj.set(k, lam_to_json(r));
+            for (auto& [k, r] : lam_rep) {
+                value x = lam_to_json(r);
+                value per = value::make_object();
+                for (const auto& [sd, sr] : lam_by_seed[k]) per.set("seed" + std::to_string(sd), lam_to_json(sr));
+                x.set("per_seed", std::move(per));
+                lj.set(k, std::move(x));
+            }
+            value fp = value::make_object();
+            fp.set("per_patch_action_r2", value::make_number(feat_probe.first));
+            fp.set("per_patch_distractor_r2", value::make_number(feat_probe.second));
+            fp.set("pooled_action_r2", value::make_number(pooled_probe.first));
+            fp.set("pooled_distractor_r2", value::make_number(pooled_probe.second));
+            lj.set("feature_change_reference", std::move(fp));
             root.set("lam", std::move(lj));
             value vs = value::make_object();
             for (const auto& v : vars) {

@@ -6,8 +6,8 @@
 // default, backbone_patch_features<Backbone, Pool>, runs a frozen backbone on the agentview frame
 // alone (wrist and proprio zero, the text slot all padding) and returns its final-normed outputs
 // at the image-patch positions: per-patch tokens (n_patches, D), or with Pool their mean (1, D).
-// Which weights it holds is the caller's choice (freshly initialised in the example, or a
-// VQA-pretrained tiny_vlm); it is never trained. instruction_embedding gives the stage-1 language
+// Which weights it holds is the caller's choice (examples/univla uses the VQA-pretrained
+// mini-VLM, policies::tiny_vlm from recipes/pretrained.hpp); it is never trained. instruction_embedding gives the stage-1 language
 // input: the mean of the frozen backbone's word embeddings of the instruction, scaled to unit RMS.
 //
 // Vocabulary: V_w words, then the K latent codes ACT_0 .. ACT_{K-1} (ids V_w + k), then BOS
