@@ -48,7 +48,6 @@
 // ranks (recipes/runs.hpp); rank 0 prints the tables and writes the files.
 // Files in DIR (default univla_out): runs/, data_efficiency.svg; --json FILE: every number of the tables.
 #include <algorithm>
-#include <atomic>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -59,7 +58,6 @@
 #include <memory>
 #include <mutex>
 #include <string>
-#include <thread>
 #include <tuple>
 #include <utility>
 #include <vector>
@@ -690,39 +688,20 @@ int main(int argc, char** argv) {
         const policies::word_tokenizer tok = std::move(vlm.pre.tokenizer);
         const double tf = now();
         std::vector<lam_episode> lam_video(video.size()), lam_demos(demos.episodes.size());
-        {
-            // Episodes spread over --jobs threads (kernels on one thread each); deterministic.
-            auto make = [&](lam_episode& e, const std::vector<sim::rgb_image>& frames, const std::string& lang, workspace& ws) {
-                e.feat = episode_features(fx, frames, ws);
-                e.lang.resize(FD);
-                recipes::instruction_embedding(fx.backbone, tok, lang, e.lang);
-                e.steps = frames.size();
-            };
-            const std::size_t n = video.size() + demos.episodes.size();
-            std::atomic<std::size_t> next{0};
-            auto work = [&] {
-                workspace ws;
-                for (std::size_t i; (i = next.fetch_add(1)) < n;) {
-                    if (i < video.size()) make(lam_video[i], video[i].agentview, video[i].language, ws);
-                    else {
-                        const auto& d = demos.episodes[i - video.size()];
-                        make(lam_demos[i - video.size()], d.agentview, d.language, ws);
-                    }
-                }
-            };
-            std::vector<std::thread> pool;
-            for (int j = 1; j < o.jobs; ++j) pool.emplace_back(work);
-            work();
-            for (auto& t : pool) t.join();
-        }
+        // One episode per call, spread over --jobs threads (kernels on one thread each).
+        recipes::run_jobs(video.size() + demos.episodes.size(), std::size_t(o.jobs), [&](std::size_t i) {
+            const bool is_video = i < video.size();
+            lam_episode& e = is_video ? lam_video[i] : lam_demos[i - video.size()];
+            const auto& frames = is_video ? video[i].agentview : demos.episodes[i - video.size()].agentview;
+            const std::string& lang = is_video ? video[i].language : demos.episodes[i - video.size()].language;
+            workspace ws;
+            e.feat = episode_features(fx, frames, ws);
+            e.lang.resize(FD);
+            recipes::instruction_embedding(fx.backbone, tok, lang, e.lang);
+            e.steps = frames.size();
+        });
         kernels::set_default_threads(kernel_threads);
         std::fprintf(stderr, "univla: features of %zu frames in %.1f s\n", video_frames + demos.steps(), now() - tf);
-        // The reference probes: the feature change itself, per patch and averaged over patches.
-        const double tp = now();
-        const auto feat_probe = feature_probes(false, lam_demos, lam_video, demos, video);
-        const auto pooled_probe = feature_probes(true, lam_demos, lam_video, demos, video);
-        std::fprintf(stderr, "univla: feature-change probes in %.1f s (R2 -> action %.3f per patch, %.3f pooled)\n", now() - tp,
-                     feat_probe.first, pooled_probe.first);
 
         experiment X{o, demos, video, recipes::task_specs(sim::suite::spatial, o.tasks, o.eval_first, o.eval_first + o.eval_inits),
                      kernel_threads, eval_threads};
@@ -824,6 +803,13 @@ int main(int argc, char** argv) {
             return d;
         };
         auto has = [&](const std::string& key) { return res.count(key) > 0; };
+        // The reference probes (the report's only): the feature change itself, per patch and
+        // averaged over the patches.
+        const double tp = now();
+        const auto feat_probe = feature_probes(false, lam_demos, lam_video, demos, video);
+        const auto pooled_probe = feature_probes(true, lam_demos, lam_video, demos, video);
+        std::fprintf(stderr, "univla: feature-change probes in %.1f s (R2 -> action %.3f per patch, %.3f pooled)\n", now() - tp,
+                     feat_probe.first, pooled_probe.first);
 
         // ---- tables -------------------------------------------------------------------------------
         const double wall = now() - t_start, cpu = cpu_now() - c_start;
