@@ -5,17 +5,23 @@
 //   diva [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N] [--demos N]
 //        [--steps N] [--batch N] [--lr X] [--eval-inits N] [--eval-first N] [--flow-steps N]
 //        [--threads N] [--jobs N] [--latency-reps N] [--only KEY[,KEY...]] [--out DIR] [--fresh]
-//        [--json FILE] [--min-success P] [--mask uniform|fixed] [--mask-ratio ALPHA]
+//        [--json FILE] [--min-success P] [--mask uniform|fixed] [--mask-ratio ALPHA] [--cache DIR]
 //
 // Training set: the first --tasks tasks of each --suite (task 0 of libero_spatial and of
 // libero_object by default; --quick: task 0 of libero_spatial), --demos expert demonstrations per
 // task (50; --quick 10), chunks of 16 normalized actions. Per seed (1..N; --quick: 1):
 //   stage 1   the action tokenizer (8 tokens over 64 codes per chunk) trained on every chunk
 //             until its reconstruction converges, reported beside 256-bin quantization
-//   stage 2   five models from the same initial backbone weights, same steps and batches:
+//   stage 2   ten models, the same steps and batches; the first eight from the same initial
+//             backbone weights (2 blocks, trained from their initialisation):
 //             plain-conv / plain-dp   the policy head on MASK-only action positions (L_reg)
 //             tokens                  discrete tokens, L_ce only, decoded by the tokenizer
+//             tokens-reg-conv / -dp   discrete tokens and the policy head, L_ce + L_reg
+//             tokens-recon            L_ce + L_recon, the chunk D_lat(H'_A) (no head loss)
 //             latent-conv / latent-dp L_ce + L_recon + L_reg, decoded by the policy head
+//             and two whose backbone starts from the pretrained mini-VLM (3 blocks; read from
+//             --cache DIR, default $VLAT_CACHE_DIR, else <build>/vlat_cache, or pretrained into
+//             it on first use; --quick: the quick recipe): pre-plain-conv, pre-latent-conv
 // Evaluation (EMA weights, temporal ensembling, noise-free): init ids eval-first .. eval-first +
 // eval-inits - 1 of every training task (default 10..19; ids 0..9 are for choosing defaults,
 // --eval-first 0; --quick: 10..11), SGU (G = 4) unless stated; the latent models also with PD
@@ -32,77 +38,40 @@
 // evaluation thread; --jobs 1 runs them one after another on --threads threads (default 2).
 // Each finished run is stored as DIR/runs/<variant>_seed<k>.json under a fingerprint of the
 // settings that shape it; the same command again resumes (only missing runs train), --fresh
-// recomputes all. --min-success P exits with 3 when a baseline (plain-conv, plain-dp) run pooled
-// over the seeds succeeds less often than P.
+// recomputes all. --min-success P exits with 3 when a baseline (plain-conv, plain-dp,
+// pre-plain-conv) run pooled over the seeds succeeds less often than P.
 // Under mpiexec (a build with MPI, examples/common/comm.hpp) the missing runs are spread over the
 // ranks (recipes/runs.hpp); rank 0 prints the tables and writes the files.
 // Files in DIR (default diva_out): runs/<variant>_seed<k>.json,
 // <variant>/seed<k>/{loss.csv,loss.svg,checkpoint.safetensors}; --json FILE: every number of the tables.
 #include <algorithm>
-#include <chrono>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
 #include <map>
 #include <memory>
 #include <string>
-#include <type_traits>
 #include <vector>
 
 #include "../common/args.hpp"
+#include "../common/cache.hpp"
 #include "../common/comm.hpp"
 #include "../common/results.hpp"
-#include "vlat/heads/action_tokenizer.hpp"
-#include "vlat/heads/flow_matching.hpp"
+#include "diva.hpp"
 #include "vlat/io/file.hpp"
 #include "vlat/io/json.hpp"
 #include "vlat/kernels/thread_pool.hpp"
-#include "vlat/policies/backbone.hpp"
-#include "vlat/policies/demo_set.hpp"
-#include "vlat/policies/policy.hpp"
-#include "vlat/policies/runner.hpp"
-#include "vlat/policies/vocabulary.hpp"
-#include "vlat/recipes/diva.hpp"
 #include "vlat/recipes/harness.hpp"
+#include "vlat/recipes/pretrained.hpp"
+#include "vlat/recipes/runs.hpp"
 #include "vlat/sim.hpp"
-#include "vlat/train/trainer.hpp"
 
 namespace {
 using namespace vlat;
+using namespace vlat::diva_example;
 using io::json::value;
 
-// The flagship's observation path (64x64 agentview + wrist in 16x16 patches, proprio, 20-word
-// slot) plus 8 action positions, no CLS (61 tokens), D = 128, 4 heads, MLP 512, 2 blocks.
-// Tokenizer: chunk 16 x 7 -> 8 tokens over K = 64 codes (latent 32, width 64).
-// Heads: conv1d 128 -> 128 (kernel 3) + linear to 2 steps x 7 per position; flow head of width 64,
-// 2 blocks cross-attending to the 8 action hidden states, 10 Euler steps.
-constexpr std::size_t D = 128, C = 16, patch = 16, Lw = 20, La = 8, K = 64;
-using bb_cfg = policies::backbone_config<D, 4, 4 * D, 2, Lw + La, 0, 1, true, false, gelu_erf, 64, patch, 8>;
-using bb_t = policies::backbone<bb_cfg>;
-using tok_t = heads::action_tokenizer<C, 7, La, K, 32, 64>;
-using conv_head = heads::diva_conv_head<D, La, C, 7, 128>;
-using dp_head = heads::diva_flow_head<heads::flow_matching_head<D, C, 7, 64, 4, 256, 2>>;
-using conv_model = recipes::diva<bb_t, tok_t, conv_head, Lw>;
-using dp_model = recipes::diva<bb_t, tok_t, dp_head, Lw>;
-
 constexpr std::uint64_t default_steps = 12000;  // x batch 16 (the CNN head's budget; docs/recipes/diva.md)
-
-double now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
-
-struct options {
-    bool quick = false, fresh = false;
-    int seeds = 3;
-    std::vector<sim::suite> suites;
-    int tasks = 0, demos = 0, eval_inits = 0, eval_first = 10, threads = 2, jobs = 2, latency_reps = 0;
-    std::uint64_t steps = 0;
-    std::size_t batch = 0;
-    std::size_t flow_steps = 40;  // the DP head's Euler steps per chunk at inference
-    recipes::mask_schedule mask = recipes::mask_schedule::uniform;  // --mask uniform|fixed
-    double mask_ratio = 0.5;                                         // --mask-ratio: alpha of --mask fixed
-    double lr = 1e-3, min_success = -1;
-    std::string out = "diva_out", json;
-    std::vector<std::string> only;  // variant keys; empty = all
-};
 
 [[noreturn]] void usage(const std::string& why) {
     // why == "": --help, on stdout with exit 0; else a usage error on stderr with exit 2.
@@ -110,16 +79,19 @@ struct options {
                         "usage: diva [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N] [--demos N]\n"
                         "  [--steps N] [--batch N] [--lr X] [--eval-inits N] [--eval-first N] [--flow-steps N] [--threads N]\n"
                         "  [--jobs N] [--latency-reps N] [--only KEY[,KEY...]] [--out DIR] [--fresh] [--json FILE] [--min-success P]\n"
-                        "  [--mask uniform|fixed] [--mask-ratio ALPHA]\n"
-                        "  variant keys: plain-conv, plain-dp, tokens, latent-conv, latent-dp\n"
+                        "  [--mask uniform|fixed] [--mask-ratio ALPHA] [--cache DIR]\n"
+                        "  variant keys: plain-conv, plain-dp, tokens, tokens-reg-conv, tokens-reg-dp, tokens-recon, latent-conv,\n"
+                        "  latent-dp, pre-plain-conv, pre-latent-conv\n"
                         "  flags: docs/recipes/diva.md\n");
 }
 
 options parse(int argc, char** argv) {
     options o;
+    o.cache = examples::default_cache_dir();
     examples::flag_table flags(usage);
     examples::recipe_flags(flags, o);
     flags.toggle("--fresh", o.fresh);
+    flags.text("--cache", o.cache);
     flags.number("--eval-first", o.eval_first);
     flags.number("--flow-steps", o.flow_steps);
     flags.number("--latency-reps", o.latency_reps);
@@ -146,18 +118,18 @@ options parse(int argc, char** argv) {
     return o;
 }
 
-struct variant {
-    std::string key, label;
-    recipes::diva_mode mode;
-    bool dp;  // diffusion-policy head (else convolutional)
-};
 const std::vector<variant>& all_variants() {
     static const std::vector<variant> v = {
-        {"plain-conv", "baseline: conv head, no action tokens", recipes::diva_mode::plain, false},
-        {"plain-dp", "baseline: DP head, no action tokens", recipes::diva_mode::plain, true},
-        {"tokens", "+ tokenizer (L_ce only, tokenizer decoding)", recipes::diva_mode::tokens, false},
-        {"latent-conv", "+ latent-driven learning, conv head", recipes::diva_mode::latent, false},
-        {"latent-dp", "+ latent-driven learning, DP head", recipes::diva_mode::latent, true},
+        {"plain-conv", "baseline: conv head, no action tokens", recipes::diva_mode::plain, false, false},
+        {"plain-dp", "baseline: DP head, no action tokens", recipes::diva_mode::plain, true, false},
+        {"tokens", "+ tokenizer (L_ce only, tokenizer decoding)", recipes::diva_mode::tokens, false, false},
+        {"tokens-reg-conv", "+ tokenizer, conv head, no latent-driven learning (L_ce + L_reg)", recipes::diva_mode::tokens_reg, false, false},
+        {"tokens-reg-dp", "+ tokenizer, DP head, no latent-driven learning (L_ce + L_reg)", recipes::diva_mode::tokens_reg, true, false},
+        {"tokens-recon", "+ tokenizer + L_recon, no head loss (L_ce + L_recon, chunk D_lat(H'_A))", recipes::diva_mode::tokens_recon, false, false},
+        {"latent-conv", "+ latent-driven learning, conv head (full DIVA)", recipes::diva_mode::latent, false, false},
+        {"latent-dp", "+ latent-driven learning, DP head (full DIVA)", recipes::diva_mode::latent, true, false},
+        {"pre-plain-conv", "mini-VLM backbone: baseline, conv head", recipes::diva_mode::plain, false, true},
+        {"pre-latent-conv", "mini-VLM backbone: full DIVA, conv head", recipes::diva_mode::latent, false, true},
     };
     return v;
 }
@@ -167,37 +139,11 @@ std::vector<variant> variants(const std::vector<std::string>& only) {
     for (const auto& k : only) {
         const auto& v = all_variants();
         const auto it = std::find_if(v.begin(), v.end(), [&](const variant& x) { return x.key == k; });
-        if (it == v.end()) usage("--only: unknown variant '" + k + "' (plain-conv, plain-dp, tokens, latent-conv, latent-dp)");
+        if (it == v.end()) usage("--only: unknown variant '" + k + "' (the keys are listed by --help)");
         picked.push_back(*it);
     }
     return picked;
 }
-
-struct decoder_spec {
-    std::string key, label;
-    heads::decode_options opt;
-};
-decoder_spec pd() { return {"PD", "PD (1 step)", {heads::unmask_strategy::parallel, 0, 4}}; }
-decoder_spec stu(std::size_t steps) {
-    return {"STU-" + std::to_string(steps), "STU (" + std::to_string(steps) + " steps)", {heads::unmask_strategy::token, steps, 4}};
-}
-decoder_spec sgu(std::size_t groups) {
-    return {"SGU-" + std::to_string(groups), "SGU (G = " + std::to_string(groups) + ")", {heads::unmask_strategy::group, 0, groups}};
-}
-const std::vector<decoder_spec>& latency_decoders() {
-    static const std::vector<decoder_spec> v = {pd(), stu(2), stu(4), stu(8), sgu(2), sgu(4)};
-    return v;
-}
-
-// One (variant, seed) run, as stored in DIR/runs/.
-struct seed_result {
-    sim::rate sr;                                // SGU (G = 4), or the head alone (plain)
-    std::map<std::string, sim::rate> by_decoder;  // latent models: PD, STU-8, SGU-4
-    double ce = 0, recon = 0, reg = 0;           // mean of the last 10% of steps
-    double train_seconds = 0, eval_seconds = 0;
-    recipes::tokenizer_report stage1;            // this seed's tokenizer (curve not stored)
-    std::vector<std::pair<std::size_t, double>> latency;  // seed 1's latent models: (calls, ms) per latency_decoders()
-};
 
 value to_json(const seed_result& r) {
     value o = value::make_object();
@@ -253,115 +199,17 @@ seed_result seed_result_from_json(const value& v) {
 }
 
 // Everything that shapes a (variant, seed) run's result except its key (--seeds, --only,
-// --threads, --jobs and --json do not: kernels give the same bits at any thread count, and only
-// the latency timings depend on them). Bump "format" when a run computes something else or is
-// stored differently.
-value run_fingerprint(const options& o) {
-    value c = examples::recipe_fingerprint("diva", 1, o);
+// --threads, --jobs, --cache and --json do not: kernels give the same bits at any thread count,
+// and only the latency timings depend on them; the pretrained backbone enters as the mini-VLM's
+// cache key). Bump "format" when a run computes something else or is stored differently.
+value run_fingerprint(const options& o, const recipes::mini_vlm_recipe& rec) {
+    value c = examples::recipe_fingerprint("diva", 2, o);
+    c.set("mini_vlm", value::make_string(recipes::mini_vlm_key(rec, policies::world_tokenizer())));
     c.set("flow_steps", value::make_number(std::uint64_t(o.flow_steps)));
     c.set("latency_reps", value::make_number(std::uint64_t(o.latency_reps)));
     c.set("mask_schedule", value::make_string(std::string(recipes::mask_schedule_name(o.mask))));
     if (o.mask == recipes::mask_schedule::fixed) c.set("mask_ratio", value::make_number(o.mask_ratio));
     return c;
-}
-
-template <class M>
-std::vector<float> all_chunks(const sim::dataset& demos, const M& m) {
-    const policies::demo_set<M> set(demos, m, {.shift = 0});
-    typename M::batch b;
-    b.resize(1);
-    rng r(0);
-    std::vector<float> x;
-    x.reserve(set.size() * C * 7);
-    for (std::size_t i = 0; i < set.size(); ++i) {
-        set.fill(b, 0, i, r);
-        x.insert(x.end(), b.actions.begin(), b.actions.end());
-    }
-    return x;
-}
-
-template <class M>
-double median_ms(const M& m, const typename M::batch& b, const heads::decode_options& opt, int reps, std::size_t& calls) {
-    workspace ws;
-    rng r(1);
-    std::vector<float> y(C * 7);
-    std::vector<double> t;
-    for (int i = 0; i < reps + 3; ++i) {
-        ws.reset();
-        const double t0 = now();
-        calls = m.predict(b, {y.data(), C}, ws, r, 0.f, &opt);
-        if (i >= 3) t.push_back(1e3 * (now() - t0));
-    }
-    std::sort(t.begin(), t.end());
-    return t[t.size() / 2];
-}
-
-template <class M>
-struct trained {
-    std::unique_ptr<M> model;
-    double ce = 0, recon = 0, reg = 0, seconds = 0;
-};
-
-template <class M>
-trained<M> train_variant(const variant& v, const sim::dataset& demos, const tok_t& tok, std::uint64_t sd, const options& o) {
-    trained<M> t;
-    recipes::diva_config dc{.mode = v.mode};
-    dc.schedule = o.mask;
-    dc.mask_ratio = float(o.mask_ratio);
-    t.model = std::make_unique<M>(policies::world_tokenizer(), dc);
-    M& m = *t.model;
-    rng init_rng(sd);
-    m.init(init_rng);
-    if constexpr (requires { m.head.flow.cfg.num_steps; }) m.head.flow.cfg.num_steps = o.flow_steps;
-    recipes::sincos_patch_positions(m);
-    recipes::fit_normalizers(m, demos);
-    m.action_tokenizer = tok;
-    m.freeze_tokenizer_encoder();
-    const policies::demo_set<M> data(demos, m, {.shift = 0});
-    const std::string dir = o.out + "/" + v.key + "/seed" + std::to_string(sd);
-    auto tc = recipes::recipe_trainer_config(o.steps, o.lr, sd, dir);
-    train::trainer<M> tr(m, tc);
-    workspace ws;
-    typename M::batch b;
-    std::uint64_t tail = 0;
-    const std::uint64_t tail_from = o.steps - std::max<std::uint64_t>(1, o.steps / 10);
-    const double t0 = now();
-    tr.run(
-        [&](M& mm, std::uint64_t step, rng& r) {
-            data.sample(b, o.batch, r);
-            ws.reset();
-            const auto l = mm.loss_and_backward(b, ws, r);
-            if (step >= tail_from) {
-                t.ce += l.ce;
-                t.recon += l.recon;
-                t.reg += l.reg;
-                ++tail;
-            }
-            return double(l.total);
-        },
-        nullptr, nullptr);
-    t.seconds = now() - t0;
-    const double n = double(std::max<std::uint64_t>(tail, 1));
-    t.ce /= n;
-    t.recon /= n;
-    t.reg /= n;
-    return t;
-}
-
-// Stage 1 of seed sd: the tokenizer on every normalized chunk (normalizers from the same
-// demonstrations); deterministic in sd, so every run of a seed trains the same tokenizer.
-recipes::tokenizer_report train_stage1(tok_t& tok, const sim::dataset& demos, std::uint64_t sd, bool quick) {
-    conv_model ref(policies::world_tokenizer());
-    recipes::fit_normalizers(ref, demos);
-    const auto x = all_chunks(demos, ref);
-    rng r(sd * 7919);
-    tok.init(r);
-    recipes::tokenizer_training to;
-    to.batch = 32;
-    to.warmup = quick ? 100 : 200;
-    to.min_steps = quick ? 200 : 600;
-    to.max_steps = quick ? 600 : 3000;
-    return recipes::train_action_tokenizer(tok, matrix_view<const float, 7>(x.data(), x.size() / 7), to, r);
 }
 
 // Pooled over the seeds of one variant.
@@ -390,78 +238,46 @@ int main(int argc, char** argv) {
         }
         std::fprintf(stderr, "diva: %zu demonstrations (%zu steps) of %zu tasks in %.1f s\n", demos.episodes.size(), demos.steps(),
                      tasks.size(), now() - t_start);
-        std::vector<sim::episode_spec> specs;
+        run_context ctx;
+        ctx.o = &o;
+        ctx.demos = &demos;
         for (auto [s, k] : tasks)
-            for (int i = o.eval_first; i < o.eval_first + o.eval_inits; ++i) specs.push_back({s, k, i, {}});
-        const policies::execution_config ex{.replan_every = C, .temporal_ensemble = true, .noise_scale = 0.f};
-        const std::vector<decoder_spec> compared = {pd(), stu(La), sgu(4)};
+            for (int i = o.eval_first; i < o.eval_first + o.eval_inits; ++i) ctx.specs.push_back({s, k, i, {}});
+        ctx.ex = policies::execution_config{.replan_every = C, .temporal_ensemble = true, .noise_scale = 0.f};
+        ctx.compared = {pd(), stu(La), sgu(4)};
 
         // One (variant, seed) run per job, stored as it finishes; pooled below in (variant, seed)
         // order, so the tables depend neither on --jobs nor on which runs were resumed.
         const auto vars = variants(o.only);
-        const std::size_t kernel_threads = o.jobs > 1 ? 1 : std::size_t(o.threads);
-        const int eval_threads = o.jobs > 1 ? 1 : o.threads;
+        ctx.kernel_threads = o.jobs > 1 ? 1 : std::size_t(o.threads);
+        ctx.eval_threads = o.jobs > 1 ? 1 : o.threads;
         const std::size_t n_runs = vars.size() * std::size_t(o.seeds);
         auto run_key = [&](std::size_t job) {
             return vars[job / std::size_t(o.seeds)].key + "_seed" + std::to_string(job % std::size_t(o.seeds) + 1);
         };
+        // The pretrained mini-VLM (recipes/pretrained.hpp), read from the cache or pretrained into
+        // it once, when a selected variant starts from it.
+        const recipes::mini_vlm_recipe rec = o.quick ? recipes::mini_vlm_recipe::quick() : recipes::mini_vlm_recipe{};
+        std::unique_ptr<recipes::mini_vlm<>> vlm;
+        if (std::any_of(vars.begin(), vars.end(), [](const variant& v) { return v.pretrained; })) {
+            vlm = load_mini_vlm(comm, o.cache, rec);
+            ctx.mini_vlm = &vlm->pre.model;
+        }
         auto run_one = [&](std::size_t job) {
             const auto& v = vars[job / std::size_t(o.seeds)];
-            const int seed = int(job % std::size_t(o.seeds));
-            const std::uint64_t sd = std::uint64_t(seed + 1);
+            const std::uint64_t sd = std::uint64_t(job % std::size_t(o.seeds) + 1);
             seed_result sr;
             tok_t tok;
             sr.stage1 = train_stage1(tok, demos, sd, o.quick);
             sr.stage1.curve.clear();
-            auto finish = [&](auto& t) {
-                sr.ce = t.ce;
-                sr.recon = t.recon;
-                sr.reg = t.reg;
-                sr.train_seconds = t.seconds;
-                const double t2 = now();
-                auto& m = *t.model;
-                if (v.mode == recipes::diva_mode::latent) {
-                    for (const auto& dspec : compared) {
-                        m.cfg.decoding = dspec.opt;
-                        const auto r = recipes::success_of(recipes::evaluate(m, specs, ex, sd, eval_threads, kernel_threads));
-                        sr.by_decoder[dspec.key] = r;
-                        if (dspec.key == "SGU-4") sr.sr = r;
-                    }
-                    m.cfg.decoding = sgu(4).opt;
-                } else {
-                    sr.sr = recipes::success_of(recipes::evaluate(m, specs, ex, sd, eval_threads, kernel_threads));
-                }
-                sr.eval_seconds = now() - t2;
-                if (seed == 0 && v.mode == recipes::diva_mode::latent) {
-                    // Batch 1, kernels on one thread (with --jobs 1 the pool is set to 1 and back).
-                    if (o.jobs == 1) kernels::set_default_threads(1);
-                    using M = std::remove_reference_t<decltype(m)>;
-                    typename M::batch b;
-                    const policies::demo_set<M> set(demos, m, {.shift = 0});
-                    rng r(3);
-                    b.resize(1);
-                    set.fill(b, 0, set.size() / 2, r);
-                    for (const auto& dspec : latency_decoders()) {
-                        std::size_t calls = 0;
-                        const double ms = median_ms(m, b, dspec.opt, o.latency_reps, calls);
-                        sr.latency.push_back({calls, ms});
-                    }
-                    if (o.jobs == 1) kernels::set_default_threads(kernel_threads);
-                }
-                std::fprintf(stderr, "diva: %s seed %llu: %s, train %.0f s, eval %.0f s\n", v.key.c_str(), (unsigned long long)sd,
-                             sim::format_rate(sr.sr).c_str(), t.seconds, sr.eval_seconds);
-            };
-            if (v.dp) {
-                auto t = train_variant<dp_model>(v, demos, tok, sd, o);
-                finish(t);
-            } else {
-                auto t = train_variant<conv_model>(v, demos, tok, sd, o);
-                finish(t);
-            }
+            if (v.pretrained)
+                run_pretrained(v, ctx, tok, sd, sr);
+            else
+                run_scratch(v, ctx, tok, sd, sr);
             return to_json(sr);
         };
-        kernels::set_default_threads(kernel_threads);
-        const recipes::run_store store(o.out, run_fingerprint(o));
+        kernels::set_default_threads(ctx.kernel_threads);
+        const recipes::run_store store(o.out, run_fingerprint(o, rec));
         const auto stored = recipes::run_jobs_resumable(n_runs, std::size_t(o.jobs), run_key, store, run_one,
                                                         {.fresh = o.fresh, .progress = true, .label = "diva",
                                                          .validate = [](const value& v) { (void)seed_result_from_json(v); }, .comm = &comm});
@@ -510,36 +326,84 @@ int main(int argc, char** argv) {
             std::vector<std::vector<std::string>> rows;
             for (const auto& v : vars) {
                 const auto& r = res[v.key];
-                const bool tok = v.mode != recipes::diva_mode::plain, ldpl = v.mode == recipes::diva_mode::latent;
-                rows.push_back({v.label, tok ? "yes" : "no", ldpl ? "yes" : "no",
-                                v.mode == recipes::diva_mode::tokens ? "- (tokenizer)" : (v.dp ? "DP" : "conv"), r.sr.cell(),
+                const bool tok = recipes::diva_uses_tokens(v.mode), recon = recipes::diva_uses_recon(v.mode),
+                           reg = recipes::diva_uses_reg(v.mode);
+                std::string terms;
+                for (const auto& [on, name] : {std::pair{tok, "L_ce"}, std::pair{recon, "L_recon"}, std::pair{reg, "L_reg"}})
+                    if (on) terms += (terms.empty() ? "" : " + ") + std::string(name);
+                const std::string chunk = v.mode == recipes::diva_mode::tokens       ? "tokenizer decoder"
+                                          : v.mode == recipes::diva_mode::tokens_recon ? "D_lat(H'_A)"
+                                          : v.dp                                        ? "DP head"
+                                                                                        : "conv head";
+                rows.push_back({v.label, v.pretrained ? "mini-VLM (3 blocks)" : "scratch (2 blocks)", terms, chunk, r.sr.cell(),
                                 r.sr.seed_cell(), r.sr.seeds_cell(), tok ? recipes::fixed(r.ce, 3) : "-",
-                                ldpl ? recipes::fixed(r.recon, 3) : "-", v.mode != recipes::diva_mode::tokens ? recipes::fixed(r.reg, 4) : "-"});
+                                recon ? recipes::fixed(r.recon, 3) : "-", reg ? recipes::fixed(r.reg, 4) : "-"});
             }
-            std::printf("%s\n", recipes::markdown_table({"model", "tokens", "latent-driven", "head", "SR [Wilson 95%]", "seed mean [t95]",
+            std::printf("%s\n", recipes::markdown_table({"model", "backbone", "losses", "chunk from", "SR [Wilson 95%]", "seed mean [t95]",
                                                           "per seed %", "L_ce", "L_recon", "L_reg"},
                                                          rows)
                                     .c_str());
+            // What one change adds, paired by seed (same seed: same tokenizer, initial weights and
+            // batches): success points of the second minus the first.
+            struct step {
+                const char* from;
+                const char* to;
+                const char* what;
+            };
+            const std::vector<step> steps = {
+                {"plain-conv", "tokens-reg-conv", "action tokens (DAT), conv head"},
+                {"plain-dp", "tokens-reg-dp", "action tokens (DAT), DP head"},
+                {"tokens-reg-conv", "latent-conv", "L_recon (LDPL), conv head"},
+                {"tokens-reg-dp", "latent-dp", "L_recon (LDPL), DP head"},
+                {"tokens", "tokens-recon", "L_recon without a head"},
+                {"plain-conv", "latent-conv", "full DIVA over the baseline, conv head"},
+                {"plain-dp", "latent-dp", "full DIVA over the baseline, DP head"},
+                {"plain-conv", "pre-plain-conv", "the pretrained backbone, baseline"},
+                {"latent-conv", "pre-latent-conv", "the pretrained backbone, full DIVA"},
+                {"pre-plain-conv", "pre-latent-conv", "full DIVA over the baseline, mini-VLM backbone"},
+            };
+            std::vector<std::vector<std::string>> diffs;
+            for (const auto& st : steps) {
+                if (!has(st.from) || !has(st.to)) continue;
+                const auto& a = res[st.from].sr.per_seed;
+                const auto& b = res[st.to].sr.per_seed;
+                std::vector<double> d;
+                std::string cells;
+                for (std::size_t k = 0; k < a.size() && k < b.size(); ++k) {
+                    d.push_back(100 * (b[k] - a[k]));
+                    cells += (cells.empty() ? "" : " / ") + recipes::fixed(d.back(), 0);
+                }
+                double mean = 0;
+                for (double x : d) mean += x / double(d.size());
+                std::string interval = "n/a (1 seed)", verdict = "1 seed: no interval";
+                if (d.size() >= 2) {
+                    const auto [lo, hi] = recipes::mean_t95(d);
+                    interval = recipes::fixed(mean, 1) + " [" + recipes::fixed(lo, 1) + ", " + recipes::fixed(hi, 1) + "]";
+                    verdict = lo > 0 ? "adds (interval above 0)" : hi < 0 ? "costs (interval below 0)" : "cannot tell (interval holds 0)";
+                }
+                diffs.push_back({st.what, std::string(st.to) + " - " + st.from, cells, interval, verdict});
+            }
+            if (!diffs.empty())
+                std::printf("%s\n", recipes::markdown_table({"change", "variants", "per seed (points)", "mean [t95]", "verdict"}, diffs).c_str());
         }
-        if (has("latent-conv") || has("latent-dp")) {
+        std::vector<std::string> latent_keys;
+        for (const auto& v : vars)
+            if (v.mode == recipes::diva_mode::latent) latent_keys.push_back(v.key);
+        if (!latent_keys.empty()) {
             std::printf("### Decoding (Table 3): success rate [Wilson 95%%] of the latent-driven models\n\n");
             std::vector<std::vector<std::string>> rows;
-            auto cells = [&](const std::string& key, const std::string& d, std::vector<std::string>& row) {
-                if (!has(key)) {
-                    row.insert(row.end(), {"-", "-"});
-                    return;
-                }
-                auto& r = res[key].by_decoder[d];
-                row.push_back(r.cell());
-                row.push_back(r.seed_cell());
-            };
-            for (const auto& d : compared) {
+            std::vector<std::string> header{"decoder"};
+            for (const auto& k : latent_keys) header.insert(header.end(), {k, "seed mean [t95]"});
+            for (const auto& d : ctx.compared) {
                 std::vector<std::string> row{d.label};
-                cells("latent-conv", d.key, row);
-                cells("latent-dp", d.key, row);
+                for (const auto& k : latent_keys) {
+                    auto& r = res[k].by_decoder[d.key];
+                    row.push_back(r.cell());
+                    row.push_back(r.seed_cell());
+                }
                 rows.push_back(std::move(row));
             }
-            std::printf("%s\n", recipes::markdown_table({"decoder", "conv head", "seed mean [t95]", "DP head", "seed mean [t95]"}, rows).c_str());
+            std::printf("%s\n", recipes::markdown_table(header, rows).c_str());
         }
         if (!latency.empty()) {
             std::printf("### Latency per chunk (batch 1, one kernel thread, median of %d after 3 warm-ups; seed 1)\n\n", o.latency_reps);
@@ -581,6 +445,8 @@ int main(int argc, char** argv) {
             cfg.set("jobs", value::make_number(std::uint64_t(o.jobs)));
             cfg.set("action_tokens", value::make_number(std::uint64_t(La)));
             cfg.set("codes", value::make_number(std::uint64_t(K)));
+            cfg.set("mini_vlm", value::make_string(recipes::mini_vlm_key(rec, policies::world_tokenizer())));
+            if (vlm) cfg.set("mini_vlm_heldout_vqa", value::make_number(vlm->scores.heldout_all));
             value sl = value::make_array();
             for (auto s : o.suites) sl.push_back(value::make_string(std::string(sim::suite_name(s))));
             cfg.set("suites", std::move(sl));
@@ -604,6 +470,7 @@ int main(int argc, char** argv) {
                 x.set("label", value::make_string(v.label));
                 x.set("mode", value::make_string(recipes::diva_mode_name(v.mode)));
                 x.set("head", value::make_string(v.dp ? "dp" : "conv"));
+                x.set("backbone", value::make_string(v.pretrained ? "mini_vlm" : "scratch"));
                 x.set("success", r.sr.to_json());
                 value bd = value::make_object();
                 for (const auto& [k, pr] : r.by_decoder) bd.set(k, pr.to_json());
@@ -633,7 +500,7 @@ int main(int argc, char** argv) {
             io::atomic_write_file(o.json, std::as_bytes(std::span(text)));
         }
         if (o.min_success >= 0)
-            for (const char* key : {"plain-conv", "plain-dp"})
+            for (const char* key : {"plain-conv", "plain-dp", "pre-plain-conv"})
                 if (has(key) && res[key].sr.p() < o.min_success) {
                     std::fprintf(stderr, "diva: %s success %.3f is below --min-success %.3f\n", key, res[key].sr.p(), o.min_success);
                     return examples::exit_below_min_success;

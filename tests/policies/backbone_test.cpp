@@ -444,6 +444,53 @@ TEST_CASE("backbone: a linear-proprio backbone's weights carry over to its xval 
     CHECK_THROWS_WITH(policies::copy_backbone_weights(other, src), Catch::Contains("vocabulary has 8 words, the source's 7"));
 }
 
+TEST_CASE("backbone: a pretrained backbone's weights carry over to one with more text positions, no CLS and more vocabulary", "[policies]") {
+    // tiny_cfg with 5 text positions instead of 3 and no CLS query (DIVA's layout over a VLM).
+    using ext_cfg = policies::backbone_config<8, 2, 16, 2, 5, 0, 1, true, false, gelu_erf, 8, 4, 8>;
+    using BS = policies::backbone<tiny_cfg>;
+    using BE = policies::backbone<ext_cfg>;
+    STATIC_REQUIRE(policies::backbone_extends<ext_cfg, tiny_cfg>());
+    STATIC_REQUIRE(policies::backbone_extends<tiny_cfg, tiny_cfg>());
+    STATIC_REQUIRE(!policies::backbone_extends<tiny_cfg, ext_cfg>());  // a shorter text slot
+    STATIC_REQUIRE(!policies::backbone_extends<ext_cfg, tiny_tied_cfg>());
+    const auto src = make_tiny<BS>(test_seed(40));
+    BE dst(tiny_vocab + 3);
+    rng r(test_seed(41));
+    dst.init(r);
+    const BE before = dst;
+    policies::copy_backbone_prefix(dst, src);
+    constexpr std::size_t D = BS::D;
+    std::map<std::string, std::vector<float>> from;
+    src.visit_params([&](std::string_view n, const auto& p) { from[std::string(n)].assign(p.value.begin(), p.value.end()); });
+    dst.visit_params([&](std::string_view n, const auto& p) {
+        if (n == "pos_embed") return;
+        INFO(n);
+        const auto& f = from.at(std::string(n));
+        if (n == "text_embed.weight" || n == "lm_head.weight") {
+            REQUIRE(p.size() == (tiny_vocab + 3) * D);
+            CHECK(std::vector<float>(p.value.begin(), p.value.begin() + tiny_vocab * D) == f);
+            return;
+        }
+        CHECK(std::vector<float>(p.value.begin(), p.value.end()) == f);
+    });
+    // The new vocabulary rows keep their initialisation.
+    CHECK(std::equal(dst.text_embed.weight.value.begin() + tiny_vocab * D, dst.text_embed.weight.value.end(),
+                     before.text_embed.weight.value.begin() + tiny_vocab * D));
+    CHECK(std::equal(dst.lm_head_weight.value.begin() + tiny_vocab * D, dst.lm_head_weight.value.end(),
+                     before.lm_head_weight.value.begin() + tiny_vocab * D));
+    constexpr auto ls = BS::layout(), le = BE::layout();
+    STATIC_REQUIRE(le.cls.size() == 0);
+    auto row = [](const auto& bb, std::size_t t) { return std::vector<float>(bb.pos_embed.value.data() + t * D, bb.pos_embed.value.data() + (t + 1) * D); };
+    for (std::size_t t = 0; t < ls.image.size(); ++t) CHECK(row(dst, le.image.begin + t) == row(src, ls.image.begin + t));
+    for (std::size_t t = 0; t < ls.wrist.size(); ++t) CHECK(row(dst, le.wrist.begin + t) == row(src, ls.wrist.begin + t));
+    CHECK(row(dst, le.proprio.begin) == row(src, ls.proprio.begin));
+    for (std::size_t t = 0; t < ls.text.size(); ++t) CHECK(row(dst, le.text.begin + t) == row(src, ls.text.begin + t));
+    for (std::size_t t = ls.text.size(); t < le.text.size(); ++t) CHECK(row(dst, le.text.begin + t) == row(before, le.text.begin + t));
+
+    BE small(tiny_vocab - 1);
+    CHECK_THROWS_WITH(policies::copy_backbone_prefix(small, src), Catch::Contains("6 rows, fewer than the source's 7"));
+}
+
 TEST_CASE("backbone: xval proprio, bad proprio input is named", "[policies][xval]") {
     using BB = policies::backbone<tiny_xval_cfg>;
     const auto bb = make_tiny<BB>(test_seed(26));

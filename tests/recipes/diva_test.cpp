@@ -249,8 +249,9 @@ TEST_CASE("diva: gradients of L_ce + L_recon + L_reg check end to end", "[recipe
         CHECK(rep.passed());
         REQUIRE(rep.find("head.flow.action_in_proj.weight"));
     }
-    SECTION("plain and tokens modes") {
-        for (auto mode : {recipes::diva_mode::plain, recipes::diva_mode::tokens}) {
+    SECTION("plain, tokens and the two ablation modes") {
+        for (auto mode : {recipes::diva_mode::plain, recipes::diva_mode::tokens, recipes::diva_mode::tokens_reg,
+                          recipes::diva_mode::tokens_recon}) {
             auto m = make_model<conv_model>(test_seed(15), mode);
             const auto b = random_batch<conv_model>(2, test_seed(16));
             const auto rep = check_model(m, b, 1e-2);
@@ -258,6 +259,61 @@ TEST_CASE("diva: gradients of L_ce + L_recon + L_reg check end to end", "[recipe
             CHECK(rep.passed());
         }
     }
+}
+
+TEST_CASE("diva: each mode computes exactly its terms of L_total", "[recipes]") {
+    using recipes::diva_mode;
+    for (auto mode : {diva_mode::plain, diva_mode::tokens, diva_mode::latent, diva_mode::tokens_reg, diva_mode::tokens_recon}) {
+        auto m = make_model<conv_model>(test_seed(19), mode);
+        const auto b = random_batch<conv_model>(4, test_seed(20));
+        workspace ws;
+        rng noise(3);
+        const auto l = m.eval_losses(b, ws, noise);
+        INFO(recipes::diva_mode_name(mode) << ": ce " << l.ce << ", recon " << l.recon << ", reg " << l.reg);
+        CHECK((l.ce > 0) == recipes::diva_uses_tokens(mode));
+        CHECK((l.recon > 0) == recipes::diva_uses_recon(mode));
+        CHECK((l.reg > 0) == recipes::diva_uses_reg(mode));
+        CHECK(l.total == Approx(l.ce + l.recon + l.reg));
+        // A term a mode does not train leaves its parameters without a gradient.
+        zero_grad(m);
+        rng noise2(3);
+        m.loss_and_backward(b, ws, noise2);
+        auto any = [](const auto& p) { return std::any_of(p.grad.begin(), p.grad.end(), [](float g) { return g != 0.f; }); };
+        CHECK(any(m.head.conv.weight) == recipes::diva_uses_reg(mode));
+        CHECK(any(m.latent_proj.weight) == recipes::diva_uses_recon(mode));
+        CHECK(any(m.backbone.lm_head_weight) == recipes::diva_uses_tokens(mode));
+        // Every mode decodes a finite chunk, deterministically at temperature 0.
+        std::vector<float> y1(4 * C * A), y2(4 * C * A);
+        rng r1(1), r2(2);
+        m.predict(b, {y1.data(), 4 * C}, ws, r1);
+        m.predict(b, {y2.data(), 4 * C}, ws, r2);
+        CHECK(y1 == y2);
+        CHECK(std::all_of(y1.begin(), y1.end(), [](float v) { return std::isfinite(v); }));
+    }
+}
+
+TEST_CASE("diva: tokens_recon reads the chunk through D_lat from the final hidden states", "[recipes]") {
+    // The chunk of tokens_recon is decode_latents(latent_proj(H'_A)) of the decoded sequence:
+    // zeroing latent_proj leaves the decoder's response to an all-zero latent, whatever the
+    // input; the tokens mode's chunk (the tokenizer's decoding of the codes) still depends on it.
+    auto m = make_model<conv_model>(test_seed(21), recipes::diva_mode::tokens_recon);
+    const auto b1 = random_batch<conv_model>(1, test_seed(22));
+    const auto b2 = random_batch<conv_model>(1, test_seed(23));
+    workspace ws;
+    rng r(1);
+    std::vector<float> y1(C * A), y2(C * A);
+    m.predict(b1, {y1.data(), C}, ws, r);
+    m.predict(b2, {y2.data(), C}, ws, r);
+    CHECK(y1 != y2);
+    std::fill(m.latent_proj.weight.value.begin(), m.latent_proj.weight.value.end(), 0.f);
+    std::fill(m.latent_proj.bias.value.begin(), m.latent_proj.bias.value.end(), 0.f);
+    m.predict(b1, {y1.data(), C}, ws, r);
+    m.predict(b2, {y2.data(), C}, ws, r);
+    CHECK(y1 == y2);
+    std::vector<float> zero_latent(La * conv_model::Dz, 0.f), direct(C * A);
+    conv_model::tokenizer_t::cache tc;
+    m.action_tokenizer.decode_latents({zero_latent.data(), La}, {direct.data(), C}, tc, ws);
+    CHECK(y1 == direct);
 }
 
 TEST_CASE("diva: a tiny model trains with all three losses falling", "[recipes]") {

@@ -595,4 +595,71 @@ void copy_backbone_weights(backbone<DstCfg>& dst, const backbone<SrcCfg>& src) {
     }
 }
 
+// True when a backbone of config A extends one of config B: the same blocks, widths, cameras,
+// proprio input and LoRA, with a text slot at least as long and either B's CLS queries or none.
+// The weights of a B backbone then carry over to an A backbone (copy_backbone_prefix).
+template <class A, class B>
+constexpr bool backbone_extends() {
+    using BA = backbone<A>;
+    using BB = backbone<B>;
+    return A::dim == B::dim && A::n_heads == B::n_heads && A::mlp_dim == B::mlp_dim && A::n_blocks == B::n_blocks &&
+           A::text_tokens >= B::text_tokens && (A::n_cls == 0 || (A::n_cls == B::n_cls && A::cls_repeat == B::cls_repeat)) &&
+           A::wrist == B::wrist && A::tied_lm_head == B::tied_lm_head && std::is_same_v<typename A::act, typename B::act> &&
+           A::image_size == B::image_size && A::patch == B::patch && A::proprio_dim == B::proprio_dim &&
+           BA::proprio_in == BB::proprio_in && BA::lora.rank == BB::lora.rank && BA::lora.alpha == BB::lora.alpha &&
+           BA::lora.rslora == BB::lora.rslora;
+}
+
+// Copies a pretrained backbone src into dst, which extends it (backbone_extends): a longer text
+// slot, no CLS queries, a larger vocabulary (a VLM whose vocabulary gains action tokens and
+// whose text slot gains action positions). Every parameter of the same name and size is copied;
+// the text embedding and an untied LM head get src's rows 0 .. V_src - 1 (dst's vocabulary
+// starts with src's words: the caller's word ids must agree); pos_embed is copied per token
+// range, the first src text positions into the first dst text positions. What dst has beyond src
+// (the later text positions, the extra vocabulary rows) stays as initialised; src's CLS query and
+// position are dropped when dst has none. Frozen flags and grads of dst are kept.
+template <class DstCfg, class SrcCfg>
+void copy_backbone_prefix(backbone<DstCfg>& dst, const backbone<SrcCfg>& src) {
+    static_assert(backbone_extends<DstCfg, SrcCfg>(),
+                  "copy_backbone_prefix: the destination config does not extend the source's (blocks, widths, cameras, "
+                  "proprio and LoRA equal; text slot >= the source's; the source's CLS queries or none)");
+    using BD = backbone<DstCfg>;
+    using BS = backbone<SrcCfg>;
+    constexpr std::size_t D = BD::D;
+    const std::size_t vs = src.vocab_size();
+    VLAT_CHECK(dst.vocab_size() >= vs, "copy_backbone_prefix: the destination's vocabulary has "
+                                           << dst.vocab_size() << " rows, fewer than the source's " << vs);
+    struct view {
+        const float* data;
+        std::size_t size;
+    };
+    std::map<std::string, view, std::less<>> from;
+    src.visit_params([&](std::string_view n, const auto& p) { from.emplace(std::string(n), view{p.value.data(), p.size()}); });
+    dst.visit_params([&](std::string_view n, auto& p) {
+        if (n == "pos_embed") return;  // below, per token range
+        const auto it = from.find(n);
+        VLAT_CHECK(it != from.end(), "copy_backbone_prefix: source has no parameter '" << n << "'");
+        if (n == "text_embed.weight" || n == "lm_head.weight") {
+            VLAT_CHECK(it->second.size == vs * D && p.size() == dst.vocab_size() * D,
+                       "copy_backbone_prefix: '" << n << "' has " << p.size() << " values, the source's " << it->second.size
+                                                 << ", for vocabularies of " << dst.vocab_size() << " and " << vs << " rows of " << D);
+            std::copy_n(it->second.data, vs * D, p.value.data());
+            return;
+        }
+        VLAT_CHECK(it->second.size == p.size(),
+                   "copy_backbone_prefix: '" << n << "' has " << p.size() << " values, the source's " << it->second.size);
+        std::copy_n(it->second.data, p.size(), p.value.data());
+    });
+    constexpr token_layout ld = BD::layout(), ls = BS::layout();
+    auto copy_rows = [&](std::size_t d, std::size_t s, std::size_t n) {
+        std::copy_n(src.pos_embed.value.data() + s * D, n * D, dst.pos_embed.value.data() + d * D);
+    };
+    copy_rows(ld.image.begin, ls.image.begin, ld.image.size());
+    copy_rows(ld.wrist.begin, ls.wrist.begin, ld.wrist.size());
+    copy_rows(ld.proprio.begin, ls.proprio.begin, ld.proprio.size());
+    copy_rows(ld.text.begin, ls.text.begin, ls.text.size());
+    copy_rows(ld.cls.begin, ls.cls.begin, ld.cls.size());
+}
+
+
 }  // namespace vlat::policies

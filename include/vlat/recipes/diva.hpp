@@ -32,11 +32,14 @@
 //             conv head: MSE(O_A, S_A); flow (diffusion-policy) head: its flow-matching MSE.
 //   L_total = L_ce + L_recon + L_reg                                                        (Eq. 7)
 //   Modes: plain (the action positions always hold MASK: learned queries without action tokens;
-//   L_reg only), tokens (L_ce only; the chunk is the tokenizer's decoding), latent (all three).
+//   L_reg only), tokens (L_ce only; the chunk is the tokenizer's decoding), latent (all three),
+//   and the two ablations between them: tokens_reg (L_ce + L_reg: tokens and the policy head
+//   without L_recon) and tokens_recon (L_ce + L_recon: no head loss; the chunk is D_lat(H'_A)).
 // Decoding: all L_act positions MASK, then heads::masked_decode (PD, STU, SGU; cfg.decoding,
 //   default SGU with G = 4) with one backbone forward per step over the code logits; then in
-//   latent and plain mode one more forward of the fully unmasked sequence gives H'_A and the
-//   policy head turns it into the chunk (flow head: Euler from noise_scale * N(0, I)).
+//   every mode but tokens one more forward of the fully unmasked sequence gives H'_A, and the
+//   policy head (flow head: Euler from noise_scale * N(0, I)), or D_lat in tokens_recon, turns
+//   it into the chunk.
 // Closed loop: diva has the members policy_runner needs (C, session, act), so
 //   policy_runner<diva<...>> and recipes::evaluate work unchanged, temporal ensembling included.
 // Names: "backbone.*", "action_tokenizer.*", "latent_proj.*", "head.*" ("head.conv.*",
@@ -118,18 +121,26 @@ tokenizer_report train_action_tokenizer(Tok& tok, matrix_view<const float, Tok::
 // The model
 
 enum class diva_mode : std::uint8_t {
-    plain,   // the policy head on MASK-only action positions (L_reg)
-    tokens,  // discrete tokens, L_ce only, decoded by the tokenizer
-    latent,  // latent-driven policy learning: L_ce + L_recon + L_reg, decoded by the policy head
+    plain,         // the policy head on MASK-only action positions (L_reg)
+    tokens,        // discrete tokens, L_ce only, decoded by the tokenizer
+    latent,        // latent-driven policy learning: L_ce + L_recon + L_reg, decoded by the policy head
+    tokens_reg,    // discrete tokens and the policy head without L_recon: L_ce + L_reg, decoded by the head
+    tokens_recon,  // L_ce + L_recon without a head loss: the chunk is D_lat(H'_A) after decoding
 };
 inline const char* diva_mode_name(diva_mode m) {
     switch (m) {
         case diva_mode::plain: return "plain";
         case diva_mode::tokens: return "tokens";
         case diva_mode::latent: return "latent";
+        case diva_mode::tokens_reg: return "tokens_reg";
+        case diva_mode::tokens_recon: return "tokens_recon";
     }
     return "?";
 }
+// Which terms of L_total a mode trains.
+constexpr bool diva_uses_tokens(diva_mode m) { return m != diva_mode::plain; }
+constexpr bool diva_uses_reg(diva_mode m) { return m == diva_mode::plain || m == diva_mode::latent || m == diva_mode::tokens_reg; }
+constexpr bool diva_uses_recon(diva_mode m) { return m == diva_mode::latent || m == diva_mode::tokens_recon; }
 
 // The masking ratio of a training sample's action slot (mask_probability):
 //   uniform  p = (1 - eps) t + eps, t ~ U(0, 1): LLaDA's forward process, and the DIVA paper's
@@ -364,6 +375,15 @@ struct diva {
             ++calls;
             auto h = ws.alloc_matrix<float, D>(L_act);
             gather_actions(c.out, 1, h);
+            if (cfg.mode == diva_mode::tokens_recon) {
+                // D_lat(H'_A): the map L_recon trains (on H_A, which H'_A is pulled toward).
+                auto zl = ws.alloc_matrix<float, Dz>(L_act);
+                typename linear<D, Dz>::cache pc;
+                latent_proj.forward(h, zl, pc, ws);
+                typename Tokenizer::cache tc;
+                action_tokenizer.decode_latents(zl, out, tc, ws);
+                continue;
+            }
             head.predict(h, out, ws, r, noise_scale);
         }
         return calls;
@@ -440,9 +460,9 @@ private:
         workspace_scope scope(ws);
         const std::size_t B = b.size, n = B * L_act;
         const matrix_view<const float, A> target{b.actions.data(), B * C};
-        const bool tokens_on = cfg.mode != diva_mode::plain;
-        const bool reg_on = cfg.mode != diva_mode::tokens;
-        const bool recon_on = cfg.mode == diva_mode::latent;
+        const bool tokens_on = diva_uses_tokens(cfg.mode);
+        const bool reg_on = diva_uses_reg(cfg.mode);
+        const bool recon_on = diva_uses_recon(cfg.mode);
         // Codes of the targets and the masked action slot.
         auto x0 = ws.alloc_span<std::int32_t>(n);
         auto ids = ws.alloc_span<std::int32_t>(n);
