@@ -35,6 +35,8 @@ inline double now() { return std::chrono::duration<double>(std::chrono::steady_c
 // Tokenizer: chunk 16 x 7 -> 8 tokens over K = 64 codes (latent 32, width 64).
 constexpr std::size_t D = 128, C = 16, patch = 16, Lw = 20, La = 8, K = 64;
 using tok_t = heads::action_tokenizer<C, 7, La, K, 32, 64>;
+// The same over latents of width D, for a codebook of word embedding rows.
+using tok_words_t = heads::action_tokenizer<C, 7, La, K, D, 64>;
 
 struct options {
     bool quick = false, fresh = false;
@@ -56,6 +58,7 @@ struct variant {
     recipes::diva_mode mode;
     bool dp;          // diffusion-policy head (else convolutional)
     bool pretrained;  // the backbone starts from the pretrained mini-VLM (else from its initialisation)
+    bool word_codes = false;  // codes = rows of the word vocabulary (a frozen codebook of pretrained embeddings)
 };
 
 struct decoder_spec {
@@ -81,6 +84,7 @@ struct seed_result {
     double ce = 0, recon = 0, reg = 0;           // mean of the last 10% of steps
     double train_seconds = 0, eval_seconds = 0;
     recipes::tokenizer_report stage1;            // this seed's tokenizer (curve not stored)
+    recipes::tokenizer_report stage1_words;      // the word-codebook tokenizer (variants with codes in the vocabulary)
     std::vector<std::pair<std::size_t, double>> latency;  // seed 1's latent models: (calls, ms) per latency_decoders()
 };
 

@@ -21,7 +21,9 @@
 //             latent-conv / latent-dp L_ce + L_recon + L_reg, decoded by the policy head
 //             and two whose backbone starts from the pretrained mini-VLM (3 blocks; read from
 //             --cache DIR, default $VLAT_CACHE_DIR, else <build>/vlat_cache, or pretrained into
-//             it on first use; --quick: the quick recipe): pre-plain-conv, pre-latent-conv
+//             it on first use; --quick: the quick recipe): pre-plain-conv, pre-latent-conv, and
+//             pre-words-latent-conv, whose codes are 64 word rows (the words least used in the
+//             instructions) and whose tokenizer quantizes against their frozen embeddings
 // Evaluation (EMA weights, temporal ensembling, noise-free): init ids eval-first .. eval-first +
 // eval-inits - 1 of every training task (default 10..19; ids 0..9 are for choosing defaults,
 // --eval-first 0; --quick: 10..11), SGU (G = 4) unless stated; the latent models also with PD
@@ -81,7 +83,7 @@ constexpr std::uint64_t default_steps = 12000;  // x batch 16 (the CNN head's bu
                         "  [--jobs N] [--latency-reps N] [--only KEY[,KEY...]] [--out DIR] [--fresh] [--json FILE] [--min-success P]\n"
                         "  [--mask uniform|fixed] [--mask-ratio ALPHA] [--cache DIR]\n"
                         "  variant keys: plain-conv, plain-dp, tokens, tokens-reg-conv, tokens-reg-dp, tokens-recon, latent-conv,\n"
-                        "  latent-dp, pre-plain-conv, pre-latent-conv\n"
+                        "  latent-dp, pre-plain-conv, pre-latent-conv, pre-words-latent-conv\n"
                         "  flags: docs/recipes/diva.md\n");
 }
 
@@ -130,6 +132,8 @@ const std::vector<variant>& all_variants() {
         {"latent-dp", "+ latent-driven learning, DP head (full DIVA)", recipes::diva_mode::latent, true, false},
         {"pre-plain-conv", "mini-VLM backbone: baseline, conv head", recipes::diva_mode::plain, false, true},
         {"pre-latent-conv", "mini-VLM backbone: full DIVA, conv head", recipes::diva_mode::latent, false, true},
+        {"pre-words-latent-conv", "mini-VLM backbone: full DIVA, conv head, codes = 64 word rows (frozen codebook)",
+         recipes::diva_mode::latent, false, true, true},
     };
     return v;
 }
@@ -164,6 +168,14 @@ value to_json(const seed_result& r) {
     st.set("converged", value::make_bool(r.stage1.converged));
     st.set("codes_used", value::make_number(r.stage1.used_fraction));
     o.set("stage1", std::move(st));
+    if (r.stage1_words.steps > 0) {
+        value sw = value::make_object();
+        sw.set("tokenizer_mse", value::make_number(r.stage1_words.mse));
+        sw.set("steps", value::make_number(std::uint64_t(r.stage1_words.steps)));
+        sw.set("converged", value::make_bool(r.stage1_words.converged));
+        sw.set("codes_used", value::make_number(r.stage1_words.used_fraction));
+        o.set("stage1_words", std::move(sw));
+    }
     value lt = value::make_array();
     for (const auto& [calls, ms] : r.latency) {
         value x = value::make_object();
@@ -191,6 +203,13 @@ seed_result seed_result_from_json(const value& v) {
     r.stage1.steps = std::size_t(st.at("steps").as_u64());
     r.stage1.converged = st.at("converged").as_bool();
     r.stage1.used_fraction = st.at("codes_used").as_double();
+    if (const value* swp = v.find("stage1_words")) {
+        const value& sw = *swp;
+        r.stage1_words.mse = sw.at("tokenizer_mse").as_double();
+        r.stage1_words.steps = std::size_t(sw.at("steps").as_u64());
+        r.stage1_words.converged = sw.at("converged").as_bool();
+        r.stage1_words.used_fraction = sw.at("codes_used").as_double();
+    }
     const auto& lt = v.at("latency").as_array();
     VLAT_CHECK(lt.empty() || lt.size() == latency_decoders().size(),
                "diva: stored run has " << lt.size() << " latency rows, expected 0 or " << latency_decoders().size());
@@ -284,6 +303,7 @@ int main(int argc, char** argv) {
         if (!comm.is_root()) return examples::exit_ok;  // rank 0 reports
         std::map<std::string, run_result> res;
         std::vector<recipes::tokenizer_report> stage1(std::size_t(o.seeds));  // from each seed's first run
+        std::vector<recipes::tokenizer_report> stage1_words(std::size_t(o.seeds));  // the word-codebook tokenizer
         std::map<std::string, std::vector<std::pair<std::size_t, double>>> latency;  // latent-conv / latent-dp, seed 1
         for (std::size_t vi = 0; vi < vars.size(); ++vi) {
             run_result& rr = res[vars[vi].key];
@@ -297,6 +317,7 @@ int main(int argc, char** argv) {
                 rr.train_seconds += sr.train_seconds;
                 rr.eval_seconds += sr.eval_seconds;
                 if (vi == 0) stage1[std::size_t(seed)] = sr.stage1;
+                if (vars[vi].word_codes) stage1_words[std::size_t(seed)] = sr.stage1_words;
                 if (seed == 0 && !sr.latency.empty()) latency[vars[vi].key] = sr.latency;
             }
         }
@@ -316,6 +337,12 @@ int main(int argc, char** argv) {
                 rows.push_back({std::to_string(s + 1), "tokenizer: " + std::to_string(La) + " tokens / chunk, K = " + std::to_string(K),
                                 recipes::fixed(r.mse, 5), std::to_string(r.steps) + (r.converged ? " (converged)" : " (max)"),
                                 recipes::fixed(100 * r.used_fraction, 0) + "%"});
+                if (const auto& w = stage1_words[s]; w.steps > 0)
+                    rows.push_back({std::to_string(s + 1),
+                                    "tokenizer, codebook = " + std::to_string(K) + " word rows of the mini-VLM (frozen, latent " +
+                                        std::to_string(D) + ")",
+                                    recipes::fixed(w.mse, 5), std::to_string(w.steps) + (w.converged ? " (converged)" : " (max)"),
+                                    recipes::fixed(100 * w.used_fraction, 0) + "%"});
                 rows.push_back({std::to_string(s + 1), "256 bins: " + std::to_string(C * 7) + " tokens / chunk",
                                 recipes::fixed(r.bins_mse, 7), "-", "-"});
             }
@@ -361,6 +388,7 @@ int main(int argc, char** argv) {
                 {"plain-conv", "pre-plain-conv", "the pretrained backbone, baseline"},
                 {"latent-conv", "pre-latent-conv", "the pretrained backbone, full DIVA"},
                 {"pre-plain-conv", "pre-latent-conv", "full DIVA over the baseline, mini-VLM backbone"},
+                {"pre-latent-conv", "pre-words-latent-conv", "codes = word rows instead of a separate codebook"},
             };
             std::vector<std::vector<std::string>> diffs;
             for (const auto& st : steps) {
@@ -471,6 +499,7 @@ int main(int argc, char** argv) {
                 x.set("mode", value::make_string(recipes::diva_mode_name(v.mode)));
                 x.set("head", value::make_string(v.dp ? "dp" : "conv"));
                 x.set("backbone", value::make_string(v.pretrained ? "mini_vlm" : "scratch"));
+                x.set("codebook", value::make_string(v.word_codes ? "word_rows" : "separate"));
                 x.set("success", r.sr.to_json());
                 value bd = value::make_object();
                 for (const auto& [k, pr] : r.by_decoder) bd.set(k, pr.to_json());

@@ -17,13 +17,17 @@ static_assert(policies::tiny_vlm_config::text_tokens == Lw, "diva: the mini-VLM'
 using bb_t = policies::backbone<pre_cfg>;
 using conv_head = heads::diva_conv_head<D, La, C, 7, 128>;
 using conv_model = recipes::diva<bb_t, tok_t, conv_head, Lw>;
+using words_model = recipes::diva<bb_t, tok_words_t, conv_head, Lw>;
 
 }  // namespace
 
 void run_pretrained(const variant& v, const run_context& ctx, const tok_t& tok, std::uint64_t sd, seed_result& sr) {
     VLAT_CHECK(ctx.mini_vlm, "diva: variant " << v.key << " needs the pretrained mini-VLM");
     VLAT_CHECK(!v.dp, "diva: variant " << v.key << ": the pretrained backbone is built with the conv head only");
-    run_model<conv_model>(v, ctx, tok, sd, sr, ctx.mini_vlm);
+    if (v.word_codes)
+        run_model<words_model>(v, ctx, tok, sd, sr, ctx.mini_vlm);
+    else
+        run_model<conv_model>(v, ctx, tok, sd, sr, ctx.mini_vlm);
 }
 
 std::unique_ptr<recipes::mini_vlm<>> load_mini_vlm(train::communicator& comm, const std::string& cache_dir,

@@ -55,7 +55,27 @@ template <class M>
 struct trained {
     std::unique_ptr<M> model;
     double ce = 0, recon = 0, reg = 0, seconds = 0;
+    recipes::tokenizer_report stage1;  // models with codes in the word vocabulary: their own stage 1
 };
+
+// The stage-1 settings of every tokenizer of the experiment.
+inline recipes::tokenizer_training stage1_options(bool quick) {
+    recipes::tokenizer_training to;
+    to.batch = 32;
+    to.warmup = quick ? 100 : 200;
+    to.min_steps = quick ? 200 : 600;
+    to.max_steps = quick ? 600 : 3000;
+    return to;
+}
+
+// The 64 code words: the words least used in the instructions of every task of the four suites
+// (recipes::least_used_words).
+inline std::vector<std::int32_t> code_words() {
+    std::vector<std::string> texts;
+    for (sim::suite s : sim::all_suites)
+        for (int k = 0; k < sim::tasks_per_suite; ++k) texts.push_back(sim::get_task(s, k).language);
+    return recipes::least_used_words(policies::world_tokenizer(), texts, K);
+}
 
 // The model of variant v for seed sd: initialised from sd; with a pretrained backbone pre, every
 // backbone weight the mini-VLM has (policies::copy_backbone_prefix: its word rows, its positions
@@ -67,9 +87,12 @@ trained<M> train_variant(const variant& v, const run_context& ctx, const tok_t& 
     const options& o = *ctx.o;
     const sim::dataset& demos = *ctx.demos;
     trained<M> t;
-    recipes::diva_config dc{.mode = v.mode};
+    recipes::diva_config dc;
+    dc.mode = v.mode;
     dc.schedule = o.mask;
     dc.mask_ratio = float(o.mask_ratio);
+    constexpr bool word_codes = !std::is_same_v<typename M::tokenizer_t, tok_t>;
+    if constexpr (word_codes) dc.code_words = code_words();
     t.model = std::make_unique<M>(policies::world_tokenizer(), dc);
     M& m = *t.model;
     rng init_rng(sd);
@@ -85,7 +108,18 @@ trained<M> train_variant(const variant& v, const run_context& ctx, const tok_t& 
         recipes::sincos_patch_positions(m);
     }
     recipes::fit_normalizers(m, demos);
-    m.action_tokenizer = tok;
+    if constexpr (word_codes) {
+        // Stage 1 against the frozen codebook of the code words' (pretrained) embedding rows.
+        (void)tok;
+        m.tie_codebook_to_embeddings();
+        const auto x = all_chunks(demos, m);
+        rng r(sd * 7919);
+        t.stage1 = recipes::train_action_tokenizer(m.action_tokenizer, matrix_view<const float, 7>(x.data(), x.size() / 7),
+                                                   stage1_options(o.quick), r);
+        t.stage1.curve.clear();
+    } else {
+        m.action_tokenizer = tok;
+    }
     m.freeze_tokenizer_encoder();
     const policies::demo_set<M> data(demos, m, {.shift = 0});
     const std::string dir = o.out + "/" + v.key + "/seed" + std::to_string(sd);
@@ -124,6 +158,7 @@ void run_model(const variant& v, const run_context& ctx, const tok_t& tok, std::
                const policies::tiny_vlm* pre) {
     const options& o = *ctx.o;
     auto t = train_variant<M>(v, ctx, tok, sd, pre);
+    if constexpr (!std::is_same_v<typename M::tokenizer_t, tok_t>) sr.stage1_words = t.stage1;
     sr.ce = t.ce;
     sr.recon = t.recon;
     sr.reg = t.reg;

@@ -23,12 +23,7 @@ recipes::tokenizer_report train_stage1(tok_t& tok, const sim::dataset& demos, st
     const auto x = all_chunks(demos, ref);
     rng r(sd * 7919);
     tok.init(r);
-    recipes::tokenizer_training to;
-    to.batch = 32;
-    to.warmup = quick ? 100 : 200;
-    to.min_steps = quick ? 200 : 600;
-    to.max_steps = quick ? 600 : 3000;
-    return recipes::train_action_tokenizer(tok, matrix_view<const float, 7>(x.data(), x.size() / 7), to, r);
+    return recipes::train_action_tokenizer(tok, matrix_view<const float, 7>(x.data(), x.size() / 7), stage1_options(quick), r);
 }
 
 void run_scratch(const variant& v, const run_context& ctx, const tok_t& tok, std::uint64_t sd, seed_result& sr) {

@@ -49,9 +49,24 @@ typename M::batch random_batch(std::size_t B, std::uint64_t seed) {
     return b;
 }
 
+// 16 words (ids 2..15 besides <pad> and <unk>), for models whose K = 8 codes are words.
+policies::word_tokenizer wide_tokenizer() {
+    return policies::word_tokenizer(std::vector<std::string>{"pick up the bowl", "open drawer", "a b c d e f g h"});
+}
+// The instruction words random_batch uses (ids 2..5 of wide_tokenizer).
+std::vector<std::string> batch_texts() {
+    const auto tok = wide_tokenizer();
+    std::string t;
+    for (std::int32_t i = 2; i < 6; ++i) t += tok.word(i) + " ";
+    return {t};
+}
+
 template <class M>
-M make_model(std::uint64_t seed, recipes::diva_mode mode) {
-    M m(tiny_tokenizer(), {.mode = mode});
+M make_model(std::uint64_t seed, recipes::diva_mode mode, bool word_codes = false) {
+    recipes::diva_config dc;
+    dc.mode = mode;
+    if (word_codes) dc.code_words = recipes::least_used_words(wide_tokenizer(), batch_texts(), M::K);
+    M m(word_codes ? wide_tokenizer() : tiny_tokenizer(), dc);
     rng r(seed);
     m.init(r);
     // Larger token rows and positions than the N(0, 0.02) default: their gradients then sit well
@@ -259,6 +274,103 @@ TEST_CASE("diva: gradients of L_ce + L_recon + L_reg check end to end", "[recipe
             CHECK(rep.passed());
         }
     }
+}
+
+TEST_CASE("diva: least_used_words takes the rarest words, ties to the higher id", "[recipes]") {
+    const policies::word_tokenizer tok(std::vector<std::string>{"pick up the bowl", "open drawer"});
+    const std::vector<std::string> texts{"pick up the bowl", "the bowl"};  // pick, up: once; the, bowl: twice
+    std::vector<std::int32_t> unused;  // every other word (besides <pad>, <unk>) occurs never
+    for (std::int32_t i = 2; i < std::int32_t(tok.size()); ++i)
+        if (!(tok.word(i) == "pick" || tok.word(i) == "up" || tok.word(i) == "the" || tok.word(i) == "bowl")) unused.push_back(i);
+    REQUIRE(unused.size() >= 3);
+    // The two unused words of the highest ids.
+    CHECK(recipes::least_used_words(tok, texts, 2) == std::vector<std::int32_t>{unused[unused.size() - 2], unused.back()});
+    // Every unused word, then of the words used once the higher id ("up" > "pick").
+    auto expect = unused;
+    expect.push_back(tok.id("up"));
+    std::sort(expect.begin(), expect.end());
+    CHECK(recipes::least_used_words(tok, texts, unused.size() + 1) == expect);
+    CHECK_THROWS_WITH(recipes::least_used_words(tok, texts, tok.size() - 1),
+                      Catch::Contains(std::to_string(tok.size() - 1) + " words asked of a vocabulary of " + std::to_string(tok.size())));
+}
+
+TEST_CASE("diva: codes in the word vocabulary", "[recipes]") {
+    using recipes::diva_mode;
+    auto m = make_model<conv_model>(test_seed(30), diva_mode::latent, true);
+    const auto V = wide_tokenizer().size();
+    CHECK(m.vocab_size() == V + 1);  // the words and MASK: no code rows
+    CHECK(m.backbone.vocab_size() == V + 1);
+    CHECK(m.mask_token() == std::int32_t(V));
+    for (std::int32_t k = 0; k < std::int32_t(K); ++k) CHECK((m.code_id(k) >= 6 && m.code_id(k) < std::int32_t(V)));  // not batch words
+    SECTION("gradients check end to end (the LM-head rows of the code words)") {
+        const auto b = random_batch<conv_model>(2, test_seed(31));
+        const auto rep = check_model(m, b, 1e-2);
+        INFO(rep.str());
+        CHECK(rep.passed());
+    }
+    SECTION("only the code words' LM-head rows get the code gradient") {
+        const auto b = random_batch<conv_model>(4, test_seed(32));
+        auto t = make_model<conv_model>(test_seed(30), diva_mode::tokens, true);
+        zero_grad(t);
+        workspace ws;
+        rng noise(3);
+        t.loss_and_backward(b, ws, noise);
+        const auto& g = t.backbone.lm_head_weight.grad;
+        for (std::size_t w = 0; w < V + 1; ++w) {
+            const bool code = std::find(t.cfg.code_words.begin(), t.cfg.code_words.end(), std::int32_t(w)) != t.cfg.code_words.end();
+            const bool any = std::any_of(g.begin() + w * Dm, g.begin() + (w + 1) * Dm, [](float x) { return x != 0.f; });
+            INFO("row " << w);
+            CHECK(any == code);
+        }
+    }
+    SECTION("bad code words are named") {
+        recipes::diva_config dc;
+        dc.code_words = {2, 3};
+        CHECK_THROWS_WITH(conv_model(wide_tokenizer(), dc), Catch::Contains("code_words holds 2 word ids, the tokenizer has 8 codes"));
+        dc.code_words = {2, 3, 4, 5, 6, 7, 8, 8};
+        CHECK_THROWS_WITH(conv_model(wide_tokenizer(), dc), Catch::Contains("code_words[7] = 8 is not a distinct word id"));
+    }
+}
+
+TEST_CASE("diva: a codebook tied to the embedding rows stays frozen through stage 1, and codes round-trip to embeddings", "[recipes]") {
+    // Latent width = D = 16: the codebook can be the backbone's word rows.
+    using tok16 = heads::action_tokenizer<C, A, La, K, Dm, 8>;
+    using model16 = recipes::diva<bb_t, tok16, conv_t, Lw>;
+    auto m = make_model<model16>(test_seed(33), recipes::diva_mode::latent, true);
+    m.action_tokenizer.visit_params([](std::string_view, auto& p) { p.frozen = false; });  // stage 1 trains all but the codebook
+    m.tie_codebook_to_embeddings();
+    const auto& e = m.action_tokenizer.vq.embed;
+    CHECK(e.frozen);
+    auto row_of_word = [&](std::int32_t k) {
+        const float* p = m.backbone.text_embed.weight.value.data() + std::size_t(m.code_id(k)) * Dm;
+        return std::vector<float>(p, p + Dm);
+    };
+    for (std::int32_t k = 0; k < std::int32_t(K); ++k)
+        CHECK(std::vector<float>(e.value.data() + std::size_t(k) * Dm, e.value.data() + std::size_t(k + 1) * Dm) == row_of_word(k));
+    const std::vector<float> before(e.value.begin(), e.value.end());
+    const auto x = smooth_chunks(48, test_seed(34));
+    recipes::tokenizer_training o;
+    o.batch = 8;
+    o.warmup = 20;
+    o.min_steps = 40;
+    o.max_steps = 60;
+    rng r(test_seed(35));
+    const auto rep = recipes::train_action_tokenizer(m.action_tokenizer, matrix_view<const float, A>(x.data(), 48 * C), o, r);
+    INFO("stage 1: " << rep.steps << " steps, MSE " << rep.mse);
+    CHECK(std::vector<float>(e.value.begin(), e.value.end()) == before);  // no k-means, no restart, no AdamW step
+    // decode(encode(x)) through the codebook equals the decoder on the code words' embedding rows.
+    workspace ws;
+    std::vector<std::int32_t> ids(La);
+    m.action_tokenizer.encode(matrix_view<const float, A>(x.data(), C), ids, ws);
+    std::vector<float> via_codes(C * A), via_rows(C * A), zq(La * Dm);
+    m.action_tokenizer.decode(ids, {via_codes.data(), C}, ws);
+    for (std::size_t t = 0; t < La; ++t) {
+        const auto row = row_of_word(ids[t]);
+        std::copy(row.begin(), row.end(), zq.begin() + t * Dm);
+    }
+    tok16::cache tc;
+    m.action_tokenizer.decode_latents({zq.data(), La}, {via_rows.data(), C}, tc, ws);
+    CHECK(via_codes == via_rows);
 }
 
 TEST_CASE("diva: each mode computes exactly its terms of L_total", "[recipes]") {

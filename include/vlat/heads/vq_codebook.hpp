@@ -16,6 +16,8 @@
 //   kmeans_iters = 10; empty clusters keep their previous mean).
 // Dead-code restart: codes whose n_k < threshold are replaced by random vectors of the batch and
 //   n_k is reset to the threshold (upstream threshold_ema_dead_code; README recommends 2).
+// A frozen codebook (embed.frozen, e.g. rows of a language model's embedding table) never
+//   changes: update() keeps only the usage statistics (no EMA codes, no restarts).
 // Residual VQ (ResidualVQ): r_0 = z, z_q,i = Q_i(r_i), r_{i+1} = r_i - z_q,i; output sum z_q,i
 //   with one straight-through over the sum; commitment of level i is on r_i (whose gradient with
 //   respect to z is the identity, since the subtracted quantizations are constants).
@@ -197,7 +199,7 @@ struct vq_codebook {
                 for (std::size_t j = 0; j < Dim; ++j) sums[k * Dim + j] += c.z(n, j);
         }
         for (std::size_t k = 0; k < K; ++k) cluster_size[k] += a * (counts[k] - cluster_size[k]);
-        if (cfg.ema) {
+        if (cfg.ema && !embed.frozen) {
             for (std::size_t i = 0; i < K * Dim; ++i) embed_avg[i] += a * (sums[i] - embed_avg[i]);
             double total = 0;
             for (std::size_t k = 0; k < K; ++k) total += cluster_size[k];
@@ -208,7 +210,7 @@ struct vq_codebook {
             }
         }
         std::size_t restarted = 0;
-        if (cfg.dead_threshold > 0.f) {
+        if (cfg.dead_threshold > 0.f && !embed.frozen) {
             for (std::size_t k = 0; k < K; ++k) {
                 if (cluster_size[k] >= cfg.dead_threshold) continue;
                 const std::size_t n = r.below(N);

@@ -154,6 +154,10 @@ struct diva_config {
     heads::decode_options decoding{heads::unmask_strategy::group, 0, 4};
     mask_schedule schedule = mask_schedule::uniform;
     float mask_ratio = 0.5f;  // alpha of the fixed schedule, in (0, 1]
+    // Codes in the word vocabulary (the paper's tokenizer "shares the codebook" with the VLM):
+    // code k is word id code_words[k], so the codes add no rows to the embedding and the LM head
+    // (the vocabulary is V_w + 1: the words and MASK). Empty (the default): K new rows V_w + k.
+    std::vector<std::int32_t> code_words;
 
     // The probability with which each action token of one sample is masked; draws one uniform
     // from r under the uniform schedule and none under the fixed one.
@@ -168,6 +172,25 @@ struct diva_config {
 };
 
 inline std::string_view mask_schedule_name(mask_schedule s) { return s == mask_schedule::fixed ? "fixed" : "uniform"; }
+
+// The k word ids of tok used least often in texts (occurrences of the split words), <pad> and
+// <unk> excluded; ties go to the higher id, as OpenVLA's action tokens overwrite the vocabulary's
+// last (least used) tokens. The ids come back sorted.
+inline std::vector<std::int32_t> least_used_words(const word_tokenizer& tok, const std::vector<std::string>& texts, std::size_t k) {
+    VLAT_CHECK(k + 2 <= tok.size(), "least_used_words: " << k << " words asked of a vocabulary of " << tok.size()
+                                                         << " (<pad> and <unk> excluded)");
+    std::vector<std::size_t> count(tok.size(), 0);
+    for (const auto& t : texts)
+        for (const auto& w : word_tokenizer::split(t)) ++count[std::size_t(tok.id(w))];
+    std::vector<std::int32_t> ids;
+    for (std::size_t i = 2; i < tok.size(); ++i) ids.push_back(std::int32_t(i));
+    std::stable_sort(ids.begin(), ids.end(), [&](std::int32_t a, std::int32_t b) {
+        return count[std::size_t(a)] != count[std::size_t(b)] ? count[std::size_t(a)] < count[std::size_t(b)] : a > b;
+    });
+    ids.resize(k);
+    std::sort(ids.begin(), ids.end());
+    return ids;
+}
 
 template <class Backbone, class Tokenizer, class Head, std::size_t Words>
 struct diva {
@@ -200,14 +223,30 @@ struct diva {
     diva_config cfg;
 
     diva() = default;
-    explicit diva(word_tokenizer tok, diva_config c = {}) : tokenizer(std::move(tok)), cfg(c) {
+    explicit diva(word_tokenizer tok, diva_config c = {}) : tokenizer(std::move(tok)), cfg(std::move(c)) {
+        if (shared_codes()) {
+            VLAT_CHECK(cfg.code_words.size() == K, "diva: code_words holds " << cfg.code_words.size() << " word ids, the tokenizer has "
+                                                                             << K << " codes");
+            std::vector<char> seen(words(), 0);
+            for (std::size_t k = 0; k < K; ++k) {
+                const auto w = cfg.code_words[k];
+                VLAT_CHECK(w >= 2 && std::size_t(w) < words() && !seen[std::size_t(w)],
+                           "diva: code_words[" << k << "] = " << w << " is not a distinct word id in 2 .. " << words() - 1
+                                               << " (<pad> and <unk> excluded)");
+                seen[std::size_t(w)] = 1;
+            }
+        }
         backbone.set_vocab(vocab_size());
     }
 
-    std::size_t words() const noexcept { return tokenizer.size(); }                 // V_w
-    std::size_t vocab_size() const noexcept { return tokenizer.size() + K + 1; }     // V_w + K + 1
-    std::int32_t code_id(std::int32_t k) const noexcept { return std::int32_t(words()) + k; }
-    std::int32_t mask_token() const noexcept { return std::int32_t(words() + K); }
+    std::size_t words() const noexcept { return tokenizer.size(); }  // V_w
+    bool shared_codes() const noexcept { return !cfg.code_words.empty(); }
+    // V_w + K + 1, or V_w + 1 with the codes in the word vocabulary.
+    std::size_t vocab_size() const noexcept { return tokenizer.size() + (shared_codes() ? 0 : K) + 1; }
+    std::int32_t code_id(std::int32_t k) const noexcept {
+        return shared_codes() ? cfg.code_words[std::size_t(k)] : std::int32_t(words()) + k;
+    }
+    std::int32_t mask_token() const noexcept { return std::int32_t(vocab_size() - 1); }
 
     void init(rng& r) {
         if (backbone.vocab_size() != vocab_size()) backbone.set_vocab(vocab_size());
@@ -216,6 +255,20 @@ struct diva {
         latent_proj.init(r);
         head.init(r);
     }
+    // Codes in the word vocabulary (cfg.code_words): the tokenizer's codebook becomes the text
+    // embedding rows of the code words, frozen (call after the backbone's weights are final,
+    // e.g. copied from a pretrained VLM, and before stage 1). Needs latent width Dz = D.
+    void tie_codebook_to_embeddings()
+        requires(Dz == D)
+    {
+        VLAT_CHECK(shared_codes(), "diva::tie_codebook_to_embeddings: the codes are not words (cfg.code_words is empty)");
+        auto& e = action_tokenizer.vq.embed;
+        for (std::size_t k = 0; k < K; ++k)
+            std::memcpy(e.value.data() + k * D, backbone.text_embed.weight.value.data() + std::size_t(code_id(std::int32_t(k))) * D,
+                        D * sizeof(float));
+        e.frozen = true;
+    }
+
     // Stage 2 keeps the codes fixed: the tokenizer's encoder and codebook are frozen.
     void freeze_tokenizer_encoder() {
         action_tokenizer.visit_params([](std::string_view n, auto& p) {
@@ -312,11 +365,12 @@ struct diva {
                 std::memcpy(h.row(b * L_act + i), out.row(Backbone::row(b, action_begin + i)), D * sizeof(float));
     }
 
-    // Code logits z (N, K) = h W_codes^T, h: (N, D).
-    void code_logits(matrix_view<const float, D> h, dmatrix_view<float> z) const {
+    // Code logits z (N, K) = h W_codes^T, h: (N, D); W_codes (K, D) = the LM head's code rows
+    // (gathered into ws when the codes are words).
+    void code_logits(matrix_view<const float, D> h, dmatrix_view<float> z, workspace& ws) const {
         VLAT_CHECK(z.rows() == h.rows() && z.cols() == K, "diva::code_logits: z (" << z.rows() << ", " << z.cols() << ") for "
                                                                                    << h.rows() << " rows and " << K << " codes");
-        kernels::gemm_nt(h, codes_weight(), z);
+        kernels::gemm_nt(h, codes_weight(ws), z);
     }
 
     // ---- decoding -------------------------------------------------------------------------------
@@ -336,7 +390,7 @@ struct diva {
             backbone.forward(backbone_input(b, i, 1, ids, ws), c, ws);
             auto h = ws.alloc_matrix<float, D>(L_act);
             gather_actions(c.out, 1, h);
-            code_logits(h, out);
+            code_logits(h, out, ws);
             observe(cur, dmatrix_view<const float>(out));
         };
         return heads::masked_decode(codes, K, std::int32_t(K), fn, opt, ws, step_of);
@@ -444,9 +498,13 @@ private:
                                                                              << " x " << C << " x " << A);
     }
 
-    // Rows V_w .. V_w + K - 1 of the LM head (K, D) and of its gradient.
-    dmatrix_view<const float> codes_weight() const {
-        return dmatrix_view<const float>(backbone.lm_weight().row(words()), K, D);
+    // The code rows of the LM head (K, D): rows V_w .. V_w + K - 1 in place, or the rows
+    // code_words gathered into ws.
+    dmatrix_view<const float> codes_weight(workspace& ws) const {
+        if (!shared_codes()) return dmatrix_view<const float>(backbone.lm_weight().row(words()), K, D);
+        auto w = ws.alloc_dmatrix<float>(K, D);
+        for (std::size_t k = 0; k < K; ++k) std::memcpy(w.row(k), backbone.lm_weight().row(std::size_t(cfg.code_words[k])), D * sizeof(float));
+        return dmatrix_view<const float>(w.data(), K, D);
     }
     dparam<float>& lm_param() {
         if constexpr (Backbone::tied_lm_head)
@@ -498,14 +556,26 @@ private:
         }
         auto& emb = backbone.text_embed.weight;
         if (tokens_on) {
+            const auto wc = codes_weight(ws);
             auto z = ws.alloc_dmatrix<float>(n, K);
-            code_logits(h, z);
+            kernels::gemm_nt(h, wc, z);
             auto dz = ws.alloc_dmatrix<float>(n, K);
             Ls.ce = heads::cross_entropy_rows(z, labels, w, dz, double(n));
             if (back) {
                 auto& lw = lm_param();
-                if (!lw.frozen) kernels::gemm_tn(dz, h, dmatrix_view<float>(lw.grad.data() + words() * D, K, D), 1.f);
-                kernels::gemm_nn(dz, codes_weight(), dh, 1.f);  // dh += dz W_codes
+                if (!lw.frozen) {
+                    if (!shared_codes()) {
+                        kernels::gemm_tn(dz, h, dmatrix_view<float>(lw.grad.data() + words() * D, K, D), 1.f);
+                    } else {
+                        auto dw = ws.alloc_dmatrix<float>(K, D);
+                        kernels::gemm_tn(dz, h, dw);
+                        for (std::size_t k = 0; k < K; ++k) {
+                            float* g = lw.grad.data() + std::size_t(cfg.code_words[k]) * D;
+                            for (std::size_t j = 0; j < D; ++j) g[j] += dw(k, j);
+                        }
+                    }
+                }
+                kernels::gemm_nn(dz, wc, dh, 1.f);  // dh += dz W_codes
             }
         }
         if (recon_on) {

@@ -7,6 +7,8 @@
 //      tok.update) with dead-code restart, until the reconstruction MSE on a fixed subset of
 //      `eval_chunks` chunks improves by less than `tol` (relative) between checks every
 //      `check_every` steps (after `min_steps`), or `max_steps`.
+// A frozen codebook (tok.vq.embed.frozen: codes fixed in advance) skips step 2 and is never
+// restarted; the encoder and decoder learn around it.
 // Tok is any tokenizer with the members of heads::action_tokenizer: chunk_len, action_dim,
 // num_tokens, latent_dim, vocab_size, cache, forward / backward / update / encode / encode_latents
 // / reconstruction_error, bypass_quantizer, vq (kmeans_init, cfg.dead_threshold) and visit_params.
@@ -95,7 +97,7 @@ tokenizer_report fit_action_tokenizer(Tok& tok, matrix_view<const float, Tok::ac
         for (std::size_t b = 0; b < n; ++b) std::memcpy(x.data() + b * C * A, chunks.row((b * N / n) * C), C * A * sizeof(float));
         auto z = ws.alloc_matrix<float, Dz>(n * L);
         tok.encode_latents(matrix_view<const float, A>(x.data(), n * C), n, z, c, ws);
-        if (n * L >= Tok::vocab_size) tok.vq.kmeans_init(z, r);
+        if (n * L >= Tok::vocab_size && !tok.vq.embed.frozen) tok.vq.kmeans_init(z, r);
     }
     tok.bypass_quantizer = false;
     tok.vq.cfg.dead_threshold = o.dead_threshold;
