@@ -4,7 +4,10 @@
 // Vocabulary (V_w words of the word tokenizer, K action codes of the tokenizer, one MASK):
 //   ids 0 .. V_w - 1 words, V_w + k action code k (k < K), V_w + K the MASK token; the backbone's
 //   text embedding and LM head have V_w + K + 1 rows (set_vocab), so the codes are K new rows of
-//   both tables and the MASK one more.
+//   both tables and the MASK one more. With diva_config::code_words the codes are K existing
+//   words instead (code k = word code_words[k], MASK = V_w, V_w + 1 rows), and
+//   tie_codebook_to_embeddings() makes the tokenizer quantize against their frozen embedding rows
+//   (the paper's tokenizer shares the VLM's codebook); least_used_words picks such words.
 // Sequence (the backbone's text slot holds L_w + L_act positions, Cfg::text_tokens):
 //   [ image | wrist | proprio | w_1 .. w_Lw (instruction, padded) | a_1 .. a_Lact | (no CLS) ]
 //   The instruction's padding is masked as a key (text_valid); the action positions are always
