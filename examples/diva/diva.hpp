@@ -59,6 +59,7 @@ struct variant {
     bool dp;          // diffusion-policy head (else convolutional)
     bool pretrained;  // the backbone starts from the pretrained mini-VLM (else from its initialisation)
     bool word_codes = false;  // codes = rows of the word vocabulary (a frozen codebook of pretrained embeddings)
+    bool extra = false;       // not in the default set (--only picks it; --quick runs every variant)
 };
 
 struct decoder_spec {

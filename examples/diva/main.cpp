@@ -12,7 +12,7 @@
 // task (50; --quick 10), chunks of 16 normalized actions. Per seed (1..N; --quick: 1):
 //   stage 1   the action tokenizer (8 tokens over 64 codes per chunk) trained on every chunk
 //             until its reconstruction converges, reported beside 256-bin quantization
-//   stage 2   ten models, the same steps and batches; the first eight from the same initial
+//   stage 2   eleven models, the same steps and batches; the first eight from the same initial
 //             backbone weights (2 blocks, trained from their initialisation):
 //             plain-conv / plain-dp   the policy head on MASK-only action positions (L_reg)
 //             tokens                  discrete tokens, L_ce only, decoded by the tokenizer
@@ -23,7 +23,9 @@
 //             --cache DIR, default $VLAT_CACHE_DIR, else <build>/vlat_cache, or pretrained into
 //             it on first use; --quick: the quick recipe): pre-plain-conv, pre-latent-conv, and
 //             pre-words-latent-conv, whose codes are 64 word rows (the words least used in the
-//             instructions) and whose tokenizer quantizes against their frozen embeddings
+//             instructions) and whose tokenizer quantizes against their frozen embeddings.
+//             tokens-recon and pre-words-latent-conv are extras: they run with --only (or
+//             --quick, which runs all), so that the default fits 90 minutes on 2 cores.
 // Evaluation (EMA weights, temporal ensembling, noise-free): init ids eval-first .. eval-first +
 // eval-inits - 1 of every training task (default 10..19; ids 0..9 are for choosing defaults,
 // --eval-first 0; --quick: 10..11), SGU (G = 4) unless stated; the latent models also with PD
@@ -82,8 +84,8 @@ constexpr std::uint64_t default_steps = 12000;  // x batch 16 (the CNN head's bu
                         "  [--steps N] [--batch N] [--lr X] [--eval-inits N] [--eval-first N] [--flow-steps N] [--threads N]\n"
                         "  [--jobs N] [--latency-reps N] [--only KEY[,KEY...]] [--out DIR] [--fresh] [--json FILE] [--min-success P]\n"
                         "  [--mask uniform|fixed] [--mask-ratio ALPHA] [--cache DIR]\n"
-                        "  variant keys: plain-conv, plain-dp, tokens, tokens-reg-conv, tokens-reg-dp, tokens-recon, latent-conv,\n"
-                        "  latent-dp, pre-plain-conv, pre-latent-conv, pre-words-latent-conv\n"
+                        "  variant keys: plain-conv, plain-dp, tokens, tokens-reg-conv, tokens-reg-dp, latent-conv, latent-dp,\n"
+                        "  pre-plain-conv, pre-latent-conv; extras (--only, or --quick): tokens-recon, pre-words-latent-conv\n"
                         "  flags: docs/recipes/diva.md\n");
 }
 
@@ -127,18 +129,26 @@ const std::vector<variant>& all_variants() {
         {"tokens", "+ tokenizer (L_ce only, tokenizer decoding)", recipes::diva_mode::tokens, false, false},
         {"tokens-reg-conv", "+ tokenizer, conv head, no latent-driven learning (L_ce + L_reg)", recipes::diva_mode::tokens_reg, false, false},
         {"tokens-reg-dp", "+ tokenizer, DP head, no latent-driven learning (L_ce + L_reg)", recipes::diva_mode::tokens_reg, true, false},
-        {"tokens-recon", "+ tokenizer + L_recon, no head loss (L_ce + L_recon, chunk D_lat(H'_A))", recipes::diva_mode::tokens_recon, false, false},
+        {"tokens-recon", "+ tokenizer + L_recon, no head loss (L_ce + L_recon, chunk D_lat(H'_A))", recipes::diva_mode::tokens_recon, false, false,
+         false, true},
         {"latent-conv", "+ latent-driven learning, conv head (full DIVA)", recipes::diva_mode::latent, false, false},
         {"latent-dp", "+ latent-driven learning, DP head (full DIVA)", recipes::diva_mode::latent, true, false},
         {"pre-plain-conv", "mini-VLM backbone: baseline, conv head", recipes::diva_mode::plain, false, true},
         {"pre-latent-conv", "mini-VLM backbone: full DIVA, conv head", recipes::diva_mode::latent, false, true},
         {"pre-words-latent-conv", "mini-VLM backbone: full DIVA, conv head, codes = 64 word rows (frozen codebook)",
-         recipes::diva_mode::latent, false, true, true},
+         recipes::diva_mode::latent, false, true, true, true},
     };
     return v;
 }
-std::vector<variant> variants(const std::vector<std::string>& only) {
-    if (only.empty()) return all_variants();
+// --only's keys; without --only the default set (every variant but the extras), or with --quick
+// all of them (CI covers every path).
+std::vector<variant> variants(const std::vector<std::string>& only, bool quick) {
+    if (only.empty()) {
+        std::vector<variant> picked;
+        for (const auto& v : all_variants())
+            if (quick || !v.extra) picked.push_back(v);
+        return picked;
+    }
     std::vector<variant> picked;
     for (const auto& k : only) {
         const auto& v = all_variants();
@@ -267,7 +277,7 @@ int main(int argc, char** argv) {
 
         // One (variant, seed) run per job, stored as it finishes; pooled below in (variant, seed)
         // order, so the tables depend neither on --jobs nor on which runs were resumed.
-        const auto vars = variants(o.only);
+        const auto vars = variants(o.only, o.quick);
         ctx.kernel_threads = o.jobs > 1 ? 1 : std::size_t(o.threads);
         ctx.eval_threads = o.jobs > 1 ? 1 : o.threads;
         const std::size_t n_runs = vars.size() * std::size_t(o.seeds);
