@@ -28,7 +28,8 @@
 //             the chunk of 8 actions + CE, whole model; both stages AdamW with warmup, cosine and
 //             EMA 0.999 (evaluated on the EMA weights)
 //   variants  (--only keys) task-centric tc / task-irrelevant ti / Genie genie labels (Table III),
-//             the decoder without visual queries tc_novisual (Table IV), with the history
+//             the decoder without visual queries tc_novisual and the autoregressive decoder
+//             tc_ar (the chunk as 56 tokens of 256 bins after the codes; Table IV), with the history
 //             action in the prompt tc_history (Table V; every other variant prompts with the
 //             instruction only: on the tuning episodes the history cost success), task-centric
 //             at 10/25/50% of the labels tc_10, tc_25, tc_50 and, unless --no-baseline, the same
@@ -102,6 +103,11 @@ constexpr std::size_t Q = 4, K = 16, C = 8, GAP = 8, Lw = 20;
 using bb_t = policies::backbone<policies::backbone_config<64, 4, 256, 2, Lw + 2 * Q + 1, 0, 1, true, false, gelu_erf, 64, 16, 0>>;
 using dec_t = heads::latent_action_decoder<64, C, 7, 4, 128>;
 using model_t = recipes::univla<bb_t, dec_t, Lw, K, Q>;
+// The autoregressive decoder (Table IV's first row, the decoding of OpenVLA and LAPA): the same
+// backbone with 8 x 7 = 56 more text positions and 256 bin tokens, started from the latent-
+// pretrained backbone (policies::copy_backbone_prefix); no decoder network.
+using bb_ar_t = policies::backbone<policies::backbone_config<64, 4, 256, 2, Lw + 2 * Q + 1 + C * 7, 0, 1, true, false, gelu_erf, 64, 16, 0>>;
+using ar_model_t = recipes::univla<bb_ar_t, recipes::autoregressive_action_tokens<C, 7>, Lw, K, Q>;
 
 constexpr std::uint64_t default_pretrain_steps = 3000, default_decoder_steps = 12000;  // x batch 16
 
@@ -125,8 +131,8 @@ struct options {
                         "  [--decoder-steps N] [--batch N] [--lr X] [--eval-inits N] [--eval-first N] [--threads N] [--jobs N]\n"
                         "  [--no-baseline] [--lam-only] [--only KEY[,KEY...]] [--cache DIR] [--out DIR] [--fresh] [--json FILE]\n"
                         "  [--min-success P]\n"
-                        "  variant keys: tc, ti, genie, tc_novisual, tc_history, tc_10, tc_25, tc_50, scratch_10, scratch_25,\n"
-                        "  scratch_50, scratch_100\n"
+                        "  variant keys: tc, ti, genie, tc_novisual, tc_ar, tc_history, tc_10, tc_25, tc_50, scratch_10,\n"
+                        "  scratch_25, scratch_50, scratch_100\n"
                         "  flags: docs/recipes/univla.md\n");
 }
 
@@ -357,7 +363,8 @@ struct variant {
     std::string key, label;
     std::string lam;  // "TC", "TI" or "Genie": the codes of the pretraining and of the decoder stage's CE
     bool history = false, visual = true, pretrained = true;
-    double frac = 1.0;  // labelled share of the demonstrations
+    double frac = 1.0;            // labelled share of the demonstrations
+    bool autoregressive = false;  // the chunk as 256-bin tokens from the backbone instead of the decoder
 };
 std::string pct(double f) { return std::to_string(int(std::lround(100 * f))); }
 const std::vector<double>& fractions() {
@@ -370,6 +377,7 @@ std::vector<variant> all_variants(bool baseline) {
         {"ti", "task-irrelevant latents", "TI"},
         {"genie", "single-stage (Genie) latents", "Genie"},
         {"tc_novisual", "decoder w/o visual queries", "TC", false, false},
+        {"tc_ar", "autoregressive decoder (256 bins)", "TC", false, true, true, 1.0, true},
         {"tc_history", "with history action", "TC", true},
     };
     for (double f : fractions())
@@ -400,6 +408,7 @@ struct seed_result {
     double ce_pre = 0, ce = 0, l1 = 0;  // tail means (ce_pre 0 without pretraining)
     double seconds = 0;                 // pretraining (when used) + decoder stage + evaluation
     lam_report lam;                     // the LAM whose codes the run learned
+    double open_l1 = -1;                // open_loop_l1 (-1: a run stored before it was measured)
 };
 
 value lam_to_json(const lam_report& r) {
@@ -430,6 +439,7 @@ value to_json(const seed_result& r) {
     o.set("l1", value::make_number(r.l1));
     o.set("seconds", value::make_number(r.seconds));
     o.set("lam", lam_to_json(r.lam));
+    o.set("open_loop_l1", value::make_number(r.open_l1));
     return o;
 }
 seed_result seed_result_from_json(const value& v) {
@@ -440,6 +450,7 @@ seed_result seed_result_from_json(const value& v) {
     r.l1 = v.at("l1").as_double();
     r.seconds = v.at("seconds").as_double();
     r.lam = lam_from_json(v.at("lam"));
+    if (const value* x = v.find("open_loop_l1")) r.open_l1 = x->as_double();
     return r;
 }
 
@@ -472,6 +483,7 @@ struct run_result {
     recipes::pooled_rate sr;
     double ce_pre = 0, ce = 0, l1 = 0;  // tail means, averaged over seeds
     double seconds = 0;
+    std::vector<double> open_l1;  // per seed, where measured
 };
 
 // The value of a key computed once per process, however many runs ask for it at once: the first
@@ -530,8 +542,9 @@ struct experiment {
         return v;
     }
 
-    std::unique_ptr<model_t> fresh(std::uint64_t sd, bool history) const {
-        auto m = std::make_unique<model_t>(policies::world_tokenizer(), recipes::univla_config{.history = history, .frame_gap = GAP});
+    template <class Model = model_t>
+    std::unique_ptr<Model> fresh(std::uint64_t sd, bool history) const {
+        auto m = std::make_unique<Model>(policies::world_tokenizer(), recipes::univla_config{.history = history, .frame_gap = GAP});
         rng r(sd);
         m->init(r);
         recipes::sincos_patch_positions(*m);
@@ -540,18 +553,18 @@ struct experiment {
     }
 
     // The recipe trainer (AdamW, warmup, cosine, EMA 0.999; the model ends on its EMA weights).
-    template <class Fn>
-    double train(model_t& m, const recipes::univla_samples<model_t>& data, std::uint64_t steps, std::uint64_t sd, Fn&& loss_fn,
+    template <class Model, class Fn>
+    double train(Model& m, const recipes::univla_samples<Model>& data, std::uint64_t steps, std::uint64_t sd, Fn&& loss_fn,
                  std::vector<double>& curve) const {
         auto tc = recipes::recipe_trainer_config(steps, o.lr, sd);
         tc.progress = false;
         tc.log_every = 0;
-        train::trainer<model_t> tr(m, tc);
+        train::trainer<Model> tr(m, tc);
         workspace ws;
-        model_t::batch b;
+        typename Model::batch b;
         const double t0 = now();
         tr.run(
-            [&](model_t& mm, std::uint64_t, rng& r) {
+            [&](Model& mm, std::uint64_t, rng& r) {
                 data.sample(b, o.batch, r);
                 ws.reset();
                 const auto L = loss_fn(mm, b, ws);
@@ -560,6 +573,50 @@ struct experiment {
             },
             nullptr, nullptr);
         return now() - t0;
+    }
+
+    // Mean |chunk - target| (normalized) of greedy decoding (the codes, then the decoder or the
+    // bins) on 256 samples spread evenly over the labelled training set: beside the teacher-forced
+    // L1 of training, the error when the model's own codes and bins are fed back.
+    template <class Model>
+    static double open_loop_l1(const Model& m, const recipes::univla_samples<Model>& data) {
+        constexpr std::size_t n = 256, B = 16;
+        typename Model::batch b;
+        b.resize(B);
+        workspace ws;
+        std::vector<float> chunk(B * Model::C * Model::A);
+        double sum = 0;
+        for (std::size_t s = 0; s < n; s += B) {
+            for (std::size_t i = 0; i < B; ++i) data.fill(b, i, (s + i) * data.size() / n);
+            ws.reset();
+            m.predict(b, {chunk.data(), B * Model::C}, ws);
+            for (std::size_t k = 0; k < chunk.size(); ++k) sum += std::fabs(double(chunk[k]) - double(b.actions[k]));
+        }
+        return sum / double(n * Model::C * Model::A);
+    }
+
+    // The time of one chunk's prediction (act(): greedy latent codes, then the decoder or the bin
+    // tokens), which the weights do not change: the median of 9 calls, after one that sizes the
+    // session, on the first frame of the first demonstration.
+    template <class Model>
+    double chunk_time_ms(const Model& m) const {
+        const auto& d = demos.episodes.front();
+        sim::observation obs;
+        obs.agentview = d.agentview.front();
+        obs.wrist = d.wrist.front();
+        obs.language = d.language;
+        obs.step = 0;
+        typename Model::session s;
+        std::vector<sim::action> out(Model::C);
+        rng r(1);
+        std::vector<double> ms;
+        for (int i = 0; i < 10; ++i) {
+            const double t0 = now();
+            m.act(obs, s, out, r);
+            if (i > 0) ms.push_back(1e3 * (now() - t0));
+        }
+        std::nth_element(ms.begin(), ms.begin() + ms.size() / 2, ms.end());
+        return ms[ms.size() / 2];
     }
 
     struct pretrained {
@@ -580,12 +637,13 @@ struct experiment {
     }
 
     // Decoder stage on a labelled fraction, then closed-loop evaluation.
-    sim::rate finetune_eval(model_t& m, const labelled& lab, double frac, bool visual, std::uint64_t sd, double& ce, double& l1,
-                            double& secs) const {
-        m.decoder.use_visual = visual;
-        const recipes::univla_samples<model_t> data(demo_clips(lab, frac), m, true);
+    template <class Model>
+    sim::rate finetune_eval(Model& m, const labelled& lab, double frac, bool visual, std::uint64_t sd, double& ce, double& l1,
+                            double& open_l1, double& secs) const {
+        if constexpr (!Model::autoregressive) m.decoder.use_visual = visual;
+        const recipes::univla_samples<Model> data(demo_clips(lab, frac), m, true);
         std::vector<double> ces, l1s, totals;
-        secs += train(m, data, o.decoder_steps, sd + 100, [&](model_t& mm, const model_t::batch& b, workspace& ws) {
+        secs += train(m, data, o.decoder_steps, sd + 100, [&](Model& mm, const typename Model::batch& b, workspace& ws) {
             const auto L = mm.decoder_loss_and_backward(b, ws);
             ces.push_back(L.ce);
             l1s.push_back(L.l1);
@@ -594,6 +652,7 @@ struct experiment {
         ce = tail_mean(ces);
         l1 = tail_mean(l1s);
         const double t0 = now();
+        open_l1 = open_loop_l1(m, data);
         const auto r = recipes::success_of(recipes::evaluate(m, specs, ex, sd, eval_threads, kernel_threads));
         secs += now() - t0;
         return r;
@@ -731,18 +790,27 @@ int main(int argc, char** argv) {
                 seed_result sr;
                 sr.lam = lab.rep;
                 std::unique_ptr<model_t> m;
+                std::unique_ptr<ar_model_t> ar;
                 if (v.pretrained) {
                     const auto P = pres.get(std::to_string(sd) + "/" + v.lam + (v.history ? "/history" : ""),
                                             [&] { return X.pretrain(lab, sd, v.history); });
-                    m = std::make_unique<model_t>(P->model);
+                    if (v.autoregressive) {  // the latent-pretrained backbone; the bin rows and positions as initialised
+                        ar = X.fresh<ar_model_t>(sd, v.history);
+                        policies::copy_backbone_prefix(ar->backbone, P->model.backbone);
+                    } else {
+                        m = std::make_unique<model_t>(P->model);
+                    }
                     sr.ce_pre = P->ce;
                     sr.seconds = P->seconds;
                 } else {
+                    VLAT_CHECK(!v.autoregressive, "univla: the autoregressive variant starts from the latent pretraining");
                     m = X.fresh(sd, v.history);
                 }
-                sr.sr = X.finetune_eval(*m, lab, v.frac, v.visual, sd, sr.ce, sr.l1, sr.seconds);
-                std::fprintf(stderr, "univla: seed %llu %-14s %s (CE pre %.3f, CE %.3f, L1 %.4f, %.0f s)\n", (unsigned long long)sd,
-                             v.key.c_str(), sim::format_rate(sr.sr).c_str(), sr.ce_pre, sr.ce, sr.l1, sr.seconds);
+                sr.sr = ar ? X.finetune_eval(*ar, lab, v.frac, v.visual, sd, sr.ce, sr.l1, sr.open_l1, sr.seconds)
+                           : X.finetune_eval(*m, lab, v.frac, v.visual, sd, sr.ce, sr.l1, sr.open_l1, sr.seconds);
+                std::fprintf(stderr, "univla: seed %llu %-14s %s (CE pre %.3f, CE %.3f, L1 %.4f, greedy L1 %.4f, %.0f s)\n",
+                             (unsigned long long)sd, v.key.c_str(), sim::format_rate(sr.sr).c_str(), sr.ce_pre, sr.ce, sr.l1, sr.open_l1,
+                             sr.seconds);
                 return to_json(sr);
             };
             const recipes::run_store store(o.out, run_fingerprint(o));
@@ -760,6 +828,7 @@ int main(int argc, char** argv) {
                     rr.ce += sr.ce / o.seeds;
                     rr.l1 += sr.l1 / o.seeds;
                     rr.seconds += sr.seconds;
+                    if (sr.open_l1 >= 0) rr.open_l1.push_back(sr.open_l1);
                     lam_by_seed[vars[vi].lam].emplace(seed + 1, sr.lam);
                 }
             }
@@ -810,6 +879,18 @@ int main(int argc, char** argv) {
         const auto pooled_probe = feature_probes(true, lam_demos, lam_video, demos, video);
         std::fprintf(stderr, "univla: feature-change probes in %.1f s (R2 -> action %.3f per patch, %.3f pooled)\n", now() - tp,
                      feat_probe.first, pooled_probe.first);
+
+        // The decoding time per chunk of each decoder (weight-independent: untrained models).
+        std::map<std::string, double> chunk_ms;
+        if (!o.lam_only) {
+            kernels::set_default_threads(1);
+            auto par = X.fresh(1, false);
+            chunk_ms["tc"] = X.chunk_time_ms(*par);
+            par->decoder.use_visual = false;
+            chunk_ms["tc_novisual"] = X.chunk_time_ms(*par);
+            chunk_ms["tc_ar"] = X.chunk_time_ms(*X.fresh<ar_model_t>(1, false));
+            kernels::set_default_threads(kernel_threads);
+        }
 
         // ---- tables -------------------------------------------------------------------------------
         const double wall = now() - t_start, cpu = cpu_now() - c_start;
@@ -868,9 +949,28 @@ int main(int argc, char** argv) {
                                                                row("task-centric latents", "tc")})
                                     .c_str());
             std::printf("### Latent action decoder (Table IV analogue)\n\n");
-            std::printf("%s\n", recipes::markdown_table(hdr, {row("decoder w/o visual queries", "tc_novisual"),
-                                                               row("decoder with visual queries", "tc")})
-                                    .c_str());
+            {
+                auto hdr4 = hdr;
+                hdr4.push_back("L1 greedy");
+                hdr4.push_back("ms per chunk");
+                std::vector<std::vector<std::string>> rows;
+                for (const auto& [label, key] : std::vector<std::pair<std::string, std::string>>{
+                         {"autoregressive decoder (256 bins)", "tc_ar"}, {"decoder w/o visual queries", "tc_novisual"},
+                         {"decoder with visual queries", "tc"}}) {
+                    rows.push_back(row(label, key));
+                    const auto& g = has(key) ? res[key].open_l1 : std::vector<double>{};
+                    double gm = 0;
+                    for (double x : g) gm += x / double(g.size());
+                    rows.back().push_back(g.empty() ? "-" : recipes::fixed(gm, 4));
+                    rows.back().push_back(recipes::fixed(chunk_ms.at(key), 2));
+                }
+                std::printf("%s\n", recipes::markdown_table(hdr4, rows).c_str());
+                std::printf("(autoregressive: CE = the latent codes' CE, L1 = the teacher-forced argmax bins' centres against the target; "
+                            "L1 greedy: the chunk decoded from the model's own codes (and bins) against the target on 256 training samples, "
+                            "mean over seeds; ms per chunk: one act() on one kernel thread, greedy latent codes then the decoder or the %zu bin "
+                            "tokens, median of 9 calls; the weights do not change it.)\n\n",
+                            C * 7);
+            }
             std::printf("### History latent actions (Table V analogue)\n\n");
             std::printf("%s\n", recipes::markdown_table(hdr, {row("instruction only", "tc"), row("with history action", "tc_history")}).c_str());
             std::printf("### Data efficiency: success rate against the labelled fraction\n\n");
@@ -963,9 +1063,17 @@ int main(int argc, char** argv) {
                 x.set("ce_decoder_stage", value::make_number(r.ce));
                 x.set("l1", value::make_number(r.l1));
                 x.set("seconds", value::make_number(r.seconds));
+                if (!r.open_l1.empty()) {
+                    double gm = 0;
+                    for (double g : r.open_l1) gm += g / double(r.open_l1.size());
+                    x.set("open_loop_l1", value::make_number(gm));
+                }
                 vs.set(v.key, std::move(x));
             }
             if (!o.lam_only) root.set("variants", std::move(vs));
+            value cm = value::make_object();
+            for (const auto& [k, ms] : chunk_ms) cm.set(k, value::make_number(ms));
+            if (!o.lam_only) root.set("ms_per_chunk", std::move(cm));
             root.set("wall_seconds", value::make_number(wall));
             root.set("cpu_seconds", value::make_number(cpu));
             const std::string text = root.dump() + "\n";

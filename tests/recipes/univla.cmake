@@ -10,5 +10,5 @@ if(VLAT_BUILD_EXAMPLES)
   add_test(NAME example_univla_quick_resume COMMAND univla ${_univla_quick})
   set_tests_properties(example_univla_quick_resume PROPERTIES LABELS recipes TIMEOUT 600
                        FIXTURES_REQUIRED univla_quick_runs
-                       PASS_REGULAR_EXPRESSION "\\[univla\\] 12/12 runs resumed.*wall [0-9]+ s, CPU")
+                       PASS_REGULAR_EXPRESSION "\\[univla\\] 13/13 runs resumed.*wall [0-9]+ s, CPU")
 endif()

@@ -4,7 +4,8 @@
 // video against the plain render; losses falling on a tiny configuration; the LAM's reconstruction
 // falling on rendered distractor video; and the two-stage decoupling on a feature stream with
 // known factors (held-out code probes: the task-centric codes carry the action, the
-// task-irrelevant ones the distractor).
+// task-irrelevant ones the distractor); the autoregressive decoder (gradients, greedy decoding
+// against teacher forcing, a memorised chunk, the latent-pretrained backbone carried over).
 #include <catch2/catch.hpp>
 
 #include <array>
@@ -14,6 +15,7 @@
 
 #include "support/test_util.hpp"
 #include "vlat/analysis/probe.hpp"
+#include "vlat/heads/bins.hpp"
 #include "vlat/heads/latent_action_decoder.hpp"
 #include "vlat/policies/backbone.hpp"
 #include "vlat/recipes/latent_action_model.hpp"
@@ -101,8 +103,13 @@ using bb_t = policies::backbone<bb_cfg>;
 using dec_t = heads::latent_action_decoder<Dm, 2, 7, 2, 32>;
 using model_t = recipes::univla<bb_t, dec_t, Lw, Kc, Qc>;
 
-model_t make_model(std::uint64_t seed) {
-    model_t m(policies::word_tokenizer(std::vector<std::string>{"pick up the bowl", "open drawer"}));
+// The same policy with the autoregressive decoder: 2 x 7 = 14 more text positions, 256 bin rows.
+using bb_ar_t = policies::backbone<policies::backbone_config<Dm, 2, 32, 1, Lw + 2 * Qc + 1 + 2 * 7, 0, 1, false, false, gelu_erf, 8, 4, 0>>;
+using ar_t = recipes::univla<bb_ar_t, recipes::autoregressive_action_tokens<2, 7>, Lw, Kc, Qc>;
+
+template <class Model = model_t>
+Model make_model(std::uint64_t seed) {
+    Model m(policies::word_tokenizer(std::vector<std::string>{"pick up the bowl", "open drawer"}));
     rng r(seed);
     m.init(r);
     r.fill_normal(m.backbone.pos_embed.value.span(), 0.f, 0.5f);
@@ -111,8 +118,9 @@ model_t make_model(std::uint64_t seed) {
     return m;
 }
 
-model_t::batch random_batch(std::size_t B, std::uint64_t seed) {
-    model_t::batch b;
+template <class Model = model_t>
+typename Model::batch random_batch(std::size_t B, std::uint64_t seed) {
+    typename Model::batch b;
     b.resize(B);
     b.image = random_vector(b.image.size(), seed, 0.f, 1.f);
     b.actions = random_vector(b.actions.size(), seed + 2, -0.9f, 0.9f);
@@ -282,6 +290,105 @@ TEST_CASE("univla: losses fall on a tiny configuration", "[recipes]") {
         ws.reset();
         m.predict(b, {chunk.data(), b.size * model_t::C}, ws, codes);
         CHECK(codes == b.latents);
+    }
+}
+
+TEST_CASE("univla: the autoregressive decoder's gradients (CE over the codes, then over the chunk's bin tokens)", "[recipes]") {
+    STATIC_REQUIRE(ar_t::autoregressive && !model_t::autoregressive);
+    STATIC_REQUIRE(ar_t::act_len == Qc + 1 + 14 && ar_t::bin_begin == model_t::act_begin + Qc);
+    for (int stage = 0; stage < 2; ++stage) {
+        INFO("stage " << stage << " (0 latent pretraining, 1 decoder stage)");
+        ar_t m = make_model<ar_t>(5);
+        REQUIRE(m.vocab_size() == m.words() + Kc + 1 + 256);
+        const auto b = random_batch<ar_t>(2, 9);
+        workspace ws;
+        auto loss = [&] {
+            ws.reset();
+            return double(stage ? m.eval_decoder_loss(b, ws).total : m.eval_latent_loss(b, ws).total);
+        };
+        auto backward = [&] {
+            ws.reset();
+            if (stage)
+                m.decoder_loss_and_backward(b, ws);
+            else
+                m.latent_loss_and_backward(b, ws);
+        };
+        // The loss (two CEs, one over 256 classes) is about 7 in float: a wider step keeps its
+        // rounding (~1e-6) out of the difference quotient.
+        grad_check_options o;
+        o.eps = 1e-2;
+        const auto rep = check_gradients(m, loss, backward, std::span<const grad_input>{}, o);
+        INFO(rep.str());
+        CHECK(rep.passed());
+        ws.reset();
+        const auto L = m.eval_decoder_loss(b, ws);
+        // Each bin's CE starts near log 256 on a random head, and the codes' CE is there too.
+        CHECK(L.bin_ce > 2.f);
+        CHECK(L.ce > 0.1f);
+        CHECK(L.total == Approx(L.bin_ce + L.ce).epsilon(1e-6));
+    }
+    ar_t m = make_model<ar_t>(5);
+    m.cfg.train_backbone = false;
+    const auto b = random_batch<ar_t>(2, 9);
+    workspace ws;
+    CHECK_THROWS_WITH(m.decoder_loss_and_backward(b, ws), Catch::Contains("needs train_backbone"));
+}
+
+TEST_CASE("univla: greedy decoding of the bin tokens agrees with teacher forcing, and a memorised chunk decodes back", "[recipes]") {
+    ar_t m = make_model<ar_t>(7);
+    auto b = random_batch<ar_t>(3, 4);
+    workspace ws;
+    std::vector<float> chunk(b.size * ar_t::C * 7);
+    std::vector<std::int32_t> codes(b.size * Qc);
+    m.predict(b, {chunk.data(), b.size * ar_t::C}, ws, codes);
+    for (float v : chunk) CHECK(v == heads::uniform_bins::decode(heads::uniform_bins::encode(v)));  // bin centres
+    // Fed back as the target (with the decoded codes), the teacher-forced argmax of every
+    // position is the greedy choice.
+    auto fed = b;
+    fed.actions = chunk;
+    fed.latents = codes;
+    ws.reset();
+    CHECK(m.eval_decoder_loss(fed, ws).l1 == 0.f);
+    // Trained on the batch, it decodes the target chunk to within one bin.
+    train::adamw opt(m, train::adamw_config{.lr = 1e-2, .weight_decay = 0.0});
+    float ce0 = 0, ce1 = 0;
+    for (int step = 0; step < 120; ++step) {
+        zero_grad(m);
+        ws.reset();
+        const auto L = m.decoder_loss_and_backward(b, ws);
+        opt.step(m);
+        (step == 0 ? ce0 : ce1) = L.bin_ce;
+    }
+    INFO("bin CE " << ce0 << " -> " << ce1);
+    CHECK(ce1 < 0.1f * ce0);
+    ws.reset();
+    m.predict(b, {chunk.data(), b.size * ar_t::C}, ws);
+    double worst = 0;
+    for (std::size_t i = 0; i < chunk.size(); ++i) worst = std::max(worst, std::fabs(double(chunk[i]) - double(b.actions[i])));
+    CHECK(worst <= 1.0 / 255 + 1e-6);
+}
+
+TEST_CASE("univla: a latent-pretrained backbone carries over to the autoregressive decoder's layout", "[recipes]") {
+    const model_t src = make_model(11);
+    ar_t dst = make_model<ar_t>(12);
+    policies::copy_backbone_prefix(dst.backbone, src.backbone);
+    const auto bs = random_batch(3, 13);
+    auto bd = random_batch<ar_t>(3, 13);
+    REQUIRE(bd.latents == bs.latents);
+    workspace ws;
+    // The bin positions come after the latent positions and are causal: the latent CE and the
+    // greedy codes are the source's.
+    const float ce_s = model_t(src).eval_latent_loss(bs, ws).ce;
+    ws.reset();
+    const float ce_d = dst.eval_latent_loss(bd, ws).ce;
+    CHECK(ce_d == Approx(ce_s).epsilon(1e-5));
+    for (std::size_t i = 0; i < bs.size; ++i) {
+        std::array<std::int32_t, Qc> cs{}, cd{};
+        ws.reset();
+        src.decode_latents(bs, i, cs, ws);
+        ws.reset();
+        dst.decode_latents(bd, i, cd, ws);
+        CHECK(cs == cd);
     }
 }
 

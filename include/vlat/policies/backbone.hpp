@@ -542,6 +542,28 @@ constexpr bool same_backbone_but_proprio_input() {
            BA::lora.rank == BB::lora.rank && BA::lora.alpha == BB::lora.alpha && BA::lora.rslora == BB::lora.rslora;
 }
 
+namespace detail {
+struct param_view {
+    const float* data;
+    std::size_t size;
+};
+// Copies src's parameters into dst's of the same name, pos_embed excepted (the callers copy it
+// per token range): for every parameter of dst, rule(name, src's view or null, dst's size)
+// returns how many leading values to copy (0 keeps dst's) and throws on what it rejects.
+template <class Dst, class Src, class Rule>
+void copy_params_by_name(Dst& dst, const Src& src, Rule&& rule) {
+    std::map<std::string, param_view, std::less<>> from;
+    src.visit_params([&](std::string_view n, const auto& p) { from.emplace(std::string(n), param_view{p.value.data(), p.size()}); });
+    dst.visit_params([&](std::string_view n, auto& p) {
+        if (n == "pos_embed") return;
+        const auto it = from.find(n);
+        const param_view* v = it == from.end() ? nullptr : &it->second;
+        const std::size_t count = rule(n, v, p.size());
+        if (count > 0) std::copy_n(v->data, count, p.value.data());
+    });
+}
+}  // namespace detail
+
 // Copies the weights of src into dst, whose config may differ in the proprio input only (a
 // pretrained linear-proprio backbone into its xval twin). Every parameter of the same name is
 // copied (shapes are equal by construction); the proprio parameters of the other kind
@@ -559,20 +581,11 @@ void copy_backbone_weights(backbone<DstCfg>& dst, const backbone<SrcCfg>& src) {
     constexpr std::size_t D = BD::D;
     VLAT_CHECK(dst.vocab_size() == src.vocab_size(), "copy_backbone_weights: the destination's vocabulary has "
                                                          << dst.vocab_size() << " words, the source's " << src.vocab_size());
-    struct view {
-        const float* data;
-        std::size_t size;
-    };
-    std::map<std::string, view, std::less<>> from;
-    src.visit_params([&](std::string_view n, const auto& p) { from.emplace(std::string(n), view{p.value.data(), p.size()}); });
-    dst.visit_params([&](std::string_view n, auto& p) {
-        if (n == "pos_embed") return;  // below, per token range
-        const auto it = from.find(n);
-        if (n.starts_with("proprio_") && (it == from.end() || it->second.size != p.size())) return;  // new in dst
-        VLAT_CHECK(it != from.end(), "copy_backbone_weights: source has no parameter '" << n << "'");
-        VLAT_CHECK(it->second.size == p.size(),
-                   "copy_backbone_weights: '" << n << "' has " << p.size() << " values, the source's " << it->second.size);
-        std::copy_n(it->second.data, p.size(), p.value.data());
+    detail::copy_params_by_name(dst, src, [](std::string_view n, const detail::param_view* v, std::size_t size) -> std::size_t {
+        if (n.starts_with("proprio_") && (!v || v->size != size)) return 0;  // new in dst
+        VLAT_CHECK(v, "copy_backbone_weights: source has no parameter '" << n << "'");
+        VLAT_CHECK(v->size == size, "copy_backbone_weights: '" << n << "' has " << size << " values, the source's " << v->size);
+        return size;
     });
     constexpr token_layout ld = BD::layout(), ls = BS::layout();
     auto copy_range = [&](token_range d, token_range s) {
@@ -629,26 +642,17 @@ void copy_backbone_prefix(backbone<DstCfg>& dst, const backbone<SrcCfg>& src) {
     const std::size_t vs = src.vocab_size();
     VLAT_CHECK(dst.vocab_size() >= vs, "copy_backbone_prefix: the destination's vocabulary has "
                                            << dst.vocab_size() << " rows, fewer than the source's " << vs);
-    struct view {
-        const float* data;
-        std::size_t size;
-    };
-    std::map<std::string, view, std::less<>> from;
-    src.visit_params([&](std::string_view n, const auto& p) { from.emplace(std::string(n), view{p.value.data(), p.size()}); });
-    dst.visit_params([&](std::string_view n, auto& p) {
-        if (n == "pos_embed") return;  // below, per token range
-        const auto it = from.find(n);
-        VLAT_CHECK(it != from.end(), "copy_backbone_prefix: source has no parameter '" << n << "'");
+    const std::size_t vd = dst.vocab_size();
+    detail::copy_params_by_name(dst, src, [&](std::string_view n, const detail::param_view* v, std::size_t size) -> std::size_t {
+        VLAT_CHECK(v, "copy_backbone_prefix: source has no parameter '" << n << "'");
         if (n == "text_embed.weight" || n == "lm_head.weight") {
-            VLAT_CHECK(it->second.size == vs * D && p.size() == dst.vocab_size() * D,
-                       "copy_backbone_prefix: '" << n << "' has " << p.size() << " values, the source's " << it->second.size
-                                                 << ", for vocabularies of " << dst.vocab_size() << " and " << vs << " rows of " << D);
-            std::copy_n(it->second.data, vs * D, p.value.data());
-            return;
+            VLAT_CHECK(v->size == vs * D && size == vd * D, "copy_backbone_prefix: '" << n << "' has " << size << " values, the source's "
+                                                                                       << v->size << ", for vocabularies of " << vd
+                                                                                       << " and " << vs << " rows of " << D);
+            return vs * D;  // the source's rows; the destination's later rows as initialised
         }
-        VLAT_CHECK(it->second.size == p.size(),
-                   "copy_backbone_prefix: '" << n << "' has " << p.size() << " values, the source's " << it->second.size);
-        std::copy_n(it->second.data, p.size(), p.value.data());
+        VLAT_CHECK(v->size == size, "copy_backbone_prefix: '" << n << "' has " << size << " values, the source's " << v->size);
+        return size;
     });
     constexpr token_layout ld = BD::layout(), ls = BS::layout();
     auto copy_rows = [&](std::size_t d, std::size_t s, std::size_t n) {

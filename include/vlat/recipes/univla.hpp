@@ -25,6 +25,15 @@
 //   visual hidden states and the last Q latent-token hidden states); L_1 = mean |a - target| on
 //   the normalized chunk. The decoder stage minimises L_1 + ce_weight * L_ce (upstream: the
 //   VLA's CE stays on unless freeze_vla; here ce_weight = 0 with a frozen backbone is freeze_vla).
+// Autoregressive action tokens (Decoder = autoregressive_action_tokens<C, A>; UniVLA Table IV's
+//   "auto-regressive" row, the decoding of OpenVLA and LAPA): no decoder network. The vocabulary
+//   gains 256 bin tokens after BOS (ids V_w + K + 1 + b, heads/bins.hpp over the normalized
+//   range [-1, 1]) and the text slot C*A more positions after y_Q, holding the chunk's values in
+//   (step, dim) order, causal like the latent positions: the output at the position before value
+//   j predicts its bin (the one at y_Q predicts the first), CE over the 256 bin rows of the LM
+//   head. The decoder stage minimises L_ce(bins) + ce_weight * L_ce(codes); losses::l1 is then
+//   the L1 of the teacher-forced argmax bins' centres. Inference decodes y_1 .. y_Q, then the C*A
+//   bins greedily (C*A more backbone calls).
 // Inference: greedy decoding of y_1 .. y_Q (Q backbone calls), one more call with all Q tokens,
 //   then the decoder. act() keeps the codes it predicted, so at step t the history is the
 //   prediction made at step t - k (the pair (o_{t-k}, o_t) of training), reset at step 0.
@@ -50,6 +59,7 @@
 #include "vlat/core/rng.hpp"
 #include "vlat/core/tensor.hpp"
 #include "vlat/core/workspace.hpp"
+#include "vlat/heads/bins.hpp"
 #include "vlat/heads/common.hpp"
 #include "vlat/kernels/gemm.hpp"
 #include "vlat/layers/common.hpp"
@@ -163,6 +173,24 @@ void instruction_embedding(const Backbone& bb, const word_tokenizer& tok, std::s
 // ---------------------------------------------------------------------------------------------
 // The policy
 
+// The autoregressive action decoder (see the header): the chunk's C*A values as 256-bin tokens
+// the backbone predicts one after another. It has no parameters; univla recognises it by
+// `autoregressive`.
+template <std::size_t Chunk, std::size_t ActionDim>
+struct autoregressive_action_tokens {
+    static constexpr bool autoregressive = true;
+    static constexpr std::size_t chunk_len = Chunk, action_dim = ActionDim;
+    static constexpr std::size_t tokens = Chunk * ActionDim;             // action positions in the text slot
+    static constexpr std::size_t bins = heads::uniform_bins::num_classes;  // vocabulary rows
+    std::size_t n_latent = 0;                                            // set by univla (unused)
+    void init(rng&) {}
+    template <class F>
+    void visit_params(F&&) {}
+};
+
+template <class X>
+inline constexpr bool is_autoregressive_decoder = requires { requires X::autoregressive; };
+
 struct univla_config {
     bool history = true;          // the previous pair's latent tokens in the prompt
     std::size_t frame_gap = 8;    // k: latents of (o_t, o_{t+k}); history = the pair (o_{t-k}, o_t)
@@ -182,13 +210,26 @@ struct univla {
     static constexpr std::size_t text_len = Backbone::text_tokens;
     static constexpr std::size_t n_vis = Backbone::n_patches;
     static constexpr std::size_t n_cond = n_vis + Q;  // decoder conditioning rows per sample
-    static_assert(Backbone::text_tokens == Words + 2 * Q + 1,
-                  "univla: the backbone's text slot must hold the instruction words, Q history and Q + 1 action positions");
+    static constexpr bool autoregressive = is_autoregressive_decoder<Decoder>;
+    static constexpr std::size_t n_bin_tokens = [] {  // C*A action positions (autoregressive), else 0
+        if constexpr (autoregressive) return Decoder::tokens;
+        else return std::size_t(0);
+    }();
+    static constexpr std::size_t n_bins = autoregressive ? heads::uniform_bins::num_classes : 0;
+    static constexpr std::size_t act_len = Q + 1 + n_bin_tokens;  // BOS, y_1 .. y_Q, then the bin tokens
+    static_assert(Backbone::text_tokens == Words + 2 * Q + 1 + n_bin_tokens,
+                  "univla: the backbone's text slot must hold the instruction words, Q history and Q + 1 action positions "
+                  "(+ C*A bin positions with the autoregressive decoder)");
     static_assert(Backbone::n_cls_tokens == 0, "univla: the backbone must have no CLS tokens (n_cls = 0)");
     static_assert(!Backbone::has_proprio, "univla: the latent-token policy reads images and language only (ProprioDim = 0)");
-    static_assert(Decoder::cond_dim == D, "univla: the decoder's cond_dim must equal the backbone width D");
+    static constexpr bool decoder_fits = [] {
+        if constexpr (autoregressive) return true;
+        else return Decoder::cond_dim == D;
+    }();
+    static_assert(decoder_fits, "univla: the decoder's cond_dim must equal the backbone width D");
     static constexpr std::size_t hist_begin = Backbone::layout().text.begin + Words;
-    static constexpr std::size_t act_begin = hist_begin + Q;  // BOS, then y_1 .. y_Q
+    static constexpr std::size_t act_begin = hist_begin + Q;  // BOS, then y_1 .. y_Q (then the bin tokens)
+    static constexpr std::size_t bin_begin = act_begin + Q;   // the output here predicts the first bin
 
     Backbone backbone;
     Decoder decoder;
@@ -204,9 +245,10 @@ struct univla {
     }
 
     std::size_t words() const noexcept { return tokenizer.size(); }
-    std::size_t vocab_size() const noexcept { return tokenizer.size() + K + 1; }
+    std::size_t vocab_size() const noexcept { return tokenizer.size() + K + 1 + n_bins; }
     std::int32_t code_id(std::int32_t k) const noexcept { return std::int32_t(words()) + k; }
     std::int32_t bos_id() const noexcept { return std::int32_t(words() + K); }
+    std::int32_t bin_id(std::int32_t b) const noexcept { return std::int32_t(words() + K + 1) + b; }
 
     void init(rng& r) {
         if (backbone.vocab_size() != vocab_size()) backbone.set_vocab(vocab_size());
@@ -249,6 +291,7 @@ struct univla {
     };
     struct losses {
         float ce = 0, l1 = 0, total = 0;
+        float bin_ce = 0;  // autoregressive decoder stage: CE over the bin tokens
     };
 
     // Latent-token pretraining: L_ce with teacher forcing; gradients ACCUMULATE into the backbone.
@@ -258,13 +301,13 @@ struct univla {
     losses eval_latent_loss(const batch& b, workspace& ws) { return run(b, ws, false, false); }
     losses eval_decoder_loss(const batch& b, workspace& ws) { return run(b, ws, false, true); }
 
-    // Backbone input of samples [first, first + n) with action-position ids act (n*(Q+1)).
+    // Backbone input of samples [first, first + n) with action-position ids act (n*act_len).
     typename Backbone::input backbone_input(const batch& b, std::size_t first, std::size_t n, std::span<const std::int32_t> act,
                                             workspace& ws) const {
         check_batch(b);
-        VLAT_CHECK(first + n <= b.size && act.size() == n * (Q + 1),
+        VLAT_CHECK(first + n <= b.size && act.size() == n * act_len,
                    "univla::backbone_input: samples [" << first << ", " << first + n << ") of " << b.size << ", " << act.size()
-                                                        << " action-position ids (need " << n * (Q + 1) << ")");
+                                                        << " action-position ids (need " << n * act_len << ")");
         auto text = ws.alloc_span<std::int32_t>(n * text_len);
         auto* valid = ws.alloc<std::uint8_t>(n * text_len);
         auto* flags = ws.alloc<std::uint8_t>(n * T);
@@ -282,8 +325,8 @@ struct univla {
                 text[i * text_len + L + q] = on ? code_id(h) : bos_id();
                 valid[i * text_len + L + q] = on ? 1 : 0;
             }
-            for (std::size_t q = 0; q <= Q; ++q) {
-                text[i * text_len + L + Q + q] = act[i * (Q + 1) + q];
+            for (std::size_t q = 0; q < act_len; ++q) {
+                text[i * text_len + L + Q + q] = act[i * act_len + q];
                 valid[i * text_len + L + Q + q] = 1;
             }
             for (std::size_t t = 0; t < T; ++t) flags[i * T + t] = t >= tb + L + Q ? 1 : 0;
@@ -309,9 +352,8 @@ struct univla {
     void decode_latents(const batch& b, std::size_t i, std::span<std::int32_t> codes, workspace& ws) const {
         VLAT_CHECK(codes.size() == Q, "univla::decode_latents: codes has " << codes.size() << " entries, need " << Q);
         workspace_scope scope(ws);
-        auto act = ws.alloc_span<std::int32_t>(Q + 1);
-        act[0] = bos_id();
-        for (std::size_t q = 1; q <= Q; ++q) act[q] = bos_id();
+        auto act = ws.alloc_span<std::int32_t>(act_len);
+        for (auto& a : act) a = bos_id();
         for (std::size_t q = 0; q < Q; ++q) {
             workspace_scope s(ws);
             typename Backbone::cache c;
@@ -338,14 +380,42 @@ struct univla {
             auto codes = ws.alloc_span<std::int32_t>(Q);
             decode_latents(b, i, codes, ws);
             if (!codes_out.empty()) std::memcpy(codes_out.data() + i * Q, codes.data(), Q * sizeof(std::int32_t));
-            auto act = ws.alloc_span<std::int32_t>(Q + 1);
-            act[0] = bos_id();
+            auto act = ws.alloc_span<std::int32_t>(act_len);
+            for (auto& a : act) a = bos_id();
             for (std::size_t q = 0; q < Q; ++q) act[q + 1] = code_id(codes[q]);
+            if constexpr (autoregressive) {
+                decode_bins(b, i, act, chunk.middle_rows(i * C, C), ws);
+            } else {
+                typename Backbone::cache c;
+                backbone.forward(backbone_input(b, i, 1, act, ws), c, ws);
+                auto cond = ws.alloc_matrix<float, D>(n_cond);
+                gather_cond(c.out, 1, cond);
+                decoder.predict(cond, chunk.middle_rows(i * C, C), ws, dummy_rng());
+            }
+        }
+    }
+
+    // Autoregressive decoder: the C*A bins of sample i after its latent tokens (act holds BOS and
+    // y_1 .. y_Q; C*A backbone calls, greedy) -> chunk (C, A), the bins' centres.
+    void decode_bins(const batch& b, std::size_t i, std::span<std::int32_t> act, matrix_view<float, A> chunk, workspace& ws) const
+        requires(autoregressive)
+    {
+        VLAT_CHECK(act.size() == act_len && chunk.rows() == C,
+                   "univla::decode_bins: " << act.size() << " action-position ids (need " << act_len << "), chunk of " << chunk.rows()
+                                           << " rows (need " << C << ")");
+        for (std::size_t j = 0; j < n_bin_tokens; ++j) {
+            workspace_scope s(ws);
             typename Backbone::cache c;
             backbone.forward(backbone_input(b, i, 1, act, ws), c, ws);
-            auto cond = ws.alloc_matrix<float, D>(n_cond);
-            gather_cond(c.out, 1, cond);
-            decoder.predict(cond, chunk.middle_rows(i * C, C), ws, dummy_rng());
+            auto h = ws.alloc_matrix<float, D>(1);
+            std::memcpy(h.row(0), c.out.row(bin_begin + j), D * sizeof(float));
+            auto z = ws.alloc_dmatrix<float>(1, n_bins);
+            kernels::gemm_nt(h, bins_weight(), z);
+            std::int32_t best = 0;
+            for (std::size_t k = 1; k < n_bins; ++k)
+                if (z(0, k) > z(0, std::size_t(best))) best = std::int32_t(k);
+            act[Q + 1 + j] = bin_id(best);
+            chunk(j / A, j % A) = heads::uniform_bins::decode(best);
         }
     }
 
@@ -434,6 +504,40 @@ private:
                                                                                 << " x " << C << " x " << A);
     }
     dmatrix_view<const float> codes_weight() const { return dmatrix_view<const float>(backbone.lm_weight().row(words()), K, D); }
+    dmatrix_view<const float> bins_weight() const {
+        return dmatrix_view<const float>(backbone.lm_weight().row(words() + K + 1), n_bins, D);
+    }
+
+    // Mean CE of the outputs at positions pos0 + j, j < per, of every sample against `labels`
+    // (B*per) over the vocabulary rows [row0, row0 + classes) of the LM head; with back, the
+    // gradient (times w) into those rows and into dout at the same positions. logits (B*per,
+    // classes) is left filled.
+    float vocab_ce(const typename Backbone::cache& c, std::size_t B, std::size_t pos0, std::size_t per, std::size_t row0,
+                   std::size_t classes, std::span<const std::int32_t> labels, float w, bool back, matrix_view<float, D> dout,
+                   dmatrix_view<float> logits, workspace& ws) {
+        const std::size_t n = B * per;
+        auto h = ws.alloc_matrix<float, D>(n);
+        for (std::size_t s = 0; s < B; ++s)
+            for (std::size_t q = 0; q < per; ++q)
+                std::memcpy(h.row(s * per + q), c.out.row(Backbone::row(s, pos0 + q)), D * sizeof(float));
+        const dmatrix_view<const float> W(backbone.lm_weight().row(row0), classes, D);
+        kernels::gemm_nt(h, W, logits);
+        auto dz = ws.alloc_dmatrix<float>(n, classes);
+        const float ce = heads::cross_entropy_rows(logits, labels, {}, dz, double(n));
+        if (back) {
+            for (std::size_t i = 0; i < n * classes; ++i) dz.data()[i] *= w;
+            auto& lw = lm_param();
+            if (!lw.frozen) kernels::gemm_tn(dz, h, dmatrix_view<float>(lw.grad.data() + row0 * D, classes, D), 1.f);
+            auto dh = ws.alloc_matrix<float, D>(n);
+            kernels::gemm_nn(dz, W, dh);
+            for (std::size_t s = 0; s < B; ++s)
+                for (std::size_t q = 0; q < per; ++q) {
+                    float* d = dout.row(Backbone::row(s, pos0 + q));
+                    for (std::size_t j = 0; j < D; ++j) d[j] += dh(s * per + q, j);
+                }
+        }
+        return ce;
+    }
     dparam<float>& lm_param() {
         if constexpr (Backbone::tied_lm_head)
             return backbone.text_embed.weight;
@@ -443,17 +547,25 @@ private:
 
     losses run(const batch& b, workspace& ws, bool back, bool decoder_stage) {
         check_batch(b);
+        VLAT_CHECK(!(autoregressive && decoder_stage) || cfg.train_backbone,
+                   "univla: the autoregressive decoder is the backbone's bin tokens; its decoder stage needs train_backbone");
         workspace_scope scope(ws);
         const std::size_t B = b.size, n = B * Q;
-        auto act = ws.alloc_span<std::int32_t>(B * (Q + 1));
+        auto act = ws.alloc_span<std::int32_t>(B * act_len);
         auto labels = ws.alloc_span<std::int32_t>(n);
+        auto bin_labels = ws.alloc_span<std::int32_t>(B * n_bin_tokens);
         for (std::size_t s = 0; s < B; ++s) {
-            act[s * (Q + 1)] = bos_id();
+            act[s * act_len] = bos_id();
             for (std::size_t q = 0; q < Q; ++q) {
                 const std::int32_t y = b.latents[s * Q + q];
                 VLAT_CHECK(y >= 0 && y < std::int32_t(K), "univla: latent code " << y << " of sample " << s << " outside [0, " << K << ")");
-                act[s * (Q + 1) + 1 + q] = code_id(y);
+                act[s * act_len + 1 + q] = code_id(y);
                 labels[s * Q + q] = y;
+            }
+            for (std::size_t j = 0; j < n_bin_tokens; ++j) {  // teacher forcing on the target chunk's bins
+                const std::int32_t y = decoder_stage ? heads::uniform_bins::encode(b.actions[s * n_bin_tokens + j]) : 0;
+                bin_labels[s * n_bin_tokens + j] = y;
+                act[s * act_len + Q + 1 + j] = decoder_stage ? bin_id(y) : bos_id();
             }
         }
         typename Backbone::cache c;
@@ -465,51 +577,49 @@ private:
         std::memset(dout.data(), 0, dout.size() * sizeof(float));
         losses Ls;
         if (ce_on) {
-            auto h = ws.alloc_matrix<float, D>(n);
-            for (std::size_t s = 0; s < B; ++s)
-                for (std::size_t q = 0; q < Q; ++q)
-                    std::memcpy(h.row(s * Q + q), c.out.row(Backbone::row(s, act_begin + q)), D * sizeof(float));
             auto z = ws.alloc_dmatrix<float>(n, K);
-            code_logits(h, z);
-            auto dz = ws.alloc_dmatrix<float>(n, K);
-            Ls.ce = heads::cross_entropy_rows(z, labels, {}, dz, double(n));
-            if (back && (!decoder_stage || cfg.train_backbone)) {
-                for (std::size_t i = 0; i < n * K; ++i) dz.data()[i] *= ce_w;
-                auto& lw = lm_param();
-                if (!lw.frozen) kernels::gemm_tn(dz, h, dmatrix_view<float>(lw.grad.data() + words() * D, K, D), 1.f);
-                auto dh = ws.alloc_matrix<float, D>(n);
-                kernels::gemm_nn(dz, codes_weight(), dh);
-                for (std::size_t s = 0; s < B; ++s)
-                    for (std::size_t q = 0; q < Q; ++q) {
-                        float* d = dout.row(Backbone::row(s, act_begin + q));
-                        for (std::size_t j = 0; j < D; ++j) d[j] += dh(s * Q + q, j);
-                    }
-            }
+            Ls.ce = vocab_ce(c, B, act_begin, Q, words(), K, labels, ce_w, back_bb, dout, z, ws);
         }
-        if (decoder_stage) {
-            auto cond = ws.alloc_matrix<float, D>(B * n_cond);
-            gather_cond(c.out, B, cond);
-            typename Decoder::cache dc;
-            Ls.l1 = decoder.loss(cond, {b.actions.data(), B * C}, dc, ws, dummy_rng());
-            if (back) {
-                auto dcond = ws.alloc_matrix<float, D>(B * n_cond);
-                decoder.backward(dc, back_bb ? dcond : matrix_view<float, D>{}, ws);
-                if (back_bb) {
-                    constexpr auto lay = Backbone::layout();
-                    for (std::size_t s = 0; s < B; ++s) {
-                        for (std::size_t t = 0; t < n_vis; ++t) {
-                            float* d = dout.row(Backbone::row(s, lay.image.begin + t));
-                            for (std::size_t j = 0; j < D; ++j) d[j] += dcond(s * n_cond + t, j);
-                        }
-                        for (std::size_t q = 0; q < Q; ++q) {
-                            float* d = dout.row(Backbone::row(s, act_begin + 1 + q));
-                            for (std::size_t j = 0; j < D; ++j) d[j] += dcond(s * n_cond + n_vis + q, j);
+        if constexpr (autoregressive) {
+            if (decoder_stage) {
+                auto z = ws.alloc_dmatrix<float>(B * n_bin_tokens, n_bins);
+                Ls.bin_ce = vocab_ce(c, B, bin_begin, n_bin_tokens, words() + K + 1, n_bins, bin_labels, 1.f, back_bb, dout, z, ws);
+                double l1 = 0;  // the teacher-forced argmax bins' centres against the target
+                for (std::size_t r = 0; r < B * n_bin_tokens; ++r) {
+                    std::size_t best = 0;
+                    for (std::size_t k = 1; k < n_bins; ++k)
+                        if (z(r, k) > z(r, best)) best = k;
+                    l1 += std::fabs(double(heads::uniform_bins::decode(std::int32_t(best))) - double(b.actions[r]));
+                }
+                Ls.l1 = float(l1 / double(B * n_bin_tokens));
+            }
+            Ls.total = Ls.bin_ce + ce_w * Ls.ce;
+        } else {
+            if (decoder_stage) {
+                auto cond = ws.alloc_matrix<float, D>(B * n_cond);
+                gather_cond(c.out, B, cond);
+                typename Decoder::cache dc;
+                Ls.l1 = decoder.loss(cond, {b.actions.data(), B * C}, dc, ws, dummy_rng());
+                if (back) {
+                    auto dcond = ws.alloc_matrix<float, D>(B * n_cond);
+                    decoder.backward(dc, back_bb ? dcond : matrix_view<float, D>{}, ws);
+                    if (back_bb) {
+                        constexpr auto lay = Backbone::layout();
+                        for (std::size_t s = 0; s < B; ++s) {
+                            for (std::size_t t = 0; t < n_vis; ++t) {
+                                float* d = dout.row(Backbone::row(s, lay.image.begin + t));
+                                for (std::size_t j = 0; j < D; ++j) d[j] += dcond(s * n_cond + t, j);
+                            }
+                            for (std::size_t q = 0; q < Q; ++q) {
+                                float* d = dout.row(Backbone::row(s, act_begin + 1 + q));
+                                for (std::size_t j = 0; j < D; ++j) d[j] += dcond(s * n_cond + n_vis + q, j);
+                            }
                         }
                     }
                 }
             }
+            Ls.total = Ls.l1 + ce_w * Ls.ce;
         }
-        Ls.total = Ls.l1 + (decoder_stage ? ce_w : 1.f) * Ls.ce;
         if (back_bb) backbone.backward(c, dout, ws);
         return Ls;
     }
