@@ -53,6 +53,21 @@ def header(t, meta=META, offsets=None):
     return "{" + ",".join(parts) + "}"
 
 
+SIZE = {"F32": 4, "I32": 4, "I64": 8, "U8": 1}
+
+
+def reference_file(t, meta=META):
+    """The layout of the reference writer (and io::safetensors_writer): tensors by element size,
+    largest first, then name."""
+    order = sorted(t, key=lambda k: (-SIZE[t[k][0]], k))
+    parts, off = [meta], 0
+    for name in order:
+        dt, shape, data = t[name]
+        parts.append('"%s":{"dtype":"%s","shape":[%s],"data_offsets":[%d,%d]}' % (name, dt, ",".join(map(str, shape)), off, off + len(data)))
+        off += len(data)
+    return pack("{" + ",".join(parts) + "}", b"".join(t[k][2] for k in order))
+
+
 def pack(h, data, declared=None, pad=True):
     h = h.encode() if isinstance(h, str) else h
     if pad:
@@ -86,6 +101,9 @@ CASES = {
     "ok_no_episodes": file(tensors([])),
     "ok_empty_first_episode": file(tensors([(1, 2, 3, False, "", 0)] + EPS, px=2)),
     "ok_unicode_language": file(tensors([(0, 0, 0, True, "pick up the caf\u00e9 mug \u4e2d", 1)])),
+    "ok_reference_layout": reference_file(TI),
+    "ok_zero_steps_reference_layout": reference_file(tensors([(0, 3, 7, False, "", 0)])),
+    "ok_escape_in_metadata": file(T, meta='"__metadata__":{"format":"vlat.sim.d\\u0061taset","version":"\\u0031"}'),
     # header bounds
     "bad_too_small": b"\x05\x00\x00",
     "bad_header_beyond_file": pack("{}", b"", declared=4096),
@@ -137,6 +155,9 @@ CASES = {
     "bad_image_shape": file(dict(TI, **{"images.wrist": ("U8", [5, 4, 2, 6], TI["images.wrist"][2])})),
     "bad_image_channels": file(dict(TI, **{"images.agentview": ("U8", [5, 4, 12, 1], TI["images.agentview"][2]),
                                           "images.wrist": ("U8", [5, 4, 12, 1], TI["images.wrist"][2])})),
+    "bad_shape_string": pack(header(T)[:-1] + ',"zz":{"dtype":"U8","shape":"","data_offsets":[%d,%d]}}' % (len(blob(T)), len(blob(T)) + 1),
+                             blob(T) + b"\x00"),
+    "bad_language_not_utf8": file(tensors([(0, 0, 0, True, "pick up the bowl", 1)])).replace(b"pick", b"p\xffck"),
     "bad_image_one_camera": file({k: v for k, v in TI.items() if k != "images.wrist"}),
 }
 

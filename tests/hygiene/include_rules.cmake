@@ -4,7 +4,8 @@
 #   io        core
 #   train     core, kernels, io            (models only through visit_params: no layers/heads/...)
 #   analysis  core, kernels, sim           (the same)
-#   sim       core, and of io only io/file.hpp and io/deflate.hpp (they include only core); Eigen
+#   sim       core, and of io only file, deflate, json and safetensors (they include only core and
+#             each other); Eigen
 #   policies  the floors below it, io, train, sim
 #   recipes   everything
 #
@@ -61,7 +62,7 @@ foreach(h IN LISTS _headers)
       set(_ok FALSE)
       if(_to IN_LIST _allowed_${_mod})
         set(_ok TRUE)
-      elseif(_mod STREQUAL "sim" AND (_inc STREQUAL "vlat/io/file.hpp" OR _inc STREQUAL "vlat/io/deflate.hpp"))
+      elseif(_mod STREQUAL "sim" AND _inc MATCHES "^vlat/io/(file|deflate|json|safetensors)[.]hpp$")
         set(_ok TRUE)
       endif()
       if(NOT _ok)

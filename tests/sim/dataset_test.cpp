@@ -1,9 +1,14 @@
 #include <catch2/catch.hpp>
 
+#include <cstdint>
 #include <cstdio>
+#include <cstring>
+#include <filesystem>
 #include <fstream>
 #include <string>
+#include <vector>
 
+#include "vlat/io/safetensors.hpp"
 #include "vlat/sim/dataset.hpp"
 #include "vlat/sim/eval.hpp"
 
@@ -60,24 +65,24 @@ TEST_CASE("dataset: malformed files are rejected with the offset", "[sim][datase
     {
         auto b = good;
         b.resize(5);
-        CHECK_THROWS_WITH(parse_dataset(b), Catch::Contains("shorter than the 8-byte header length at offset 0"));
+        CHECK_THROWS_WITH(parse_dataset(b), Catch::Contains("load_dataset: safetensors: file too small: 5 bytes"));
     }
     {
         auto b = good;
         b.pop_back();
-        CHECK_THROWS_WITH(parse_dataset(b), Catch::Contains("but the file has"));
+        CHECK_THROWS_WITH(parse_dataset(b), Catch::Contains("file truncated: tensors need"));
     }
     {
         auto b = good;
         b[0] = 0xff;
         b[1] = 0xff;
         b[2] = 0xff;
-        CHECK_THROWS_WITH(parse_dataset(b), Catch::Contains("at offset 0"));
+        CHECK_THROWS_WITH(parse_dataset(b), Catch::Contains("header length 16777215 exceeds file size"));
     }
     {
         auto b = good;
         b[9] = '[';  // JSON header no longer an object
-        CHECK_THROWS_WITH(parse_dataset(b), Catch::Contains("file offset"));
+        CHECK_THROWS_WITH(parse_dataset(b), Catch::Contains("at byte"));
     }
     {
         // Shift one tensor's end offset: sizes no longer match the shape.
@@ -88,7 +93,109 @@ TEST_CASE("dataset: malformed files are rejected with the offset", "[sim][datase
         s.replace(sh, 3, "I32");  // same size, wrong dtype for actions
         CHECK_THROWS_WITH(parse_dataset(std::vector<std::uint8_t>(s.begin(), s.end())), Catch::Contains("tensor 'actions' must be F32"));
     }
-    CHECK_THROWS_WITH(load_dataset("/nonexistent/x.safetensors"), Catch::Contains("cannot open"));
+    CHECK_THROWS_WITH(load_dataset("/nonexistent/x.safetensors"), Catch::Contains("load_dataset: /nonexistent/x.safetensors: cannot open"));
+}
+
+namespace {
+// The bytes of a safetensors file whose header is `header` (padded to 8) followed by `data`.
+std::vector<std::uint8_t> raw_file(std::string header, const std::vector<std::uint8_t>& data) {
+    while (header.size() % 8) header += ' ';
+    std::vector<std::uint8_t> out(8 + header.size() + data.size());
+    const std::uint64_t n = header.size();
+    std::memcpy(out.data(), &n, 8);
+    std::memcpy(out.data() + 8, header.data(), header.size());
+    if (!data.empty()) std::memcpy(out.data() + 8 + header.size(), data.data(), data.size());
+    return out;
+}
+}  // namespace
+
+TEST_CASE("dataset: one rule set with every other safetensors file (io::safetensors_view)", "[sim][dataset]") {
+    using vlat::io::dtype;
+    // Zero steps in the reference layout (tensors by element size, then name): the empty proprio
+    // shares its offset with episode_success, which a walk sorted by (begin, name) called a hole.
+    {
+        vlat::io::safetensors_writer w;
+        w.set_metadata("format", "vlat.sim.dataset");
+        w.set_metadata("version", "1");
+        const std::int64_t zero = 0;
+        const std::int32_t task[2] = {2, 3}, init = 7;
+        const std::uint8_t succ = 0;
+        w.add_raw("actions", dtype::F32, {0, 7}, nullptr, 0);
+        w.add_raw("proprio", dtype::F32, {0, 8}, nullptr, 0);
+        w.add_raw("episode_ends", dtype::I64, {1}, &zero, 8);
+        w.add_raw("language_ends", dtype::I64, {1}, &zero, 8);
+        w.add_raw("episode_task", dtype::I32, {1, 2}, task, 8);
+        w.add_raw("episode_init", dtype::I32, {1}, &init, 4);
+        w.add_raw("episode_success", dtype::U8, {1}, &succ, 1);
+        w.add_raw("language_bytes", dtype::U8, {0}, nullptr, 0);
+        const auto bytes = w.serialize();
+        const dataset d = parse_dataset(bytes);
+        REQUIRE(d.episodes.size() == 1);
+        CHECK(d.episodes[0].actions.empty());
+        CHECK(d.episodes[0].task == 3);
+        CHECK(d.episodes[0].init_id == 7);
+    }
+    dataset d = record_demos({suite::object}, demo_pool_begin, demo_pool_begin + 1, false);
+    d.episodes.resize(1);
+    const auto good = serialize_dataset(d);
+    std::uint64_t hl = 0;
+    std::memcpy(&hl, good.data(), 8);
+    const std::string header(good.begin() + 8, good.begin() + 8 + std::ptrdiff_t(hl));
+    const std::vector<std::uint8_t> data(good.begin() + 8 + std::ptrdiff_t(hl), good.end());
+    // JSON escapes in the header are JSON: "\u0061" is "a".
+    {
+        std::string h = header;
+        const auto at = h.find("vlat.sim.dataset");
+        REQUIRE(at != std::string::npos);
+        h.replace(at, std::string("vlat.sim.dataset").size(), "vlat.sim.d\\u0061taset");
+        const dataset r = parse_dataset(raw_file(h.substr(0, h.find_last_not_of(' ') + 1), data));
+        REQUIRE(r.episodes.size() == 1);
+        CHECK(r.episodes[0].actions == d.episodes[0].actions);
+    }
+    // A shape that is not an array is an error, whichever tensor has it.
+    {
+        std::string h = header.substr(0, header.find_last_not_of(' ') + 1);
+        h.pop_back();  // the closing brace
+        h += ",\"zz_extra\":{\"dtype\":\"U8\",\"shape\":\"\",\"data_offsets\":[" + std::to_string(data.size()) + "," +
+             std::to_string(data.size() + 1) + "]}}";
+        auto more = data;
+        more.push_back(0);
+        CHECK_THROWS_WITH(parse_dataset(raw_file(h, more)), Catch::Contains("tensor 'zz_extra'") && Catch::Contains("shape must be an array"));
+    }
+    // An instruction that is not UTF-8 is rejected at its byte.
+    {
+        const vlat::io::safetensors_view v = vlat::io::safetensors_view::parse(std::vector<std::byte>(
+            reinterpret_cast<const std::byte*>(good.data()), reinterpret_cast<const std::byte*>(good.data()) + good.size()));
+        const std::size_t off = v.data_offset() + v.entry("language_bytes").begin + 2;
+        auto b = good;
+        b[off] = 0xff;
+        CHECK_THROWS_WITH(parse_dataset(b), Catch::Contains("episode 0's instruction is not valid UTF-8 at file offset " + std::to_string(off)));
+        dataset bad = d;
+        bad.episodes[0].language[2] = char(0xff);
+        CHECK_THROWS_WITH(serialize_dataset(bad), Catch::Contains("save_dataset: episode 0's instruction is not valid UTF-8"));
+    }
+}
+
+TEST_CASE("dataset fuzz corpus: bad_* rejected, ok_* accepted", "[sim][dataset]") {
+    const std::filesystem::path dir = std::filesystem::path(VLAT_TEST_DATA_DIR) / ".." / ".." / "fuzz" / "corpus" / "dataset";
+    REQUIRE(std::filesystem::is_directory(dir));
+    std::size_t bad = 0, ok = 0;
+    for (const auto& e : std::filesystem::directory_iterator(dir)) {
+        const std::string name = e.path().filename().string();
+        const bool expect_ok = name.rfind("ok_", 0) == 0, expect_bad = name.rfind("bad_", 0) == 0;
+        if (!expect_ok && !expect_bad) continue;
+        INFO(name);
+        const auto bytes = read_all(e.path().string());
+        if (expect_ok) {
+            CHECK_NOTHROW(parse_dataset(bytes));
+            ++ok;
+        } else {
+            CHECK_THROWS_AS(parse_dataset(bytes), vlat::error);
+            ++bad;
+        }
+    }
+    CHECK(ok >= 8);
+    CHECK(bad >= 48);
 }
 
 TEST_CASE("normalization statistics: mean/std, q01/q99, gripper left unnormalized", "[sim][dataset]") {

@@ -42,16 +42,15 @@ TEST_CASE("errors: a NaN action is rejected before it reaches the arm", "[sim][e
 
 TEST_CASE("errors: the dataset reader names the offset", "[sim][errors]") {
     REQUIRE_THROWS_WITH(sim::parse_dataset(std::vector<std::uint8_t>(4)),
-                        Contains("load_dataset: file of 4 bytes is shorter than the 8-byte header length at offset 0"));
+                        Contains("load_dataset: safetensors: file too small: 4 bytes, need at least 8"));
     std::vector<std::uint8_t> b(16);
     b[0] = 100;
-    REQUIRE_THROWS_WITH(sim::parse_dataset(b),
-                        Contains("load_dataset: header length 100 at offset 0 runs past the end of the file (16 bytes)"));
+    REQUIRE_THROWS_WITH(sim::parse_dataset(b), Contains("load_dataset: safetensors: header length 100 exceeds file size 16"));
     const std::string header = "[1]";
     std::vector<std::uint8_t> arr(8 + header.size());
     arr[0] = std::uint8_t(header.size());
     std::memcpy(arr.data() + 8, header.data(), header.size());
-    REQUIRE_THROWS_WITH(sim::parse_dataset(arr), Contains("load_dataset: header at offset 8 is not a JSON object"));
+    REQUIRE_THROWS_WITH(sim::parse_dataset(arr), Contains("load_dataset: safetensors: header must be a JSON object, got array at byte 8"));
     const auto missing = (std::filesystem::temp_directory_path() / "vlat_errors_no_such_dataset.bin").string();
-    REQUIRE_THROWS_WITH(sim::load_dataset(missing), Contains("load_dataset: cannot open '" + missing + "'"));
+    REQUIRE_THROWS_WITH(sim::load_dataset(missing), Contains("load_dataset: " + missing + ": cannot open for reading"));
 }

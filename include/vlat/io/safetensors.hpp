@@ -342,21 +342,18 @@ public:
     }
     // Any dtype from raw little-endian bytes; nbytes must equal prod(shape) * bits / 8.
     void add_raw(std::string name, dtype dt, std::vector<std::size_t> shape, const void* data, std::size_t nbytes) {
-        VLAT_CHECK(name != "__metadata__", "safetensors_writer: '__metadata__' is reserved and cannot name a tensor");
-        VLAT_CHECK(json::find_invalid_utf8(name) == std::string_view::npos, "safetensors_writer: tensor name '" << name << "' is not valid UTF-8");
-        VLAT_CHECK(name.find('\0') == std::string::npos, "safetensors_writer: tensor name contains a NUL byte");
-        VLAT_CHECK(!names_.contains(name), "safetensors_writer: duplicate tensor '" << name << "'");
-        std::size_t n = 0, bits = 0;
-        VLAT_CHECK(checked_numel(shape, n) && !__builtin_mul_overflow(n, std::size_t(dtype_bits(dt)), &bits) && bits % 8 == 0,
-                   "safetensors_writer: tensor '" << name << "': shape " << shape_string(shape) << " x " << dtype_name(dt)
-                                                  << " is not a whole number of bytes or overflows");
-        VLAT_CHECK(bits / 8 == nbytes, "safetensors_writer: tensor '" << name << "': shape " << shape_string(shape) << " "
-                                                                      << dtype_name(dt) << " needs " << bits / 8 << " bytes, got " << nbytes);
+        check_new(name, dt, shape, nbytes);
         VLAT_CHECK(data != nullptr || nbytes == 0, "safetensors_writer: tensor '" << name << "': null data");
-        pending t{name, dt, std::move(shape), std::vector<std::byte>(nbytes)};
-        if (nbytes) std::memcpy(t.bytes.data(), data, nbytes);
-        tensors_.push_back(std::move(t));
+        std::vector<std::byte> bytes(nbytes);
+        if (nbytes) std::memcpy(bytes.data(), data, nbytes);
+        tensors_.push_back(pending{name, dt, std::move(shape), std::move(bytes)});
         names_.insert(std::move(name));  // after every check: a refused tensor does not reserve its name
+    }
+    // The same, taking over a buffer of exactly prod(shape) * bits / 8 bytes (no copy).
+    void add_raw(std::string name, dtype dt, std::vector<std::size_t> shape, std::vector<std::byte>&& bytes) {
+        check_new(name, dt, shape, bytes.size());
+        tensors_.push_back(pending{name, dt, std::move(shape), std::move(bytes)});
+        names_.insert(std::move(name));
     }
     void set_metadata(std::string key, std::string value) {
         VLAT_CHECK(json::find_invalid_utf8(key) == std::string_view::npos && json::find_invalid_utf8(value) == std::string_view::npos,
@@ -428,6 +425,18 @@ public:
     }
 
 private:
+    void check_new(const std::string& name, dtype dt, const std::vector<std::size_t>& shape, std::size_t nbytes) const {
+        VLAT_CHECK(name != "__metadata__", "safetensors_writer: '__metadata__' is reserved and cannot name a tensor");
+        VLAT_CHECK(json::find_invalid_utf8(name) == std::string_view::npos, "safetensors_writer: tensor name '" << name << "' is not valid UTF-8");
+        VLAT_CHECK(name.find('\0') == std::string::npos, "safetensors_writer: tensor name contains a NUL byte");
+        VLAT_CHECK(!names_.contains(name), "safetensors_writer: duplicate tensor '" << name << "'");
+        std::size_t n = 0, bits = 0;
+        VLAT_CHECK(checked_numel(shape, n) && !__builtin_mul_overflow(n, std::size_t(dtype_bits(dt)), &bits) && bits % 8 == 0,
+                   "safetensors_writer: tensor '" << name << "': shape " << shape_string(shape) << " x " << dtype_name(dt)
+                                                  << " is not a whole number of bytes or overflows");
+        VLAT_CHECK(bits / 8 == nbytes, "safetensors_writer: tensor '" << name << "': shape " << shape_string(shape) << " "
+                                                                      << dtype_name(dt) << " needs " << bits / 8 << " bytes, got " << nbytes);
+    }
     struct pending {
         std::string name;
         dtype dt;

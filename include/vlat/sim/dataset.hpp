@@ -13,10 +13,13 @@
 //   language_ends      I64 [E]        cumulative byte counts
 //   images.agentview   U8  [N, H, W, 3]   (only when the episodes carry images)
 //   images.wrist       U8  [N, H, W, 3]
-// __metadata__ = {"format": "vlat.sim.dataset", "version": "1"}.
-// The reader checks everything a strict safetensors reader checks (header bounds, JSON syntax,
-// dtypes, shape products, contiguous offsets, total size) plus the dataset's own consistency, and
-// throws vlat::error naming the tensor and the byte offset.
+// __metadata__ = {"format": "vlat.sim.dataset", "version": "1"}. The file is written by
+// io::safetensors_writer (the reference layout: tensors by element size, then name) and read by
+// io::safetensors_view, so a dataset obeys the rules of every other safetensors file here (header
+// bounds, UTF-8 JSON with escapes, dtypes, shape products, contiguous offsets, total size); the
+// reader adds the dataset's own (the tensors above with their dtypes and ranks, counts that
+// agree, episode and language ends in range, instructions UTF-8) and throws vlat::error starting
+// "load_dataset: " and naming the tensor and the byte offset.
 // save_dataset replaces the file atomically (io/file.hpp: temporary, fsync, rename): a writer
 // killed mid-write leaves the previous file as it was.
 //
@@ -29,8 +32,6 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
-#include <fstream>
-#include <iterator>
 #include <map>
 #include <span>
 #include <string>
@@ -40,6 +41,8 @@
 
 #include "vlat/core/assert.hpp"
 #include "vlat/io/file.hpp"
+#include "vlat/io/json.hpp"
+#include "vlat/io/safetensors.hpp"
 #include "vlat/sim/control.hpp"
 #include "vlat/sim/image.hpp"
 
@@ -130,350 +133,238 @@ inline float unnormalize_q99(float x, const dim_stats& s, std::size_t k) {
 }
 
 // ---------------------------------------------------------------------------------------------
-// safetensors writer / reader
+// The file: io::safetensors_writer / io::safetensors_view
 
 namespace detail {
-struct tensor_blob {
-    std::string name, dtype;
-    std::vector<std::uint64_t> shape;
-    std::vector<std::uint8_t> bytes;
-};
+
+inline constexpr const char* dataset_format = "vlat.sim.dataset";
+inline constexpr const char* dataset_version = "1";
+
 template <class T>
-void append_le(std::vector<std::uint8_t>& out, const T& v) {
+void append_le(std::vector<std::byte>& out, const T& v) {
     static_assert(std::is_trivially_copyable_v<T>);
-    const auto* p = reinterpret_cast<const std::uint8_t*>(&v);
-    out.insert(out.end(), p, p + sizeof(T));  // little-endian hosts only (checked below)
-}
-inline bool little_endian() {
-    const std::uint16_t x = 1;
-    std::uint8_t b;
-    std::memcpy(&b, &x, 1);
-    return b == 1;
+    const auto* p = reinterpret_cast<const std::byte*>(&v);
+    out.insert(out.end(), p, p + sizeof(T));  // little-endian hosts only (io/safetensors.hpp asserts it)
 }
 
-// Minimal JSON for the header: objects, arrays, strings (no escapes beyond \" and \\), integers.
-struct json {
-    enum kind_t { object, array, string, integer } kind = object;
-    std::map<std::string, json> obj;
-    std::vector<json> arr;
-    std::string str;
-    std::uint64_t num = 0;
-};
-class json_parser {
-public:
-    json_parser(std::string_view s, std::size_t base) : s_(s), base_(base) {}
-    json parse() {
-        json v = value(0);
-        ws();
-        VLAT_CHECK(i_ == s_.size(), "dataset: trailing characters in the header at file offset " << base_ + i_);
-        return v;
-    }
-
-private:
-    void ws() {
-        while (i_ < s_.size() && (s_[i_] == ' ' || s_[i_] == '\n' || s_[i_] == '\r' || s_[i_] == '\t')) ++i_;
-    }
-    [[noreturn]] void fail(const char* what) { VLAT_CHECK(false, "dataset: header JSON " << what << " at file offset " << base_ + i_); throw; }
-    char peek() {
-        ws();
-        if (i_ >= s_.size()) fail("ends early");
-        return s_[i_];
-    }
-    json value(int depth) {
-        if (depth > 8) fail("nests too deep");
-        const char c = peek();
-        json v;
-        if (c == '{') {
-            ++i_;
-            if (peek() == '}') { ++i_; return v; }
-            for (;;) {
-                if (peek() != '"') fail("expects a string key");
-                const std::string k = string_lit();
-                if (peek() != ':') fail("expects ':'");
-                ++i_;
-                if (v.obj.count(k)) fail("repeats a key");
-                v.obj[k] = value(depth + 1);
-                const char d = peek();
-                ++i_;
-                if (d == '}') return v;
-                if (d != ',') fail("expects ',' or '}'");
-            }
-        }
-        if (c == '[') {
-            ++i_;
-            v.kind = json::array;
-            if (peek() == ']') { ++i_; return v; }
-            for (;;) {
-                v.arr.push_back(value(depth + 1));
-                const char d = peek();
-                ++i_;
-                if (d == ']') return v;
-                if (d != ',') fail("expects ',' or ']'");
-            }
-        }
-        if (c == '"') {
-            v.kind = json::string;
-            v.str = string_lit();
-            return v;
-        }
-        if (c >= '0' && c <= '9') {
-            v.kind = json::integer;
-            std::uint64_t n = 0;
-            int digits = 0;
-            while (i_ < s_.size() && s_[i_] >= '0' && s_[i_] <= '9') {
-                if (++digits > 15) fail("has an integer above 2^48");
-                n = n * 10 + static_cast<std::uint64_t>(s_[i_++] - '0');
-            }
-            v.num = n;
-            return v;
-        }
-        fail("has an unexpected character");
-    }
-    std::string string_lit() {
-        ++i_;  // opening quote
-        std::string out;
-        while (i_ < s_.size() && s_[i_] != '"') {
-            if (s_[i_] == '\\') {
-                ++i_;
-                if (i_ >= s_.size() || (s_[i_] != '"' && s_[i_] != '\\')) fail("has an unsupported escape");
-            }
-            out += s_[i_++];
-        }
-        if (i_ >= s_.size()) fail("has an unterminated string");
-        ++i_;
-        return out;
-    }
-    std::string_view s_;
-    std::size_t base_;
-    std::size_t i_ = 0;
-};
-inline std::size_t dtype_size(const std::string& d) {
-    if (d == "F32" || d == "I32") return 4;
-    if (d == "I64") return 8;
-    if (d == "U8") return 1;
-    return 0;
-}
-}  // namespace detail
-
-// The file's bytes (layout in the file comment).
-inline std::vector<std::uint8_t> serialize_dataset(const dataset& d) {
-    VLAT_CHECK(detail::little_endian(), "save_dataset: big-endian hosts are not supported");
-    using detail::tensor_blob;
+// The dataset's tensors and metadata, ready to serialize (the byte buffers are moved in).
+inline io::safetensors_writer dataset_writer(const dataset& d) {
     const std::size_t n = d.steps(), e = d.episodes.size();
     int h = 0, w = 0;
     // Images when any episode has frames (an episode of zero steps has none either way); the
     // first frame sets the size every frame must have.
     const auto with_frames = std::find_if(d.episodes.begin(), d.episodes.end(), [](const episode_record& ep) { return !ep.agentview.empty(); });
     const bool images = with_frames != d.episodes.end();
-    if (images) { h = with_frames->agentview[0].height; w = with_frames->agentview[0].width; }
-    std::vector<tensor_blob> t;
-    t.reserve(16);  // blob() hands out references into t: no reallocation allowed
-    auto blob = [&](std::string name, std::string dtype, std::vector<std::uint64_t> shape) -> std::vector<std::uint8_t>& {
-        t.push_back({std::move(name), std::move(dtype), std::move(shape), {}});
-        return t.back().bytes;
-    };
-    auto& act = blob("actions", "F32", {n, 7});
-    auto& pro = blob("proprio", "F32", {n, 8});
-    auto& ends = blob("episode_ends", "I64", {e});
-    auto& task = blob("episode_task", "I32", {e, 2});
-    auto& init = blob("episode_init", "I32", {e});
-    auto& succ = blob("episode_success", "U8", {e});
-    std::uint64_t cum = 0, lcum = 0;
-    std::vector<std::uint8_t> lang;
-    std::vector<std::uint8_t> lends;
-    for (const auto& ep : d.episodes) {
-        VLAT_CHECK(ep.proprio.size() == ep.actions.size(), "save_dataset: episode proprio length " << ep.proprio.size() << " != actions " << ep.actions.size());
-        VLAT_CHECK(ep.agentview.size() == (images ? ep.actions.size() : 0) && ep.wrist.size() == ep.agentview.size(),
-                   "save_dataset: image count does not match the step count (" << ep.agentview.size() << " vs " << ep.actions.size() << ")");
-        for (const auto& a : ep.actions) for (float x : a) detail::append_le(act, x);
-        for (const auto& p : ep.proprio) for (float x : p) detail::append_le(pro, x);
-        cum += ep.actions.size();
-        detail::append_le(ends, static_cast<std::int64_t>(cum));
-        detail::append_le(task, static_cast<std::int32_t>(ep.suite));
-        detail::append_le(task, static_cast<std::int32_t>(ep.task));
-        detail::append_le(init, static_cast<std::int32_t>(ep.init_id));
-        succ.push_back(ep.success ? 1 : 0);
-        lang.insert(lang.end(), ep.language.begin(), ep.language.end());
-        lcum += ep.language.size();
-        detail::append_le(lends, static_cast<std::int64_t>(lcum));
+    if (images) {
+        h = with_frames->agentview[0].height;
+        w = with_frames->agentview[0].width;
     }
-    blob("language_bytes", "U8", {lang.size()}) = lang;
-    blob("language_ends", "I64", {e}) = lends;
+    std::vector<std::byte> act, pro, ends, task, init, succ, lang, lends;
+    act.reserve(n * 28);
+    pro.reserve(n * 32);
+    std::int64_t cum = 0, lcum = 0;
+    for (std::size_t k = 0; k < e; ++k) {
+        const auto& ep = d.episodes[k];
+        VLAT_CHECK(ep.proprio.size() == ep.actions.size(),
+                   "save_dataset: episode " << k << " has " << ep.proprio.size() << " proprio states for " << ep.actions.size() << " actions");
+        VLAT_CHECK(ep.agentview.size() == (images ? ep.actions.size() : 0) && ep.wrist.size() == ep.agentview.size(),
+                   "save_dataset: episode " << k << " has " << ep.agentview.size() << " agentview and " << ep.wrist.size()
+                                            << " wrist frames for " << ep.actions.size() << " steps");
+        VLAT_CHECK(io::json::find_invalid_utf8(ep.language) == std::string_view::npos,
+                   "save_dataset: episode " << k << "'s instruction is not valid UTF-8");
+        for (const auto& a : ep.actions)
+            for (float x : a) append_le(act, x);
+        for (const auto& q : ep.proprio)
+            for (float x : q) append_le(pro, x);
+        cum += std::int64_t(ep.actions.size());
+        append_le(ends, cum);
+        append_le(task, std::int32_t(ep.suite));
+        append_le(task, std::int32_t(ep.task));
+        append_le(init, std::int32_t(ep.init_id));
+        succ.push_back(std::byte(ep.success ? 1 : 0));
+        const auto* l = reinterpret_cast<const std::byte*>(ep.language.data());
+        lang.insert(lang.end(), l, l + ep.language.size());
+        lcum += std::int64_t(ep.language.size());
+        append_le(lends, lcum);
+    }
+    io::safetensors_writer wr;
+    wr.set_metadata("format", dataset_format);
+    wr.set_metadata("version", dataset_version);
+    using io::dtype;
+    wr.add_raw("actions", dtype::F32, {n, 7}, std::move(act));
+    wr.add_raw("proprio", dtype::F32, {n, 8}, std::move(pro));
+    wr.add_raw("episode_ends", dtype::I64, {e}, std::move(ends));
+    wr.add_raw("episode_task", dtype::I32, {e, 2}, std::move(task));
+    wr.add_raw("episode_init", dtype::I32, {e}, std::move(init));
+    wr.add_raw("episode_success", dtype::U8, {e}, std::move(succ));
+    const std::size_t nl = lang.size();
+    wr.add_raw("language_bytes", dtype::U8, {nl}, std::move(lang));
+    wr.add_raw("language_ends", dtype::I64, {e}, std::move(lends));
     if (images) {
         for (const char* cam : {"images.agentview", "images.wrist"}) {
-            auto& im = blob(cam, "U8", {n, std::uint64_t(h), std::uint64_t(w), 3});
+            std::vector<std::byte> im;
             im.reserve(n * std::size_t(h) * std::size_t(w) * 3);
             for (const auto& ep : d.episodes)
                 for (const auto& f : (cam[7] == 'a' ? ep.agentview : ep.wrist)) {
-                    VLAT_CHECK(f.width == w && f.height == h, "save_dataset: frame " << f.width << "x" << f.height << " != " << w << "x" << h);
-                    im.insert(im.end(), f.pixels.begin(), f.pixels.end());
+                    VLAT_CHECK(f.width == w && f.height == h && f.pixels.size() == std::size_t(h) * std::size_t(w) * 3,
+                               "save_dataset: " << cam << " frame of " << f.width << "x" << f.height << " (" << f.pixels.size()
+                                                << " bytes), the first frame is " << w << "x" << h);
+                    const auto* px = reinterpret_cast<const std::byte*>(f.pixels.data());
+                    im.insert(im.end(), px, px + f.pixels.size());
                 }
+            wr.add_raw(cam, dtype::U8, {n, std::size_t(h), std::size_t(w), 3}, std::move(im));
         }
     }
-    std::sort(t.begin(), t.end(), [](const tensor_blob& a, const tensor_blob& b) { return a.name < b.name; });
-    std::string header = "{\"__metadata__\":{\"format\":\"vlat.sim.dataset\",\"version\":\"1\"}";
-    std::uint64_t off = 0;
-    for (const auto& b : t) {
-        header += ",\"" + b.name + "\":{\"dtype\":\"" + b.dtype + "\",\"shape\":[";
-        for (std::size_t k = 0; k < b.shape.size(); ++k) header += (k ? "," : "") + std::to_string(b.shape[k]);
-        header += "],\"data_offsets\":[" + std::to_string(off) + "," + std::to_string(off + b.bytes.size()) + "]}";
-        off += b.bytes.size();
+    return wr;
+}
+
+// The episodes of a validated safetensors file (io::safetensors_view holds the format's rules);
+// here the dataset's own: the format metadata, each tensor's dtype and rank, the counts that must
+// agree, episode and language ends in range, instructions UTF-8. Errors name the tensor and, for
+// a bad value, its absolute file offset.
+inline dataset dataset_from_view(const io::safetensors_view& f) {
+    static_assert(sizeof(action) == 7 * sizeof(float) && sizeof(std::array<float, 8>) == 8 * sizeof(float));
+    const auto& md = f.metadata();
+    const auto fmt = md.find("format"), ver = md.find("version");
+    VLAT_CHECK(fmt != md.end() && fmt->second == dataset_format && ver != md.end() && ver->second == dataset_version,
+               "__metadata__ does not declare format " << dataset_format << " version " << dataset_version);
+    auto need = [&](const char* name, io::dtype dt, std::size_t rank) -> const io::tensor_entry& {
+        VLAT_CHECK(f.contains(name), "missing tensor '" << name << "'");
+        const io::tensor_entry& t = f.entry(name);
+        VLAT_CHECK(t.dt == dt && t.shape.size() == rank, "tensor '" << name << "' must be " << io::dtype_name(dt) << " of rank " << rank
+                                                                   << ", is " << io::dtype_name(t.dt) << " " << io::shape_string(t.shape));
+        return t;
+    };
+    const auto& act = need("actions", io::dtype::F32, 2);
+    const auto& pro = need("proprio", io::dtype::F32, 2);
+    const auto& ends = need("episode_ends", io::dtype::I64, 1);
+    const auto& task = need("episode_task", io::dtype::I32, 2);
+    const auto& init = need("episode_init", io::dtype::I32, 1);
+    const auto& succ = need("episode_success", io::dtype::U8, 1);
+    const auto& lb = need("language_bytes", io::dtype::U8, 1);
+    const auto& le = need("language_ends", io::dtype::I64, 1);
+    const std::size_t n = act.shape[0], e = ends.shape[0];
+    VLAT_CHECK(act.shape[1] == 7 && pro.shape[0] == n && pro.shape[1] == 8,
+               "actions " << io::shape_string(act.shape) << " and proprio " << io::shape_string(pro.shape) << " must be [N, 7] and [N, 8]");
+    VLAT_CHECK(task.shape[0] == e && task.shape[1] == 2 && init.shape[0] == e && succ.shape[0] == e && le.shape[0] == e,
+               "per-episode tensors disagree on the episode count " << e << " of episode_ends (episode_task "
+                                                                   << io::shape_string(task.shape) << ", episode_init "
+                                                                   << io::shape_string(init.shape) << ", episode_success "
+                                                                   << io::shape_string(succ.shape) << ", language_ends "
+                                                                   << io::shape_string(le.shape) << ")");
+    const bool images = f.contains("images.agentview") || f.contains("images.wrist");
+    std::size_t h = 0, w = 0;
+    if (images) {
+        const auto& ia = need("images.agentview", io::dtype::U8, 4);
+        const auto& iw = need("images.wrist", io::dtype::U8, 4);
+        VLAT_CHECK(ia.shape[0] == n && ia.shape[3] == 3 && ia.shape == iw.shape,
+                   "images.agentview " << io::shape_string(ia.shape) << " and images.wrist " << io::shape_string(iw.shape)
+                                       << " must both be [N, H, W, 3] with N = " << n);
+        h = ia.shape[1];
+        w = ia.shape[2];
     }
-    header += "}";
-    while (header.size() % 8) header += ' ';
-    std::vector<std::uint8_t> out;
-    out.reserve(8 + header.size() + off);
-    detail::append_le(out, static_cast<std::uint64_t>(header.size()));
-    out.insert(out.end(), header.begin(), header.end());
-    for (const auto& b : t) out.insert(out.end(), b.bytes.begin(), b.bytes.end());
-    return out;
+    const std::byte* base = f.data("actions").data() - act.begin;  // the data section
+    auto at = [&](const io::tensor_entry& t, std::size_t k, std::size_t sz) { return base + t.begin + k * sz; };
+    auto offset = [&](const io::tensor_entry& t, std::size_t k, std::size_t sz) { return f.data_offset() + t.begin + k * sz; };
+    auto i64 = [&](const io::tensor_entry& t, std::size_t k) {
+        std::int64_t v;
+        std::memcpy(&v, at(t, k, 8), 8);
+        return v;
+    };
+    auto i32 = [&](const io::tensor_entry& t, std::size_t k) {
+        std::int32_t v;
+        std::memcpy(&v, at(t, k, 4), 4);
+        return v;
+    };
+    const io::tensor_entry* cams[2] = {images ? &f.entry("images.agentview") : nullptr, images ? &f.entry("images.wrist") : nullptr};
+    const std::size_t fb = h * w * 3;
+    dataset d;
+    d.episodes.reserve(e);
+    std::int64_t prev = 0, lprev = 0;
+    for (std::size_t k = 0; k < e; ++k) {
+        const std::int64_t end = i64(ends, k), lend = i64(le, k);
+        VLAT_CHECK(end >= prev && std::uint64_t(end) <= n, "episode_ends[" << k << "] = " << end << " at file offset " << offset(ends, k, 8)
+                                                                           << " is not in [" << prev << ", " << n << "]");
+        VLAT_CHECK(lend >= lprev && std::uint64_t(lend) <= lb.shape[0], "language_ends[" << k << "] = " << lend << " at file offset "
+                                                                                          << offset(le, k, 8) << " is not in [" << lprev
+                                                                                          << ", " << lb.shape[0] << "]");
+        episode_record ep;
+        ep.suite = i32(task, 2 * k);
+        ep.task = i32(task, 2 * k + 1);
+        ep.init_id = i32(init, k);
+        ep.success = std::to_integer<unsigned>(*at(succ, k, 1)) != 0;
+        ep.language.assign(reinterpret_cast<const char*>(at(lb, std::size_t(lprev), 1)), std::size_t(lend - lprev));
+        if (const std::size_t bad = io::json::find_invalid_utf8(ep.language); bad != std::string_view::npos)
+            VLAT_CHECK(false, "episode " << k << "'s instruction is not valid UTF-8 at file offset " << offset(lb, std::size_t(lprev) + bad, 1));
+        VLAT_CHECK(!(ep.language.empty() && end > prev), "episode " << k << " has steps but no instruction");
+        const std::size_t T = std::size_t(end - prev);
+        ep.actions.resize(T);
+        ep.proprio.resize(T);
+        if (T) {
+            std::memcpy(ep.actions.data(), at(act, std::size_t(prev), 28), T * 28);
+            std::memcpy(ep.proprio.data(), at(pro, std::size_t(prev), 32), T * 32);
+        }
+        if (images) {
+            for (int c = 0; c < 2; ++c) {
+                auto& frames = c == 0 ? ep.agentview : ep.wrist;
+                frames.resize(T);
+                for (std::size_t t = 0; t < T; ++t) {
+                    frames[t].width = int(w);
+                    frames[t].height = int(h);
+                    const auto* src = reinterpret_cast<const std::uint8_t*>(at(*cams[c], std::size_t(prev) + t, fb));
+                    frames[t].pixels.assign(src, src + fb);
+                }
+            }
+        }
+        prev = end;
+        lprev = lend;
+        d.episodes.push_back(std::move(ep));
+    }
+    VLAT_CHECK(std::uint64_t(prev) == n, "episode_ends cover " << prev << " of the " << n << " steps of actions");
+    return d;
+}
+
+// Errors of `f` rethrown with `who: ` in front.
+template <class F>
+auto prefixed(const std::string& who, F&& f) -> decltype(f()) {
+    try {
+        return f();
+    } catch (const vlat::error& e) {
+        throw vlat::error(who + ": " + e.what());
+    }
+}
+
+}  // namespace detail
+
+// The file's bytes (layout in the file comment).
+inline std::vector<std::uint8_t> serialize_dataset(const dataset& d) {
+    const std::vector<std::byte> b = detail::prefixed("save_dataset", [&] { return detail::dataset_writer(d).serialize(); });
+    const auto* p = reinterpret_cast<const std::uint8_t*>(b.data());
+    return std::vector<std::uint8_t>(p, p + b.size());
 }
 
 // Crash-safe: the bytes go to a temporary in the same directory, which is fsync'ed and renamed
 // over `path` (io/file.hpp), so a writer killed at any point leaves the previous file intact.
 inline void save_dataset(const dataset& d, const std::string& path, const io::atomic_write_options& opt = {}) {
-    const std::vector<std::uint8_t> bytes = serialize_dataset(d);
-    try {
-        io::atomic_write_file(path, std::as_bytes(std::span<const std::uint8_t>(bytes)), opt);
-    } catch (const vlat::error& e) {
-        throw vlat::error(std::string("save_dataset: ") + e.what());
-    }
+    detail::prefixed("save_dataset", [&] { detail::dataset_writer(d).write(path, opt); });
 }
 
-// Parses dataset bytes (the whole file).
-inline dataset parse_dataset(const std::vector<std::uint8_t>& buf) {
-    VLAT_CHECK(detail::little_endian(), "load_dataset: big-endian hosts are not supported");
-    VLAT_CHECK(buf.size() >= 8, "load_dataset: file of " << buf.size() << " bytes is shorter than the 8-byte header length at offset 0");
-    std::uint64_t hl = 0;
-    std::memcpy(&hl, buf.data(), 8);
-    VLAT_CHECK(hl <= 100000000ull, "load_dataset: header length " << hl << " at offset 0 exceeds 100000000");
-    VLAT_CHECK(hl <= buf.size() - 8, "load_dataset: header length " << hl << " at offset 0 runs past the end of the file (" << buf.size() << " bytes)");
-    const std::string_view hs(reinterpret_cast<const char*>(buf.data() + 8), hl);
-    const detail::json root = detail::json_parser(hs, 8).parse();
-    VLAT_CHECK(root.kind == detail::json::object, "load_dataset: header at offset 8 is not a JSON object");
-    const std::size_t data0 = 8 + hl;
-    struct info { std::string dtype; std::vector<std::uint64_t> shape; std::uint64_t b, e; };
-    std::map<std::string, info> ts;
-    bool meta_ok = false;
-    for (const auto& [k, v] : root.obj) {
-        if (k == "__metadata__") {
-            VLAT_CHECK(v.kind == detail::json::object, "load_dataset: __metadata__ is not an object");
-            for (const auto& [mk, mv] : v.obj) VLAT_CHECK(mv.kind == detail::json::string, "load_dataset: __metadata__ value '" << mk << "' is not a string");
-            meta_ok = v.obj.count("format") && v.obj.at("format").str == "vlat.sim.dataset" && v.obj.count("version") && v.obj.at("version").str == "1";
-            continue;
-        }
-        VLAT_CHECK(v.kind == detail::json::object && v.obj.count("dtype") && v.obj.count("shape") && v.obj.count("data_offsets"),
-                   "load_dataset: tensor '" << k << "' needs dtype, shape and data_offsets");
-        info in;
-        in.dtype = v.obj.at("dtype").str;
-        VLAT_CHECK(detail::dtype_size(in.dtype) > 0, "load_dataset: tensor '" << k << "' has unsupported dtype '" << in.dtype << "'");
-        for (const auto& s : v.obj.at("shape").arr) {
-            VLAT_CHECK(s.kind == detail::json::integer, "load_dataset: tensor '" << k << "' shape entry is not an integer");
-            in.shape.push_back(s.num);
-        }
-        const auto& off = v.obj.at("data_offsets");
-        VLAT_CHECK(off.kind == detail::json::array && off.arr.size() == 2 && off.arr[0].kind == detail::json::integer && off.arr[1].kind == detail::json::integer,
-                   "load_dataset: tensor '" << k << "' data_offsets is not [begin, end]");
-        in.b = off.arr[0].num;
-        in.e = off.arr[1].num;
-        ts[k] = in;
-    }
-    VLAT_CHECK(meta_ok, "load_dataset: __metadata__ does not declare format vlat.sim.dataset version 1");
-    // Offsets: sorted, contiguous from 0, sizes matching the shapes, ending at the file's end.
-    std::vector<std::pair<std::uint64_t, std::string>> order;
-    for (const auto& [k, in] : ts) order.push_back({in.b, k});
-    std::sort(order.begin(), order.end());
-    std::uint64_t cur = 0;
-    for (const auto& [b, k] : order) {
-        const info& in = ts[k];
-        VLAT_CHECK(in.b == cur && in.e >= in.b, "load_dataset: tensor '" << k << "' data_offsets [" << in.b << ", " << in.e << "] leave a hole or overlap at file offset " << data0 + cur);
-        std::uint64_t ne = 1;
-        for (auto s : in.shape) {
-            VLAT_CHECK(s == 0 || ne <= (1ull << 48) / s, "load_dataset: tensor '" << k << "' shape product overflows");
-            ne *= s;
-        }
-        VLAT_CHECK(ne * detail::dtype_size(in.dtype) == in.e - in.b,
-                   "load_dataset: tensor '" << k << "' has " << in.e - in.b << " bytes at file offset " << data0 + in.b << ", its shape needs " << ne * detail::dtype_size(in.dtype));
-        cur = in.e;
-    }
-    VLAT_CHECK(data0 + cur == buf.size(), "load_dataset: data ends at file offset " << data0 + cur << " but the file has " << buf.size() << " bytes");
-    auto need = [&](const char* name, const char* dtype, std::size_t rank) -> const info& {
-        VLAT_CHECK(ts.count(name), "load_dataset: missing tensor '" << name << "'");
-        const info& in = ts.at(name);
-        VLAT_CHECK(in.dtype == dtype && in.shape.size() == rank, "load_dataset: tensor '" << name << "' must be " << dtype << " of rank " << rank);
-        return in;
-    };
-    const info& act = need("actions", "F32", 2);
-    const info& pro = need("proprio", "F32", 2);
-    const info& ends = need("episode_ends", "I64", 1);
-    const info& task = need("episode_task", "I32", 2);
-    const info& init = need("episode_init", "I32", 1);
-    const info& succ = need("episode_success", "U8", 1);
-    const info& lb = need("language_bytes", "U8", 1);
-    const info& le = need("language_ends", "I64", 1);
-    const std::uint64_t n = act.shape[0], e = ends.shape[0];
-    VLAT_CHECK(act.shape[1] == 7 && pro.shape[0] == n && pro.shape[1] == 8, "load_dataset: actions/proprio must be [N, 7]/[N, 8] with the same N");
-    VLAT_CHECK(task.shape[0] == e && task.shape[1] == 2 && init.shape[0] == e && succ.shape[0] == e && le.shape[0] == e,
-               "load_dataset: per-episode tensors disagree on the episode count " << e);
-    const bool images = ts.count("images.agentview") > 0;
-    std::uint64_t h = 0, w = 0;
-    if (images) {
-        const info& ia = need("images.agentview", "U8", 4);
-        const info& iw = need("images.wrist", "U8", 4);
-        VLAT_CHECK(ia.shape[0] == n && ia.shape[3] == 3 && ia.shape == iw.shape, "load_dataset: image tensors must be [N, H, W, 3] with N = " << n);
-        h = ia.shape[1];
-        w = ia.shape[2];
-    }
-    auto at = [&](const info& in, std::uint64_t k, std::size_t sz) { return buf.data() + data0 + in.b + k * sz; };
-    auto i64 = [&](const info& in, std::uint64_t k) { std::int64_t v; std::memcpy(&v, at(in, k, 8), 8); return v; };
-    auto i32 = [&](const info& in, std::uint64_t k) { std::int32_t v; std::memcpy(&v, at(in, k, 4), 4); return v; };
-    dataset d;
-    std::int64_t prev = 0, lprev = 0;
-    for (std::uint64_t k = 0; k < e; ++k) {
-        const std::int64_t end = i64(ends, k), lend = i64(le, k);
-        VLAT_CHECK(end >= prev && std::uint64_t(end) <= n, "load_dataset: episode_ends[" << k << "] = " << end << " at file offset " << data0 + ends.b + 8 * k << " is not in [" << prev << ", " << n << "]");
-        VLAT_CHECK(lend >= lprev && std::uint64_t(lend) <= lb.shape[0], "load_dataset: language_ends[" << k << "] = " << lend << " at file offset " << data0 + le.b + 8 * k << " out of range");
-        episode_record ep;
-        ep.suite = i32(task, 2 * k);
-        ep.task = i32(task, 2 * k + 1);
-        ep.init_id = i32(init, k);
-        ep.success = *at(succ, k, 1) != 0;
-        ep.language.assign(reinterpret_cast<const char*>(at(lb, std::uint64_t(lprev), 1)), std::size_t(lend - lprev));
-        for (std::int64_t t = prev; t < end; ++t) {
-            action a;
-            std::memcpy(a.data(), at(act, std::uint64_t(t), 28), 28);
-            std::array<float, 8> p;
-            std::memcpy(p.data(), at(pro, std::uint64_t(t), 32), 32);
-            ep.actions.push_back(a);
-            ep.proprio.push_back(p);
-            if (images) {
-                for (int c = 0; c < 2; ++c) {
-                    const info& im = ts.at(c == 0 ? "images.agentview" : "images.wrist");
-                    rgb_image f;
-                    f.width = static_cast<int>(w);
-                    f.height = static_cast<int>(h);
-                    const std::size_t fb = std::size_t(h * w * 3);
-                    const std::uint8_t* src = at(im, std::uint64_t(t), fb);
-                    f.pixels.assign(src, src + fb);
-                    (c == 0 ? ep.agentview : ep.wrist).push_back(std::move(f));
-                }
-            }
-        }
-        VLAT_CHECK(!(ep.language.empty() && end > prev), "load_dataset: episode " << k << " has steps but no instruction");
-        prev = end;
-        lprev = lend;
-        d.episodes.push_back(std::move(ep));
-    }
-    VLAT_CHECK(std::uint64_t(prev) == n, "load_dataset: episode_ends cover " << prev << " of " << n << " steps");
-    return d;
+// Parses a whole file's bytes (owned: no copy is made).
+inline dataset parse_dataset(std::vector<std::byte> bytes) {
+    return detail::prefixed("load_dataset", [&] { return detail::dataset_from_view(io::safetensors_view::parse(std::move(bytes))); });
 }
+inline dataset parse_dataset(std::span<const std::uint8_t> bytes) {
+    const auto* p = reinterpret_cast<const std::byte*>(bytes.data());
+    return parse_dataset(std::vector<std::byte>(p, p + bytes.size()));
+}
+inline dataset parse_dataset(const std::vector<std::uint8_t>& bytes) { return parse_dataset(std::span<const std::uint8_t>(bytes)); }
 
+// Reads the file once; errors name the path.
 inline dataset load_dataset(const std::string& path) {
-    std::ifstream f(path, std::ios::binary);
-    VLAT_CHECK(f.good(), "load_dataset: cannot open '" << path << "'");
-    std::vector<std::uint8_t> buf((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
-    VLAT_CHECK(!f.bad(), "load_dataset: read error on '" << path << "'");
-    return parse_dataset(buf);
+    return detail::prefixed("load_dataset", [&] {
+        std::vector<std::byte> bytes = io::read_file(path);
+        return detail::prefixed(path, [&] { return detail::dataset_from_view(io::safetensors_view::parse(std::move(bytes))); });
+    });
 }
 
 }  // namespace vlat::sim
