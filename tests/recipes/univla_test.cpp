@@ -136,6 +136,27 @@ typename Model::batch random_batch(std::size_t B, std::uint64_t seed) {
     return b;
 }
 
+// Finite-difference check of every parameter of a latent-token policy on batch b: the latent
+// pretraining loss, or (decoder_stage) the decoder stage's.
+template <class Model>
+grad_check_report policy_gradients(Model& m, const typename Model::batch& b, bool decoder_stage, double eps) {
+    workspace ws;
+    auto loss = [&] {
+        ws.reset();
+        return double(decoder_stage ? m.eval_decoder_loss(b, ws).total : m.eval_latent_loss(b, ws).total);
+    };
+    auto backward = [&] {
+        ws.reset();
+        if (decoder_stage)
+            m.decoder_loss_and_backward(b, ws);
+        else
+            m.latent_loss_and_backward(b, ws);
+    };
+    grad_check_options o;
+    o.eps = eps;
+    return check_gradients(m, loss, backward, std::span<const grad_input>{}, o);
+}
+
 }  // namespace
 
 TEST_CASE("univla: latent action model gradients in every stage (encoder, VQ straight-through, decoder)", "[recipes]") {
@@ -162,23 +183,7 @@ TEST_CASE("univla: latent-token policy gradients (L_ce, L_1 through the latent a
         INFO("variant " << variant << " (0 latent pretraining, 1 decoder stage, 2 decoder stage w/o visual queries)");
         model_t m = make_model(5);
         m.decoder.use_visual = variant != 2;
-        const auto b = random_batch(2, 9);
-        workspace ws;
-        const bool dec = variant > 0;
-        auto loss = [&] {
-            ws.reset();
-            return double(dec ? m.eval_decoder_loss(b, ws).total : m.eval_latent_loss(b, ws).total);
-        };
-        auto backward = [&] {
-            ws.reset();
-            if (dec)
-                m.decoder_loss_and_backward(b, ws);
-            else
-                m.latent_loss_and_backward(b, ws);
-        };
-        grad_check_options o;
-        o.eps = 3e-3;
-        const auto rep = check_gradients(m, loss, backward, std::span<const grad_input>{}, o);
+        const auto rep = policy_gradients(m, random_batch(2, 9), variant > 0, 3e-3);
         INFO(rep.str());
         CHECK(rep.passed());
     }
@@ -301,26 +306,12 @@ TEST_CASE("univla: the autoregressive decoder's gradients (CE over the codes, th
         ar_t m = make_model<ar_t>(5);
         REQUIRE(m.vocab_size() == m.words() + Kc + 1 + 256);
         const auto b = random_batch<ar_t>(2, 9);
-        workspace ws;
-        auto loss = [&] {
-            ws.reset();
-            return double(stage ? m.eval_decoder_loss(b, ws).total : m.eval_latent_loss(b, ws).total);
-        };
-        auto backward = [&] {
-            ws.reset();
-            if (stage)
-                m.decoder_loss_and_backward(b, ws);
-            else
-                m.latent_loss_and_backward(b, ws);
-        };
         // The loss (two CEs, one over 256 classes) is about 7 in float: a wider step keeps its
         // rounding (~1e-6) out of the difference quotient.
-        grad_check_options o;
-        o.eps = 1e-2;
-        const auto rep = check_gradients(m, loss, backward, std::span<const grad_input>{}, o);
+        const auto rep = policy_gradients(m, b, stage == 1, 1e-2);
         INFO(rep.str());
         CHECK(rep.passed());
-        ws.reset();
+        workspace ws;
         const auto L = m.eval_decoder_loss(b, ws);
         // Each bin's CE starts near log 256 on a random head, and the codes' CE is there too.
         CHECK(L.bin_ce > 2.f);

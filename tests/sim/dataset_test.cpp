@@ -3,11 +3,11 @@
 #include <cstdint>
 #include <cstdio>
 #include <cstring>
-#include <filesystem>
 #include <fstream>
 #include <string>
 #include <vector>
 
+#include "support/corpus.hpp"
 #include "vlat/io/safetensors.hpp"
 #include "vlat/sim/dataset.hpp"
 #include "vlat/sim/eval.hpp"
@@ -177,25 +177,9 @@ TEST_CASE("dataset: one rule set with every other safetensors file (io::safetens
 }
 
 TEST_CASE("dataset fuzz corpus: bad_* rejected, ok_* accepted", "[sim][dataset]") {
-    const std::filesystem::path dir = std::filesystem::path(VLAT_TEST_DATA_DIR) / ".." / ".." / "fuzz" / "corpus" / "dataset";
-    REQUIRE(std::filesystem::is_directory(dir));
-    std::size_t bad = 0, ok = 0;
-    for (const auto& e : std::filesystem::directory_iterator(dir)) {
-        const std::string name = e.path().filename().string();
-        const bool expect_ok = name.rfind("ok_", 0) == 0, expect_bad = name.rfind("bad_", 0) == 0;
-        if (!expect_ok && !expect_bad) continue;
-        INFO(name);
-        const auto bytes = read_all(e.path().string());
-        if (expect_ok) {
-            CHECK_NOTHROW(parse_dataset(bytes));
-            ++ok;
-        } else {
-            CHECK_THROWS_AS(parse_dataset(bytes), vlat::error);
-            ++bad;
-        }
-    }
-    CHECK(ok >= 8);
-    CHECK(bad >= 48);
+    const auto n = vlat::test::check_corpus("dataset", [](std::vector<std::byte> b) { (void)parse_dataset(std::move(b)); });
+    CHECK(n.ok >= 8);
+    CHECK(n.bad >= 48);
 }
 
 TEST_CASE("normalization statistics: mean/std, q01/q99, gripper left unnormalized", "[sim][dataset]") {
