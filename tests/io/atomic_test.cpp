@@ -66,7 +66,7 @@ TEST_CASE("atomic save: a writer killed mid-write leaves the old file loadable",
     big.w.reshape({8, 2});
     big.w.value[15] = 42.f;
     vlat::io::save_params(path, big);
-    CHECK(vlat::io::safetensors_view::load(path).entry("w").shape == std::vector<std::size_t>{8, 2});
+    CHECK(vlat::io::safetensors_view::load(path).entry("w").shape_vector() == std::vector<std::size_t>{8, 2});
     CHECK(vlat::test::temporaries_left(path) == 0);  // a completed save leaves no temporary behind
     std::remove(path.c_str());
 }

@@ -35,7 +35,7 @@ void save_and_reload(const std::string& path) {
     CHECK(r.loaded == std::vector<std::string>{"fc.weight", "fc.bias"});
     CHECK(b.weight.value[0] == 1.5f);
     CHECK(w[0] == 1.5f);
-    CHECK(e.shape == std::vector<std::size_t>{4, 3});
+    CHECK(e.shape_vector() == std::vector<std::size_t>{4, 3});
 }
 
 }  // namespace

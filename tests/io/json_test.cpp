@@ -77,3 +77,36 @@ TEST_CASE("json: strictness", "[io]") {
     // Deep input with the default limit fails cleanly instead of overflowing the stack.
     CHECK_THROWS_WITH(json::parse(std::string(100000, '[')), Contains("nesting too deep (limit 64)"));
 }
+
+namespace {
+
+// Records a walk's events as text: {k:...}, [..], scalars as kind=text@offset.
+struct event_log {
+    std::string out;
+    void begin_object(std::size_t at) { out += "{@" + std::to_string(at) + " "; }
+    void end_object() { out += "} "; }
+    void begin_array(std::size_t at) { out += "[@" + std::to_string(at) + " "; }
+    void end_array() { out += "] "; }
+    void key(std::string_view k, std::size_t at) { out += "key=" + std::string(k) + "@" + std::to_string(at) + " "; }
+    void scalar(json::kind k, std::string_view text, std::size_t at) {
+        out += std::string(json::kind_name(k)) + "=" + std::string(text) + "@" + std::to_string(at) + " ";
+    }
+};
+
+}  // namespace
+
+TEST_CASE("json: the event walk reports values in order with absolute offsets and escapes resolved", "[io]") {
+    json::parse_options po;
+    po.base_offset = 10;
+    event_log log;
+    json::parser(R"({"a\u0062":[1,"x\n",true],"c":{},"d":null})", po).walk(log);
+    CHECK(log.out ==
+          "{@10 key=ab@11 [@21 number=1@22 string=x\n@24 boolean=true@30 ] key=c@36 {@40 } key=d@43 null=null@47 } ");
+    // The same errors as the tree parser, at the same offsets; events before the error were seen.
+    event_log partial;
+    CHECK_THROWS_WITH(json::parser(R"({"k":1,"k":2})", po).walk(partial), Contains("duplicate key 'k' at byte 17"));
+    CHECK(partial.out == "{@10 key=k@11 number=1@15 ");
+    // Escaped keys are compared after unescaping.
+    event_log dup;
+    CHECK_THROWS_WITH(json::parser(R"({"ab":1,"a\u0062":2})", json::parse_options{}).walk(dup), Contains("duplicate key 'ab' at byte 8"));
+}

@@ -63,7 +63,7 @@ TEST_CASE("params: save then load round-trips every parameter by name", "[io]") 
     CHECK(report.unexpected.empty());
     const auto v = vlat::io::safetensors_view::load(path);
     CHECK(v.metadata().at("format") == "pt");
-    CHECK(v.entry("0.weight").shape == std::vector<std::size_t>{3, 4});
+    CHECK(v.entry("0.weight").shape_vector() == std::vector<std::size_t>{3, 4});
     std::remove(path.c_str());
 }
 

@@ -120,7 +120,7 @@ TEST_CASE("safetensors: accepted edge cases", "[io]") {
     }
     SECTION("leading and trailing whitespace, header length not a multiple of 8") {
         auto v = safetensors_view::parse(make_file(" \t\r\n{\"a\":{\"dtype\":\"U8\",\"shape\":[3],\"data_offsets\":[0,3]}} \n\t\r", 3));
-        CHECK(v.entry("a").shape == std::vector<std::size_t>{3});
+        CHECK(v.entry("a").shape_vector() == std::vector<std::size_t>{3});
         CHECK(v.to_f32("a") == std::vector<float>{0.f, 1.f, 2.f});
     }
     SECTION("scalar shape [] holds one element") {
@@ -193,7 +193,7 @@ TEST_CASE("safetensors: writer output round-trips and follows the reference layo
     const auto bb = v.to_f32("layer.bias");
     REQUIRE(bb.size() == 3);
     CHECK(std::memcmp(bb.data(), b.data(), 12) == 0);  // bit-exact, including -0
-    CHECK(v.entry("empty").shape == std::vector<std::size_t>{0, 7});
+    CHECK(v.entry("empty").shape_vector() == std::vector<std::size_t>{0, 7});
     CHECK(v.to_f32("half") == std::vector<float>{1.f, -2.f});
     CHECK(v.metadata().at("config") == R"({"d":4,"name":"t\u00e9"})");
     // Sorted by element size then name: F32 tensors (empty, layer.bias, layer.weight), then F16;

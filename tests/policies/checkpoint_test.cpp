@@ -1,19 +1,19 @@
 // Loading a policy or a pretrained backbone from a hostile or damaged file: the vocabulary is
 // checked against the header before anything is sized from it (peak memory stays bounded), NaN /
-// Inf weights are refused naming file, tensor and index, and the file is read once.
+// Inf weights are refused naming file, tensor and index, and the file is opened once.
 #include <catch2/catch.hpp>
 
 #include <cmath>
 #include <cstddef>
 #include <cstring>
 #include <filesystem>
-#include <fstream>
 #include <limits>
 #include <map>
 #include <sstream>
 #include <string>
 #include <vector>
 
+#include <sys/inotify.h>
 #include <sys/resource.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -77,7 +77,7 @@ void rewrite(const std::string& src, const std::string& dst, const std::string& 
             REQUIRE(at < e.numel());
             std::memcpy(bytes.data() + 4 * at, &bad, 4);
         }
-        w.add_raw(e.name, e.dt, e.shape, bytes.data(), bytes.size());
+        w.add_raw(std::string(e.name), e.dt, e.shape_vector(), bytes.data(), bytes.size());
     }
     for (const auto& [k, v] : f.metadata()) w.set_metadata(k, k == key ? value : v);
     w.write(dst);
@@ -109,15 +109,26 @@ long peak_rss_kib() {
     return u.ru_maxrss;  // KiB on Linux
 }
 
-// Bytes this process has read through read(2) and friends so far (Linux task I/O accounting).
-std::size_t bytes_read_so_far() {
-    std::ifstream in("/proc/self/io");
-    std::string key;
-    std::size_t v = 0;
-    while (in >> key >> v)
-        if (key == "rchar:") return v;
-    FAIL("/proc/self/io has no rchar line");
-    return 0;
+// How many times `path` is opened while f runs (inotify IN_OPEN on the file itself; the events
+// are queued at open time, so they are all there when f returns).
+template <class F>
+int opens_of(const std::string& path, F&& f) {
+    const int fd = ::inotify_init1(IN_NONBLOCK | IN_CLOEXEC);
+    REQUIRE(fd >= 0);
+    REQUIRE(::inotify_add_watch(fd, path.c_str(), IN_OPEN) >= 0);
+    f();
+    int opens = 0;
+    alignas(inotify_event) char buf[4096];
+    for (ssize_t n; (n = ::read(fd, buf, sizeof buf)) > 0;) {
+        for (const char* p = buf; p < buf + n;) {
+            inotify_event ev;
+            std::memcpy(&ev, p, sizeof ev);
+            if (ev.mask & IN_OPEN) ++opens;
+            p += sizeof(inotify_event) + ev.len;
+        }
+    }
+    ::close(fd);
+    return opens;
 }
 
 std::vector<float> values(policy_t& q) {
@@ -235,37 +246,24 @@ TEST_CASE("load_policy, load_pretrained_backbone: NaN / Inf weights are refused 
     CHECK(std::isinf(back.model.final_norm.weight.value[3]));
 }
 
-TEST_CASE("load_policy, load_pretrained_backbone: the file is read once", "[policies][io]") {
-    // Embedding rows padded out so that the file (about 4 MB) dominates every other read.
-    std::vector<std::string> corpus{many_words(60'000)};
-    const policies::word_tokenizer tok(corpus);
+TEST_CASE("load_policy, load_pretrained_backbone: the file is opened once", "[policies][io]") {
+    // The checks and the load read one mapping of the file, so it cannot change between them.
+    const auto tok = small_tokenizer();
     policy_t p{tok};
     rng r(2);
     p.init(r);
     const std::string path = temp_path("read_once.safetensors");
     policies::save_policy(path, p);
-    const auto size = std::filesystem::file_size(path);
-    REQUIRE(size > 4'000'000);
 
     policy_t q;
-    const std::size_t r0 = bytes_read_so_far();
-    policies::load_policy(path, q);
-    const std::size_t policy_read = bytes_read_so_far() - r0;
-    INFO("file " << size << " bytes, load_policy read " << policy_read);
-    CHECK(policy_read >= size);
-    CHECK(policy_read < size + size / 2);
+    CHECK(opens_of(path, [&] { policies::load_policy(path, q); }) == 1);
     CHECK(q.tokenizer.size() == tok.size());
+    CHECK(values(q) == values(p));
 
     bb_t bb(tok.size());
     bb.init(r);
     const std::string bpath = temp_path("read_once_backbone.safetensors");
     policies::save_pretrained_backbone(bpath, bb, tok);
-    const auto bsize = std::filesystem::file_size(bpath);
-    const std::size_t r1 = bytes_read_so_far();
-    const auto back = policies::load_pretrained_backbone<bb_cfg>(bpath);
-    const std::size_t backbone_read = bytes_read_so_far() - r1;
-    INFO("file " << bsize << " bytes, load_pretrained_backbone read " << backbone_read);
-    CHECK(backbone_read >= bsize);
-    CHECK(backbone_read < bsize + bsize / 2);
+    CHECK(opens_of(bpath, [&] { (void)policies::load_pretrained_backbone<bb_cfg>(bpath); }) == 1);
     std::filesystem::remove_all(std::filesystem::path(path).parent_path());
 }

@@ -95,7 +95,7 @@ void edit_metadata(const std::string& path, const std::string& key, Edit&& edit)
     vlat::io::safetensors_writer w;
     for (const auto& e : f.entries()) {
         const auto d = f.data(e.name);
-        w.add_raw(e.name, e.dt, e.shape, d.data(), d.size());
+        w.add_raw(std::string(e.name), e.dt, e.shape_vector(), d.data(), d.size());
     }
     for (const auto& [k, v] : f.metadata()) w.set_metadata(k, k == key ? edit(v) : v);
     w.write(path);
@@ -109,7 +109,7 @@ void poison(const std::string& path, const std::string& name, std::size_t at, fl
         const auto d = f.data(e.name);
         std::vector<std::byte> bytes(d.begin(), d.end());
         if (e.name == name) std::memcpy(bytes.data() + 4 * at, &bad, 4);
-        w.add_raw(e.name, e.dt, e.shape, bytes.data(), bytes.size());
+        w.add_raw(std::string(e.name), e.dt, e.shape_vector(), bytes.data(), bytes.size());
     }
     for (const auto& [k, v] : f.metadata()) w.set_metadata(k, v);
     w.write(path);

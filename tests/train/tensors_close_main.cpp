@@ -9,6 +9,7 @@
 #include <cstdlib>
 #include <exception>
 #include <string>
+#include <string_view>
 #include <utility>
 #include <vector>
 #include <algorithm>
@@ -34,7 +35,7 @@ int main(int argc, char** argv) {
             if (arg == "--exclude" && i + 1 < argc) excluded.push_back(argv[++i]);
             else prefixes.push_back(arg);
         }
-        auto selected = [&](const std::string& name) {
+        auto selected = [&](std::string_view name) {
             if (std::any_of(excluded.begin(), excluded.end(), [&](const std::string& s) { return name.find(s) != std::string::npos; }))
                 return false;
             if (prefixes.empty()) return true;
@@ -43,8 +44,8 @@ int main(int argc, char** argv) {
         std::vector<std::pair<double, std::string>> per_tensor;  // (largest |A - B|, name)
         double worst = 0;
         for (const auto& e : a.entries()) {
-            if (!b.contains(e.name) || b.entry(e.name).shape != e.shape || b.entry(e.name).dt != e.dt) {
-                std::fprintf(stderr, "%s: missing or of another dtype/shape in %s\n", e.name.c_str(), argv[2]);
+            if (!b.contains(e.name) || !vlat::io::same_shape(b.entry(e.name).shape, e.shape) || b.entry(e.name).dt != e.dt) {
+                std::fprintf(stderr, "%.*s: missing or of another dtype/shape in %s\n", int(e.name.size()), e.name.data(), argv[2]);
                 return 1;
             }
             if (!selected(e.name)) continue;
@@ -55,7 +56,7 @@ int main(int argc, char** argv) {
                 w = std::isnan(d) ? INFINITY : std::max(w, d);
                 scale = std::max(scale, std::abs(double(x[i])));
             }
-            per_tensor.push_back({w, e.name + " (largest |A| " + std::to_string(scale) + ")"});
+            per_tensor.push_back({w, std::string(e.name) + " (largest |A| " + std::to_string(scale) + ")"});
             worst = std::max(worst, w);
         }
         std::sort(per_tensor.rbegin(), per_tensor.rend());

@@ -153,7 +153,7 @@ checkpoint_meta load_checkpoint(const std::string& path, Model& m, Optimizer& op
             detail::load_slot s;
             s.file_name = std::string(optimizer_prefix) + std::string(name);
             s.shape.assign(shape.begin(), shape.end());
-            s.store = [data](const std::vector<float>& v) { std::copy(v.begin(), v.end(), data.begin()); };
+            s.store = [data](std::span<const float> c, std::size_t at) { std::copy(c.begin(), c.end(), data.begin() + std::ptrdiff_t(at)); };
             state_slots.push_back(std::move(s));
         });
         load_options state_opt;

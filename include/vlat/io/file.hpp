@@ -1,4 +1,4 @@
-// vlat/io/file.hpp -- whole-file reads and crash-safe (atomic) whole-file writes, POSIX.
+// vlat/io/file.hpp -- whole-file reads, read-only mappings and crash-safe (atomic) whole-file writes, POSIX.
 //
 // atomic_write_file(path, bytes) never leaves `path` half-written: the bytes go to a sibling
 // temporary "<path>.tmp.<pid>.<n>" in the same directory (so rename(2) cannot cross file
@@ -21,11 +21,13 @@
 #include <span>
 #include <string>
 #include <string_view>
+#include <utility>
 #include <vector>
 
 #include <dirent.h>
 #include <fcntl.h>
 #include <signal.h>
+#include <sys/mman.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -33,7 +35,9 @@
 
 namespace vlat::io {
 
-inline std::vector<std::byte> read_file(const std::string& path) {
+namespace detail {
+// Opens a regular file for reading; returns the descriptor and sets `size`.
+inline int open_regular_file(const std::string& path, std::size_t& size) {
     const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
     VLAT_CHECK(fd >= 0, path << ": cannot open for reading: " << std::strerror(errno));
     struct stat st {};
@@ -42,7 +46,15 @@ inline std::vector<std::byte> read_file(const std::string& path) {
         ::close(fd);
         VLAT_CHECK(false, path << ": not a regular file" << (e ? std::string(": ") + std::strerror(e) : std::string()));
     }
-    std::vector<std::byte> out(static_cast<std::size_t>(st.st_size));
+    size = static_cast<std::size_t>(st.st_size);
+    return fd;
+}
+}  // namespace detail
+
+inline std::vector<std::byte> read_file(const std::string& path) {
+    std::size_t size = 0;
+    const int fd = detail::open_regular_file(path, size);
+    std::vector<std::byte> out(size);
     std::size_t got = 0;
     while (got < out.size()) {
         const ssize_t r = ::read(fd, out.data() + got, out.size() - got);
@@ -58,6 +70,53 @@ inline std::vector<std::byte> read_file(const std::string& path) {
     ::close(fd);
     return out;
 }
+
+// A read-only private mapping of a whole regular file; an empty file maps to an empty span.
+// Pages are read on first touch, so only what is read counts in the resident set. The file must
+// not be truncated while mapped (reading a page past the new end raises SIGBUS); vlat's own
+// writers never truncate: they replace files by rename (atomic_write_file).
+class mapped_file {
+public:
+    mapped_file() = default;
+    static mapped_file open(const std::string& path) {
+        mapped_file m;
+        const int fd = detail::open_regular_file(path, m.size_);
+        if (m.size_ > 0) {
+            void* p = ::mmap(nullptr, m.size_, PROT_READ, MAP_PRIVATE, fd, 0);
+            if (p == MAP_FAILED) {
+                const int e = errno;
+                ::close(fd);
+                VLAT_CHECK(false, path << ": cannot map " << m.size_ << " bytes: " << std::strerror(e));
+            }
+            m.addr_ = p;
+        }
+        ::close(fd);  // the mapping keeps the file open
+        return m;
+    }
+    mapped_file(mapped_file&& o) noexcept : addr_(std::exchange(o.addr_, nullptr)), size_(std::exchange(o.size_, 0)) {}
+    mapped_file& operator=(mapped_file&& o) noexcept {
+        if (this != &o) {
+            unmap();
+            addr_ = std::exchange(o.addr_, nullptr);
+            size_ = std::exchange(o.size_, 0);
+        }
+        return *this;
+    }
+    mapped_file(const mapped_file&) = delete;
+    mapped_file& operator=(const mapped_file&) = delete;
+    ~mapped_file() { unmap(); }
+
+    std::span<const std::byte> bytes() const noexcept { return {static_cast<const std::byte*>(addr_), size_}; }
+
+private:
+    void unmap() noexcept {
+        if (addr_) ::munmap(addr_, size_);
+        addr_ = nullptr;
+        size_ = 0;
+    }
+    void* addr_ = nullptr;
+    std::size_t size_ = 0;
+};
 
 struct atomic_write_options {
     std::size_t chunk_bytes = std::size_t(1) << 20;

@@ -18,6 +18,7 @@
 #include <cstdint>
 #include <cstdio>
 #include <cstring>
+#include <forward_list>
 #include <system_error>
 #include <unordered_set>
 #include <limits>
@@ -199,7 +200,7 @@ public:
     }
 
 private:
-    friend class parser;
+    friend class dom_builder;
     void expect(kind k) const {
         VLAT_CHECK(kind_ == k, "json: expected " << kind_name(k) << ", got " << kind_name(kind_));
     }
@@ -247,19 +248,41 @@ struct parse_options {
     bool allow_nul_escape = true;     // false: "\u0000" inside a string is an error
 };
 
+// The events of a streaming parse (parser::walk). Offsets are absolute (plus base_offset); a
+// string_view argument is valid only during the call. The parser has checked everything JSON
+// requires before each event: a handler sees only well-formed prefixes, and keys are unique in
+// their object. A handler that wants to stop throws.
+//   void begin_object(std::size_t at);   void end_object();
+//   void begin_array(std::size_t at);    void end_array();
+//   void key(std::string_view k, std::size_t at);                     // object members, in order
+//   void scalar(kind k, std::string_view text, std::size_t at);       // string contents (escapes
+//        resolved), number lexeme, "true" / "false", "null"
+template <class H>
+concept handler = requires(H& h, std::string_view s, std::size_t at, kind k) {
+    h.begin_object(at);
+    h.end_object();
+    h.begin_array(at);
+    h.end_array();
+    h.key(s, at);
+    h.scalar(k, s, at);
+};
+
 class parser {
 public:
     parser(std::string_view text, const parse_options& opt) : s_(text), opt_(opt) {}
 
-    value parse_document() {
+    // Checks the whole text and reports it to h as events. Memory: the open containers' key sets
+    // (views into the text, copies only for keys with escapes); nothing is built.
+    template <handler H>
+    void walk(H& h) {
         if (const std::size_t bad = find_invalid_utf8(s_); bad != std::string_view::npos)
             fail(bad, "is not valid UTF-8");
         skip_ws();
-        value v = parse_value(0);
+        walk_value(h, 0);
         skip_ws();
         if (pos_ != s_.size()) fail(pos_, "has trailing characters after the top-level value");
-        return v;
     }
+    value parse_document();
 
 private:
     [[noreturn]] void fail(std::size_t at, const std::string& msg) const {
@@ -273,25 +296,30 @@ private:
     }
     char peek() const { return pos_ < s_.size() ? s_[pos_] : '\0'; }
     bool at_end() const noexcept { return pos_ >= s_.size(); }
+    std::size_t abs(std::size_t at) const noexcept { return opt_.base_offset + at; }
 
-    value parse_value(std::size_t depth) {
-        const std::size_t at = pos_;
-        value v = parse_value_at(depth);
-        v.offset_ = opt_.base_offset + at;
-        return v;
-    }
-    value parse_value_at(std::size_t depth) {
+    template <class H>
+    void walk_value(H& h, std::size_t depth) {
         if (at_end()) fail(pos_, "unexpected end of input, expected a value");
+        const std::size_t at = pos_;
         const char c = s_[pos_];
         switch (c) {
-            case '{': return parse_object(depth + 1);
-            case '[': return parse_array(depth + 1);
-            case '"': return value::make_string(parse_string());
-            case 't': literal("true"); return value::make_bool(true);
-            case 'f': literal("false"); return value::make_bool(false);
-            case 'n': literal("null"); return value::make_null();
+            case '{': walk_object(h, depth + 1); return;
+            case '[': walk_array(h, depth + 1); return;
+            case '"': {
+                const std::string_view text = string_token(scratch_);
+                h.scalar(kind::string, text, abs(at));
+                return;
+            }
+            case 't': literal("true"); h.scalar(kind::boolean, "true", abs(at)); return;
+            case 'f': literal("false"); h.scalar(kind::boolean, "false", abs(at)); return;
+            case 'n': literal("null"); h.scalar(kind::null, "null", abs(at)); return;
             default:
-                if (c == '-' || (c >= '0' && c <= '9')) return parse_number();
+                if (c == '-' || (c >= '0' && c <= '9')) {
+                    const std::string_view lexeme = number_token();
+                    h.scalar(kind::number, lexeme, abs(at));
+                    return;
+                }
                 fail(pos_, std::string("unexpected character ") + describe(c));
         }
     }
@@ -310,49 +338,54 @@ private:
     void check_depth(std::size_t depth) const {
         if (depth > opt_.max_depth) fail(pos_, "nesting too deep (limit " + std::to_string(opt_.max_depth) + ")");
     }
-    value parse_object(std::size_t depth) {
+    template <class H>
+    void walk_object(H& h, std::size_t depth) {
         check_depth(depth);
+        h.begin_object(abs(pos_));
         ++pos_;  // '{'
-        value obj = value::make_object();
         // A hash set keeps duplicate detection linear: a 100 MB header can hold millions of keys.
-        std::unordered_set<std::string> seen;
+        // Keys without escapes are views into the text; the others are copied into `escaped`.
+        std::unordered_set<std::string_view> seen;
+        std::forward_list<std::string> escaped;
         skip_ws();
-        if (peek() == '}') { ++pos_; return obj; }
+        if (peek() == '}') { ++pos_; h.end_object(); return; }
         for (;;) {
             skip_ws();
             if (peek() != '"') fail(pos_, "expected a string key");
             const std::size_t key_at = pos_;
-            std::string key = parse_string();
-            if (!seen.insert(key).second) fail(key_at, "duplicate key '" + key + "'");
+            std::string_view key = string_token(scratch_);
+            if (key.data() == scratch_.data()) key = escaped.emplace_front(key);
+            if (!seen.insert(key).second) fail(key_at, "duplicate key '" + std::string(key) + "'");
             skip_ws();
-            if (peek() != ':') fail(pos_, "expected ':' after key '" + key + "'");
+            if (peek() != ':') fail(pos_, "expected ':' after key '" + std::string(key) + "'");
             ++pos_;
+            h.key(key, abs(key_at));
             skip_ws();
-            value v = parse_value(depth);
-            obj.members_.emplace_back(std::move(key), std::move(v));
+            walk_value(h, depth);
             skip_ws();
             if (peek() == ',') { ++pos_; continue; }
-            if (peek() == '}') { ++pos_; return obj; }
+            if (peek() == '}') { ++pos_; h.end_object(); return; }
             fail(pos_, "expected ',' or '}' in object");
         }
     }
-    value parse_array(std::size_t depth) {
+    template <class H>
+    void walk_array(H& h, std::size_t depth) {
         check_depth(depth);
+        h.begin_array(abs(pos_));
         ++pos_;  // '['
-        value arr = value::make_array();
         skip_ws();
-        if (peek() == ']') { ++pos_; return arr; }
+        if (peek() == ']') { ++pos_; h.end_array(); return; }
         for (;;) {
             skip_ws();
-            arr.items_.push_back(parse_value(depth));
+            walk_value(h, depth);
             skip_ws();
             if (peek() == ',') { ++pos_; continue; }
-            if (peek() == ']') { ++pos_; return arr; }
+            if (peek() == ']') { ++pos_; h.end_array(); return; }
             fail(pos_, "expected ',' or ']' in array");
         }
     }
     // number = [-] (0 | [1-9][0-9]*) [. [0-9]+] [(e|E) [+-] [0-9]+]
-    value parse_number() {
+    std::string_view number_token() {
         const std::size_t start = pos_;
         auto digits = [&] {
             const std::size_t d0 = pos_;
@@ -375,7 +408,7 @@ private:
             if (peek() == '+' || peek() == '-') ++pos_;
             if (digits() == 0) fail(pos_, "expected digits in exponent");
         }
-        return value::make_number_lexeme(std::string(s_.substr(start, pos_ - start)));
+        return s_.substr(start, pos_ - start);
     }
     unsigned hex4() {
         if (pos_ + 4 > s_.size()) fail(pos_, "truncated \\u escape");
@@ -409,16 +442,33 @@ private:
             out += char(0x80 | (cp & 0x3F));
         }
     }
-    std::string parse_string() {
+    // The contents of the string at pos_: a view into the text when it has no escapes, else into
+    // `out` (escapes resolved).
+    std::string_view string_token(std::string& out) {
         const std::size_t start = pos_;
         ++pos_;  // '"'
-        std::string out;
+        std::size_t run = pos_;  // start of the current unescaped run
+        while (pos_ < s_.size()) {
+            const char c = s_[pos_];
+            if (c == '"' || c == '\\' || static_cast<unsigned char>(c) < 0x20) break;
+            ++pos_;
+        }
+        if (pos_ < s_.size() && s_[pos_] == '"') {
+            ++pos_;
+            return s_.substr(run, pos_ - 1 - run);
+        }
+        out.clear();
         for (;;) {
             if (at_end()) fail(start, "unterminated string");
             const char c = s_[pos_];
-            if (c == '"') { ++pos_; return out; }
+            if (c == '"') {
+                out.append(s_.substr(run, pos_ - run));
+                ++pos_;
+                return out;
+            }
             if (static_cast<unsigned char>(c) < 0x20) fail(pos_, "raw control character " + describe(c) + " in string");
-            if (c != '\\') { out += c; ++pos_; continue; }
+            if (c != '\\') { ++pos_; continue; }
+            out.append(s_.substr(run, pos_ - run));
             const std::size_t esc_at = pos_;
             ++pos_;
             if (at_end()) fail(esc_at, "unterminated escape");
@@ -448,13 +498,54 @@ private:
                 }
                 default: fail(esc_at, std::string("invalid escape \\") + describe(e));
             }
+            run = pos_;
         }
     }
 
     std::string_view s_;
     parse_options opt_;
     std::size_t pos_ = 0;
+    std::string scratch_;  // contents of the last string that had escapes
 };
+
+// Builds the value tree from a walk.
+class dom_builder {
+public:
+    value root;
+
+    void begin_object(std::size_t at) { stack_.push_back(&place(value::make_object(), at)); }
+    void begin_array(std::size_t at) { stack_.push_back(&place(value::make_array(), at)); }
+    void end_object() { stack_.pop_back(); }
+    void end_array() { stack_.pop_back(); }
+    void key(std::string_view k, std::size_t) { key_.assign(k); }
+    void scalar(kind k, std::string_view text, std::size_t at) {
+        switch (k) {
+            case kind::string: place(value::make_string(std::string(text)), at); return;
+            case kind::number: place(value::make_number_lexeme(std::string(text)), at); return;
+            case kind::boolean: place(value::make_bool(text == "true"), at); return;
+            default: place(value::make_null(), at); return;
+        }
+    }
+
+private:
+    // The new value's slot: the root, the next array item or the member named by the last key.
+    // Pointers on the stack stay valid: only the innermost open container grows.
+    value& place(value v, std::size_t at) {
+        v.offset_ = at;
+        if (stack_.empty()) return root = std::move(v);
+        value& top = *stack_.back();
+        if (top.kind_ == kind::array) return top.items_.emplace_back(std::move(v));
+        return top.members_.emplace_back(std::move(key_), std::move(v)).second;
+    }
+    std::vector<value*> stack_;
+    std::string key_;
+};
+
+inline value parser::parse_document() {
+    dom_builder b;
+    walk(b);
+    return std::move(b.root);
+}
 
 inline value parse(std::string_view text, const parse_options& opt = {}) { return parser(text, opt).parse_document(); }
 

@@ -4,9 +4,11 @@
 // core/concepts.hpp). The file's tensor names are the model's names, optionally behind a prefix,
 // so a PyTorch state_dict saved as safetensors loads directly when the layer names match.
 //
-// Loading is transactional: every tensor is looked up, shape-checked and converted into staging
-// buffers first; the model is written only once the whole load has validated. A failed load
-// leaves every parameter unchanged.
+// Loading is transactional: every tensor is looked up, shape-checked and checked for finite values
+// first; the model is written only once the whole load has validated. A failed load leaves every
+// parameter unchanged. F32 tensors are read in place from the mapped file (twice: the check, then
+// the copy into the parameter), other dtypes converted into staging buffers, so the peak memory
+// of a load is the file's pages plus the non-F32 tensors as floats.
 //   strict (default): a missing, unexpected, mis-shaped or unconvertible tensor is an error
 //                     listing every problem with both shapes.
 //   strict = false:   loads what matches; the report lists loaded, missing (model names with no
@@ -21,6 +23,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <cstddef>
 #include <functional>
 #include <map>
@@ -73,14 +76,39 @@ void visit_params_readonly(const Model& m, F&& f) {
 struct load_slot {
     std::string file_name;
     std::vector<std::size_t> shape;
-    std::function<void(const std::vector<float>&)> store;  // must not throw
+    // Stores values [at, at + chunk.size()) of the tensor (row-major); must not throw.
+    std::function<void(std::span<const float> chunk, std::size_t at)> store;
 };
 
-// Validated, converted values for a set of slots; commit() writes them.
+// One validated tensor. F32 values stay in the file's bytes and are read in place by commit()
+// (no staging copy: a load costs the file's pages, not a second copy of the model); other dtypes
+// are converted here.
+struct staged_value {
+    std::size_t slot = 0;
+    std::span<const std::byte> f32_bytes;  // F32: the tensor's little-endian bytes in the file
+    std::vector<float> converted;          // other dtypes
+};
+
+// Validated values for a set of slots; commit() writes them. Refers into the files it was staged
+// from, which must outlive the commit.
 struct staged_load {
-    std::vector<std::pair<std::size_t, std::vector<float>>> values;  // (slot index, data)
+    std::vector<staged_value> values;
     load_report report;
 };
+
+// Calls f(chunk, at) over the F32 values held in `bytes` (possibly unaligned), 4096 at a time
+// through an aligned buffer.
+template <class F>
+void for_f32_chunks(std::span<const std::byte> bytes, F&& f) {
+    constexpr std::size_t chunk = 4096;
+    float buf[chunk];
+    const std::size_t n = bytes.size() / 4;
+    for (std::size_t at = 0; at < n; at += chunk) {
+        const std::size_t m = std::min(chunk, n - at);
+        std::memcpy(buf, bytes.data() + 4 * at, 4 * m);
+        f(std::span<const float>(buf, m), at);
+    }
+}
 
 inline bool starts_with(std::string_view s, std::string_view p) { return s.substr(0, p.size()) == p; }
 
@@ -102,53 +130,72 @@ inline staged_load stage(std::span<const safetensors_view* const> files, const s
         std::set<std::string> listed;
         for (const safetensors_view* f : files)
             for (const tensor_entry& e : f->entries())
-                VLAT_CHECK(listed.insert(e.name).second, what << ": tensor '" << e.name << "' appears in two shards");
+                VLAT_CHECK(listed.insert(std::string(e.name)).second, what << ": tensor '" << e.name << "' appears in two shards");
     }
-    std::set<std::string> claimed;
-    auto find = [&](const std::string& name) -> const safetensors_view* {
-        for (const safetensors_view* f : files)
-            if (f->contains(name)) return f;
-        return nullptr;
-    };
+    // The file tensors claimed so far (a flag per entry of each file) and the names of missing
+    // slots: two slots of one name are an error either way.
+    std::vector<std::vector<char>> claimed(files.size());
+    for (std::size_t k = 0; k < files.size(); ++k) claimed[k].assign(files[k]->entries().size(), 0);
+    std::set<std::string, std::less<>> missing_names;
     for (std::size_t i = 0; i < slots.size(); ++i) {
         const load_slot& s = slots[i];
-        VLAT_CHECK(claimed.insert(s.file_name).second, what << ": two parameters map to the same name '" << s.file_name << "'");
-        const safetensors_view* fp = find(s.file_name);
-        if (!fp) {
+        std::size_t fk = 0, idx = safetensors_view::npos;
+        for (; fk < files.size(); ++fk)
+            if ((idx = files[fk]->index_of(s.file_name)) != safetensors_view::npos) break;
+        const bool found = fk < files.size();
+        VLAT_CHECK(found ? !claimed[fk][idx] : missing_names.insert(s.file_name).second,
+                   what << ": two parameters map to the same name '" << s.file_name << "'");
+        if (!found) {
             st.report.missing.push_back(s.file_name);
             st.report.problems.push_back("'" + s.file_name + "' missing from file (model expects " + shape_string(s.shape) + ")");
             continue;
         }
-        const safetensors_view& file = *fp;
-        const tensor_entry& e = file.entry(s.file_name);
-        if (e.shape != s.shape || !safetensors_view::convertible_to_f32(e.dt)) {
+        claimed[fk][idx] = 1;
+        const safetensors_view& file = *files[fk];
+        const tensor_entry& e = file.entries()[idx];
+        if (!same_shape(e.shape, s.shape) || !safetensors_view::convertible_to_f32(e.dt)) {
             st.report.skipped.push_back(s.file_name);
             st.report.problems.push_back("'" + s.file_name + "': file has " + dtype_name(e.dt) + " " + shape_string(e.shape) +
                                          ", model expects F32 " + shape_string(s.shape) +
-                                         (e.shape == s.shape ? " (dtype cannot be converted)" : ""));
+                                         (same_shape(e.shape, s.shape) ? " (dtype cannot be converted)" : ""));
             continue;
         }
-        std::vector<float> values = file.to_f32(s.file_name);
+        staged_value sv;
+        sv.slot = i;
+        if (e.dt == dtype::F32) sv.f32_bytes = file.data(e);
+        else sv.converted = file.to_f32(s.file_name);
         if (!opt.allow_non_finite) {
-            if (const std::size_t bad = first_non_finite(values); bad < values.size()) {
+            std::size_t bad = e.numel();
+            float bad_value = 0;
+            auto scan = [&](std::span<const float> c, std::size_t at) {
+                if (bad != e.numel()) return;
+                if (const std::size_t k = first_non_finite(c); k < c.size()) {
+                    bad = at + k;
+                    bad_value = c[k];
+                }
+            };
+            if (e.dt == dtype::F32) for_f32_chunks(sv.f32_bytes, scan);
+            else scan(sv.converted, 0);
+            if (bad != e.numel()) {
                 st.report.skipped.push_back(s.file_name);
                 st.report.problems.push_back("'" + s.file_name + "': element " + std::to_string(bad) + " of " + shape_string(e.shape) +
-                                             " is " + (std::isnan(values[bad]) ? "NaN" : values[bad] > 0 ? "+Inf" : "-Inf") +
+                                             " is " + (std::isnan(bad_value) ? "NaN" : bad_value > 0 ? "+Inf" : "-Inf") +
                                              " (load_options::allow_non_finite loads it anyway)");
                 continue;
             }
         }
-        st.values.emplace_back(i, std::move(values));
+        st.values.push_back(std::move(sv));
         st.report.loaded.push_back(s.file_name);
     }
-    for (const safetensors_view* f : files) {
-        for (const tensor_entry& e : f->entries()) {
-            if (!starts_with(e.name, opt.prefix) || claimed.count(e.name)) continue;
+    for (std::size_t k = 0; k < files.size(); ++k) {
+        for (std::size_t j = 0; j < files[k]->entries().size(); ++j) {
+            const tensor_entry& e = files[k]->entries()[j];
+            if (!starts_with(e.name, opt.prefix) || claimed[k][j]) continue;
             bool ignored = false;
             for (const auto& p : opt.ignore_prefixes) ignored = ignored || starts_with(e.name, p);
             if (ignored) continue;
-            st.report.unexpected.push_back(e.name);
-            st.report.problems.push_back("unexpected tensor '" + e.name + "' " + dtype_name(e.dt) + " " + shape_string(e.shape) +
+            st.report.unexpected.emplace_back(e.name);
+            st.report.problems.push_back("unexpected tensor '" + std::string(e.name) + "' " + dtype_name(e.dt) + " " + shape_string(e.shape) +
                                          " (no parameter of that name)");
         }
     }
@@ -168,7 +215,10 @@ inline staged_load stage(const safetensors_view& file, const std::vector<load_sl
 }
 
 inline void commit(const std::vector<load_slot>& slots, const staged_load& st) {
-    for (const auto& [i, v] : st.values) slots[i].store(v);
+    for (const staged_value& v : st.values) {
+        if (!v.f32_bytes.empty()) for_f32_chunks(v.f32_bytes, slots[v.slot].store);
+        else slots[v.slot].store(v.converted, 0);
+    }
 }
 
 template <class Model>
@@ -180,10 +230,9 @@ std::vector<load_slot> model_slots(Model& m, const std::string& prefix) {
         const auto sh = p.shape();
         s.shape.assign(sh.begin(), sh.end());
         auto* dst = p.value.data();
-        const std::size_t n = p.size();
-        s.store = [dst, n](const std::vector<float>& v) {
+        s.store = [dst](std::span<const float> c, std::size_t at) {
             using T = std::remove_cvref_t<decltype(*dst)>;
-            for (std::size_t k = 0; k < n; ++k) dst[k] = static_cast<T>(v[k]);
+            for (std::size_t k = 0; k < c.size(); ++k) dst[at + k] = static_cast<T>(c[k]);
         };
         slots.push_back(std::move(s));
     });
@@ -244,7 +293,7 @@ load_report load_sharded_params(const std::string& index_path, Model& m, const l
         VLAT_CHECK(index.is_object() && index.find("weight_map") && index.at("weight_map").is_object(),
                    "shard index: expected an object with a \"weight_map\" object");
         std::vector<std::string> shard_names;
-        std::map<std::string, std::string> owner;  // tensor -> shard
+        std::map<std::string, std::string, std::less<>> owner;  // tensor -> shard
         for (const auto& [tensor, shard] : index.at("weight_map").as_object()) {
             VLAT_CHECK(shard.is_string(), "shard index: weight_map['" << tensor << "'] must be a string");
             const std::string& f = shard.as_string();

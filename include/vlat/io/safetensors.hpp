@@ -24,12 +24,13 @@
 #include <cstdint>
 #include <cstring>
 #include <map>
+#include <memory>
 #include <set>
 #include <span>
 #include <sstream>
 #include <string>
 #include <string_view>
-#include <unordered_map>
+#include <type_traits>
 #include <utility>
 #include <vector>
 
@@ -101,42 +102,125 @@ inline bool checked_numel(std::span<const std::size_t> shape, std::size_t& n) no
     return true;
 }
 
+// One tensor of a parsed file. `name` and `shape` point into the safetensors_view that owns the
+// entry and live as long as it does.
 struct tensor_entry {
-    std::string name;
+    std::string_view name;
     dtype dt = dtype::F32;
-    std::vector<std::size_t> shape;
+    std::span<const std::size_t> shape;
     std::size_t begin = 0, end = 0;  // byte offsets into the data section
     std::size_t numel() const noexcept {
         std::size_t n = 1;
         for (std::size_t d : shape) n *= d;  // validated not to overflow at parse time
         return n;
     }
+    std::vector<std::size_t> shape_vector() const { return {shape.begin(), shape.end()}; }
 };
+
+inline bool same_shape(std::span<const std::size_t> a, std::span<const std::size_t> b) noexcept {
+    return std::equal(a.begin(), a.end(), b.begin(), b.end());
+}
 
 inline constexpr std::uint64_t max_header_bytes = 100'000'000;  // the reference's MAX_HEADER_SIZE
 
+namespace detail {
+
+// Append-only storage for names and shapes: blocks never move, so views into them stay valid
+// (also when the owner is moved).
+class arena {
+public:
+    template <class T>
+    T* copy(std::span<const T> src) {
+        static_assert(std::is_trivially_copyable_v<T>);
+        const std::size_t bytes = src.size() * sizeof(T);
+        std::size_t at = (used_ + alignof(T) - 1) / alignof(T) * alignof(T);
+        if (blocks_.empty() || at + bytes > cap_) {
+            cap_ = std::max<std::size_t>(block_bytes, bytes);
+            blocks_.push_back(std::make_unique<std::byte[]>(cap_));  // new[] is aligned for any scalar
+            at = 0;
+        }
+        std::byte* p = blocks_.back().get() + at;
+        if (bytes) std::memcpy(p, src.data(), bytes);
+        used_ = at + bytes;
+        return reinterpret_cast<T*>(p);
+    }
+
+private:
+    static constexpr std::size_t block_bytes = 64 * 1024;
+    std::vector<std::unique_ptr<std::byte[]>> blocks_;
+    std::size_t used_ = 0, cap_ = 0;
+};
+
+// Open-addressing index from names to entry positions: 4 bytes a slot, at most half full.
+class name_index {
+public:
+    void build(const std::vector<tensor_entry>& entries) {
+        std::size_t cap = 16;
+        while (cap < 2 * entries.size()) cap *= 2;
+        slots_.assign(cap, 0);
+        for (std::size_t i = 0; i < entries.size(); ++i) {
+            std::size_t h = hash(entries[i].name) & (cap - 1);
+            while (slots_[h] != 0) h = (h + 1) & (cap - 1);
+            slots_[h] = static_cast<std::uint32_t>(i + 1);
+        }
+    }
+    // Position of `name`, or npos.
+    std::size_t find(const std::vector<tensor_entry>& entries, std::string_view name) const noexcept {
+        if (slots_.empty()) return npos;
+        const std::size_t mask = slots_.size() - 1;
+        for (std::size_t h = hash(name) & mask;; h = (h + 1) & mask) {
+            const std::uint32_t s = slots_[h];
+            if (s == 0) return npos;
+            if (entries[s - 1].name == name) return s - 1;
+        }
+    }
+    static constexpr std::size_t npos = std::size_t(-1);
+
+private:
+    static std::size_t hash(std::string_view s) noexcept { return std::hash<std::string_view>{}(s); }
+    std::vector<std::uint32_t> slots_;
+};
+
+}  // namespace detail
+
+// A parsed, fully validated file. load() maps the file read-only (io::mapped_file), so a load
+// costs the pages it reads, not a copy; parse() takes over bytes already in memory. The header
+// is walked once without building a JSON tree: the parsed form is the entries (names and
+// shapes in one arena), an index of 4 bytes a slot and the metadata strings, about the header's
+// own size for a header of many small tensors.
 class safetensors_view {
 public:
+    safetensors_view() = default;
+    safetensors_view(safetensors_view&&) noexcept = default;
+    safetensors_view& operator=(safetensors_view&&) noexcept = default;
+
     static safetensors_view parse(std::vector<std::byte> bytes) {
         safetensors_view v;
-        v.bytes_ = std::move(bytes);
+        v.owned_ = std::move(bytes);
+        v.bytes_ = v.owned_;
         v.validate();
         return v;
     }
     static safetensors_view load(const std::string& path) {
-        std::vector<std::byte> bytes = read_file(path);
+        safetensors_view v;
+        v.map_ = mapped_file::open(path);  // its errors name the path
+        v.bytes_ = v.map_.bytes();
         try {
-            return parse(std::move(bytes));
+            v.validate();
         } catch (const vlat::error& e) {
             throw vlat::error(path + ": " + e.what());
         }
+        return v;
     }
 
-    bool contains(std::string_view name) const { return index_.find(std::string(name)) != index_.end(); }
+    static constexpr std::size_t npos = detail::name_index::npos;
+    // Position of the tensor in entries(), or npos.
+    std::size_t index_of(std::string_view name) const noexcept { return index_.find(entries_, name); }
+    bool contains(std::string_view name) const noexcept { return index_of(name) != npos; }
     const tensor_entry& entry(std::string_view name) const {
-        const auto it = index_.find(std::string(name));
-        VLAT_CHECK(it != index_.end(), "safetensors: tensor '" << name << "' not found (file has " << entries_.size() << " tensors)");
-        return entries_[it->second];
+        const std::size_t i = index_.find(entries_, name);
+        VLAT_CHECK(i != detail::name_index::npos, "safetensors: tensor '" << name << "' not found (file has " << entries_.size() << " tensors)");
+        return entries_[i];
     }
     // In header order.
     const std::vector<tensor_entry>& entries() const { return entries_; }
@@ -146,10 +230,8 @@ public:
     std::size_t file_bytes() const noexcept { return bytes_.size(); }
 
     // The tensor's raw little-endian bytes (not necessarily aligned).
-    std::span<const std::byte> data(std::string_view name) const {
-        const tensor_entry& e = entry(name);
-        return {bytes_.data() + data_offset() + e.begin, e.end - e.begin};
-    }
+    std::span<const std::byte> data(std::string_view name) const { return data(entry(name)); }
+    std::span<const std::byte> data(const tensor_entry& e) const { return bytes_.subspan(data_offset() + e.begin, e.end - e.begin); }
 
     // Values widened or narrowed to float: F32 as is; F16, BF16 exactly; F64 rounded to nearest;
     // integer and BOOL types converted by value. Other dtypes (F8, F6, F4, C64) are rejected.
@@ -185,7 +267,7 @@ private:
         }
     }
     void convert(const tensor_entry& e, float* out) const {
-        const std::byte* p = bytes_.data() + data_offset() + e.begin;
+        const std::byte* p = data(e).data();
         const std::size_t n = e.numel();
         switch (e.dt) {
             case dtype::F32: if (n) std::memcpy(out, p, n * 4); return;
@@ -216,9 +298,175 @@ private:
     }
 
     [[noreturn]] static void fail(const std::string& msg) { throw vlat::error("safetensors: " + msg); }
-    static std::string tensor_at(const std::string& name, std::size_t offset) {
-        return "tensor '" + name + "' (header byte " + std::to_string(offset) + ")";
-    }
+
+    // Walks the header's JSON events (json::parser::walk) into entries and metadata. The JSON is
+    // checked to its end before any other error is raised, and the other errors come in header
+    // order, each tensor's checks in a fixed order: the first one found is kept and thrown after
+    // the walk (json::parse then entry checks, the order of a tree-building reader).
+    class header_reader {
+    public:
+        explicit header_reader(safetensors_view& v, std::size_t size_hint) : v_(v) { v_.entries_.reserve(size_hint); }
+
+        void begin_object(std::size_t at) { open(json::kind::object, at); }
+        void begin_array(std::size_t at) { open(json::kind::array, at); }
+        void end_object() { close(); }
+        void end_array() { close(); }
+        void key(std::string_view k, std::size_t) {
+            if (depth_ == 1) name_.assign(k);
+            else if (depth_ == 2) member_.assign(k);
+        }
+        void scalar(json::kind k, std::string_view text, std::size_t at) {
+            if (depth_ == 0) return root(k, at);
+            if (depth_ == 1) return top_value(k, at, text);
+            if (depth_ == 2) return member_value(k, at, text);
+            if (depth_ == 3) return item(k, text);
+        }
+        // After a successful walk: the first problem found, if any.
+        void finish() const {
+            if (!error_.empty()) fail(error_);
+        }
+
+    private:
+        enum class slot : std::uint8_t { none, metadata, entry, dtype, shape, offsets };
+        void problem(std::string msg) {
+            if (error_.empty()) error_ = std::move(msg);
+        }
+        std::string where() const { return "tensor '" + name_ + "' (header byte " + std::to_string(entry_at_) + ")"; }
+
+        void open(json::kind k, std::size_t at) {
+            if (depth_ == 0) root(k, at);
+            else if (depth_ == 1) top_value(k, at, {});
+            else if (depth_ == 2) member_value(k, at, {});
+            else item(k, {});
+            ++depth_;
+        }
+        void close() {
+            --depth_;
+            if (depth_ == 1 && top_ == slot::entry) end_entry();
+        }
+        void root(json::kind k, std::size_t at) {
+            if (k != json::kind::object)
+                problem(std::string("header must be a JSON object, got ") + json::kind_name(k) + " at byte " + std::to_string(at));
+        }
+        void top_value(json::kind k, std::size_t at, std::string_view) {
+            entry_at_ = at;
+            if (name_ == "__metadata__") {
+                top_ = slot::metadata;
+                if (k != json::kind::object) problem("__metadata__ (header byte " + std::to_string(at) + ") must be an object of strings");
+                return;
+            }
+            top_ = slot::none;
+            if (k != json::kind::object) return problem(where() + ": entry must be an object, got " + json::kind_name(k));
+            top_ = slot::entry;
+            dt_kind_ = shape_kind_ = offs_kind_ = json::kind::null;
+            has_dt_ = has_shape_ = has_offs_ = false;
+            dims_.clear();
+            bad_dim_ = std::size_t(-1);
+            n_offs_ = 0;
+            offs_ok_ = true;
+        }
+        void member_value(json::kind k, std::size_t at, std::string_view text) {
+            cur_ = slot::none;
+            if (top_ == slot::metadata) {
+                if (k != json::kind::string)
+                    return problem("__metadata__['" + member_ + "'] (header byte " + std::to_string(at) + ") must be a string, got " +
+                                   json::kind_name(k));
+                if (error_.empty()) v_.metadata_.emplace(member_, std::string(text));
+                return;
+            }
+            if (top_ != slot::entry) return;
+            if (member_ == "dtype") {
+                has_dt_ = true;
+                dt_kind_ = k;
+                dt_text_.assign(text);
+            } else if (member_ == "shape") {
+                has_shape_ = true;
+                shape_kind_ = k;
+                cur_ = slot::shape;
+            } else if (member_ == "data_offsets") {
+                has_offs_ = true;
+                offs_kind_ = k;
+                cur_ = slot::offsets;
+            }
+        }
+        // An item of the array open at depth 3 (only scalars fit under the depth limit).
+        void item(json::kind k, std::string_view text) {
+            if (top_ != slot::entry) return;
+            if (cur_ == slot::shape && shape_kind_ == json::kind::array) {
+                std::uint64_t u = 0;
+                if (bad_dim_ != std::size_t(-1)) return;
+                if (k == json::kind::number && parse_u64(text, u)) {
+                    dims_.push_back(static_cast<std::size_t>(u));
+                } else {
+                    bad_dim_ = dims_.size();
+                    bad_dim_desc_ = k == json::kind::number ? std::string(text) : std::string(json::kind_name(k));
+                }
+            } else if (cur_ == slot::offsets && offs_kind_ == json::kind::array) {
+                std::uint64_t u = 0;
+                const bool ok = k == json::kind::number && parse_u64(text, u);
+                if (n_offs_ < 2) {
+                    offs_[n_offs_] = u;
+                    offs_ok_ = offs_ok_ && ok;
+                }
+                ++n_offs_;
+            }
+        }
+        void end_entry() {
+            top_ = slot::none;
+            if (!error_.empty()) return;
+            const std::string w = where();
+            tensor_entry e;
+            if (!has_dt_) return problem(w + ": missing \"dtype\"");
+            if (!has_shape_) return problem(w + ": missing \"shape\"");
+            if (!has_offs_) return problem(w + ": missing \"data_offsets\"");
+            if (dt_kind_ != json::kind::string) return problem(w + ": dtype must be a string, got " + json::kind_name(dt_kind_));
+            if (!dtype_from_name(dt_text_, e.dt)) return problem(w + ": unknown dtype '" + dt_text_ + "'");
+            if (shape_kind_ != json::kind::array) return problem(w + ": shape must be an array, got " + json::kind_name(shape_kind_));
+            if (bad_dim_ != std::size_t(-1))
+                return problem(w + ": shape[" + std::to_string(bad_dim_) + "] must be a non-negative integer, got " + bad_dim_desc_);
+            if (offs_kind_ != json::kind::array || n_offs_ != 2 || !offs_ok_)
+                return problem(w + ": data_offsets must be [begin, end] of non-negative integers");
+            e.begin = static_cast<std::size_t>(offs_[0]);
+            e.end = static_cast<std::size_t>(offs_[1]);
+            if (e.end < e.begin) return problem(w + ": data_offsets end " + std::to_string(e.end) + " < begin " + std::to_string(e.begin));
+            std::size_t numel = 0, nbits = 0;
+            if (!checked_numel(dims_, numel) || __builtin_mul_overflow(numel, std::size_t(dtype_bits(e.dt)), &nbits))
+                return problem(w + ": element count of shape " + shape_string(dims_) + " x " + dtype_name(e.dt) + " overflows");
+            if (nbits % 8 != 0)
+                return problem(w + ": " + dtype_name(e.dt) + " x " + std::to_string(numel) + " elements is not a whole number of bytes");
+            if (e.end - e.begin != nbits / 8)
+                return problem(w + ": shape " + shape_string(dims_) + " " + dtype_name(e.dt) + " needs " + std::to_string(nbits / 8) +
+                               " bytes, data_offsets [" + std::to_string(e.begin) + ", " + std::to_string(e.end) + "] give " +
+                               std::to_string(e.end - e.begin));
+            const char* nm = v_.arena_.copy(std::span<const char>(name_.data(), name_.size()));
+            e.name = std::string_view(nm, name_.size());
+            e.shape = std::span<const std::size_t>(v_.arena_.copy(std::span<const std::size_t>(dims_)), dims_.size());
+            v_.entries_.push_back(e);
+        }
+        static bool parse_u64(std::string_view t, std::uint64_t& r) noexcept {
+            if (t.empty()) return false;
+            r = 0;
+            for (char c : t) {
+                if (c < '0' || c > '9') return false;
+                if (__builtin_mul_overflow(r, std::uint64_t{10}, &r) || __builtin_add_overflow(r, std::uint64_t(c - '0'), &r)) return false;
+            }
+            return true;
+        }
+
+        safetensors_view& v_;
+        std::size_t depth_ = 0;
+        slot top_ = slot::none, cur_ = slot::none;
+        std::string name_, member_, error_;
+        std::size_t entry_at_ = 0;
+        bool has_dt_ = false, has_shape_ = false, has_offs_ = false;
+        json::kind dt_kind_ = json::kind::null, shape_kind_ = json::kind::null, offs_kind_ = json::kind::null;
+        std::string dt_text_, bad_dim_desc_;
+        std::vector<std::size_t> dims_;
+        std::size_t bad_dim_ = std::size_t(-1);
+        std::size_t n_offs_ = 0;
+        std::uint64_t offs_[2] = {0, 0};
+        bool offs_ok_ = true;
+    };
 
     void validate() {
         const std::size_t size = bytes_.size();
@@ -240,39 +488,30 @@ private:
         po.base_offset = 8;
         po.what = "JSON in safetensors header";
         po.allow_nul_escape = false;
-        json::value root;
+        // Every well-formed entry holds "data_offsets" once; the count (capped by the smallest
+        // entry's ~50 bytes) reserves the entries without regrowth.
+        std::size_t hint = 0;
+        for (std::size_t at = text.find("data_offsets"); at != std::string_view::npos; at = text.find("data_offsets", at + 12)) ++hint;
+        header_reader r(*this, std::min(hint, header_len_ / 50 + 1));
         try {
-            root = json::parse(text, po);
+            json::parser(text, po).walk(r);
         } catch (const vlat::error& e) {
             throw vlat::error(std::string("safetensors: ") + e.what());
         }
-        if (!root.is_object()) fail(std::string("header must be a JSON object, got ") + json::kind_name(root.type()) + " at byte " + std::to_string(root.offset()));
-
-        for (const auto& [key, val] : root.as_object()) {
-            if (key == "__metadata__") {
-                if (!val.is_object()) fail("__metadata__ (header byte " + std::to_string(val.offset()) + ") must be an object of strings");
-                for (const auto& [mk, mv] : val.as_object()) {
-                    if (!mv.is_string())
-                        fail("__metadata__['" + mk + "'] (header byte " + std::to_string(mv.offset()) + ") must be a string, got " + json::kind_name(mv.type()));
-                    metadata_.emplace(mk, mv.as_string());
-                }
-                continue;
-            }
-            entries_.push_back(parse_entry(key, val));
-        }
-        for (std::size_t i = 0; i < entries_.size(); ++i) index_.emplace(entries_[i].name, i);
+        r.finish();
+        index_.build(entries_);
 
         // Contiguity walk over the entries sorted by offsets (Metadata::validate).
-        std::vector<std::size_t> order(entries_.size());
-        for (std::size_t i = 0; i < order.size(); ++i) order[i] = i;
-        std::stable_sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) {
+        std::vector<std::uint32_t> order(entries_.size());
+        for (std::size_t i = 0; i < order.size(); ++i) order[i] = static_cast<std::uint32_t>(i);
+        std::stable_sort(order.begin(), order.end(), [&](std::uint32_t a, std::uint32_t b) {
             return entries_[a].begin != entries_[b].begin ? entries_[a].begin < entries_[b].begin : entries_[a].end < entries_[b].end;
         });
         std::size_t covered = 0;
-        for (std::size_t i : order) {
+        for (std::uint32_t i : order) {
             const tensor_entry& e = entries_[i];
             if (e.begin != covered) {
-                fail("tensor '" + e.name + "': data_offsets begin " + std::to_string(e.begin) + ", expected " + std::to_string(covered) +
+                fail("tensor '" + std::string(e.name) + "': data_offsets begin " + std::to_string(e.begin) + ", expected " + std::to_string(covered) +
                      (e.begin < covered ? " (overlaps the previous tensor)" : " (hole in the data section)"));
             }
             covered = e.end;
@@ -286,48 +525,13 @@ private:
                  " (trailing data from byte " + std::to_string(8 + header_len_ + covered) + ")");
     }
 
-    static tensor_entry parse_entry(const std::string& name, const json::value& val) {
-        const std::string where = tensor_at(name, val.offset());
-        if (!val.is_object()) fail(where + ": entry must be an object, got " + json::kind_name(val.type()));
-        tensor_entry e;
-        e.name = name;
-        const json::value* dt = val.find("dtype");
-        const json::value* shape = val.find("shape");
-        const json::value* offs = val.find("data_offsets");
-        if (!dt) fail(where + ": missing \"dtype\"");
-        if (!shape) fail(where + ": missing \"shape\"");
-        if (!offs) fail(where + ": missing \"data_offsets\"");
-        if (!dt->is_string()) fail(where + ": dtype must be a string, got " + json::kind_name(dt->type()));
-        if (!dtype_from_name(dt->as_string(), e.dt)) fail(where + ": unknown dtype '" + dt->as_string() + "'");
-        if (!shape->is_array()) fail(where + ": shape must be an array, got " + json::kind_name(shape->type()));
-        for (std::size_t i = 0; i < shape->as_array().size(); ++i) {
-            const json::value& d = shape->as_array()[i];
-            if (!d.is_u64())
-                fail(where + ": shape[" + std::to_string(i) + "] must be a non-negative integer, got " +
-                     (d.is_number() ? d.lexeme() : std::string(json::kind_name(d.type()))));
-            e.shape.push_back(static_cast<std::size_t>(d.as_u64()));
-        }
-        if (!offs->is_array() || offs->as_array().size() != 2 || !offs->as_array()[0].is_u64() || !offs->as_array()[1].is_u64())
-            fail(where + ": data_offsets must be [begin, end] of non-negative integers");
-        e.begin = static_cast<std::size_t>(offs->as_array()[0].as_u64());
-        e.end = static_cast<std::size_t>(offs->as_array()[1].as_u64());
-        if (e.end < e.begin) fail(where + ": data_offsets end " + std::to_string(e.end) + " < begin " + std::to_string(e.begin));
-        std::size_t numel = 0, nbits = 0;
-        if (!checked_numel(e.shape, numel) || __builtin_mul_overflow(numel, std::size_t(dtype_bits(e.dt)), &nbits))
-            fail(where + ": element count of shape " + shape_string(e.shape) + " x " + dtype_name(e.dt) + " overflows");
-        if (nbits % 8 != 0)
-            fail(where + ": " + dtype_name(e.dt) + " x " + std::to_string(numel) + " elements is not a whole number of bytes");
-        if (e.end - e.begin != nbits / 8)
-            fail(where + ": shape " + shape_string(e.shape) + " " + dtype_name(e.dt) + " needs " + std::to_string(nbits / 8) +
-                 " bytes, data_offsets [" + std::to_string(e.begin) + ", " + std::to_string(e.end) + "] give " +
-                 std::to_string(e.end - e.begin));
-        return e;
-    }
-
-    std::vector<std::byte> bytes_;
+    std::vector<std::byte> owned_;  // parse(): the bytes handed over
+    mapped_file map_;               // load(): the mapping
+    std::span<const std::byte> bytes_;
     std::size_t header_len_ = 0;
+    detail::arena arena_;
     std::vector<tensor_entry> entries_;
-    std::unordered_map<std::string, std::size_t> index_;
+    detail::name_index index_;
     std::map<std::string, std::string> metadata_;
 };
 

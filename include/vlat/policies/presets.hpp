@@ -132,7 +132,7 @@ std::string_view checked_vocabulary(const io::safetensors_view& f, const std::st
         VLAT_CHECK(f.contains(name), where << ": tensor '" << name << "' missing (the vocabulary of " << n << " words needs "
                                            << io::shape_string(want) << ")");
         const io::tensor_entry& e = f.entry(name);
-        VLAT_CHECK(e.shape == want, where << ": vocabulary has " << n << " words but tensor '" << name << "' is "
+        VLAT_CHECK(io::same_shape(e.shape, want), where << ": vocabulary has " << n << " words but tensor '" << name << "' is "
                                           << io::shape_string(e.shape) << " (expected " << io::shape_string(want) << ")");
     };
     check(prefix + "text_embed.weight");

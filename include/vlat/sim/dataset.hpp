@@ -257,7 +257,7 @@ inline dataset dataset_from_view(const io::safetensors_view& f) {
     if (images) {
         const auto& ia = need("images.agentview", io::dtype::U8, 4);
         const auto& iw = need("images.wrist", io::dtype::U8, 4);
-        VLAT_CHECK(ia.shape[0] == n && ia.shape[3] == 3 && ia.shape == iw.shape,
+        VLAT_CHECK(ia.shape[0] == n && ia.shape[3] == 3 && io::same_shape(ia.shape, iw.shape),
                    "images.agentview " << io::shape_string(ia.shape) << " and images.wrist " << io::shape_string(iw.shape)
                                        << " must both be [N, H, W, 3] with N = " << n);
         h = ia.shape[1];

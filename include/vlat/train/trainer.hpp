@@ -406,7 +406,7 @@ public:
                 io::detail::load_slot s;
                 s.file_name = std::string(io::optimizer_prefix) + std::string(name);
                 s.shape.assign(shape.begin(), shape.end());
-                s.store = [data](const std::vector<float>& v) { std::copy(v.begin(), v.end(), data.begin()); };
+                s.store = [data](std::span<const float> c, std::size_t at) { std::copy(c.begin(), c.end(), data.begin() + std::ptrdiff_t(at)); };
                 sslots.push_back(std::move(s));
             });
             io::load_options sopt;
