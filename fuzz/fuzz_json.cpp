@@ -83,7 +83,7 @@ std::vector<std::byte> with_metadata(const std::string& key, const std::string& 
     vlat::io::safetensors_writer w;
     for (const auto& e : ref.entries()) {
         const auto raw = ref.data(e.name);
-        w.add_raw(e.name, e.dt, e.shape, raw.data(), raw.size());
+        w.add_raw(std::string(e.name), e.dt, e.shape_vector(), raw.data(), raw.size());
     }
     for (const auto& [k, v] : ref.metadata()) w.set_metadata(k, k == key ? text : v);
     return w.serialize();

@@ -5,6 +5,8 @@
 //   * an accepted file re-serialises through safetensors_writer (same tensors, dtypes, shapes,
 //     bytes and metadata) into a file that parses to the same content;
 //   * every convertible tensor converts (to_f32 never reads out of bounds);
+//   * load_params into a model of one parameter per convertible tensor (strict = false) loads
+//     exactly the tensors whose values are all finite, bit for bit their to_f32 values;
 //   * the bytes as a JSON document: parse -> dump -> parse -> dump is a fixed point.
 // Build with clang++ -fsanitize=fuzzer,address,undefined, or with replay_main.cpp for a plain
 // executable that runs a corpus (tests/io/extra.cmake wires both).
@@ -12,12 +14,16 @@
 #include <cstdint>
 #include <cstdio>
 #include <cstdlib>
+#include <cmath>
 #include <cstring>
+#include <set>
 #include <string>
 #include <string_view>
 #include <vector>
 
+#include "vlat/core/param.hpp"
 #include "vlat/io/json.hpp"
+#include "vlat/io/params.hpp"
 #include "vlat/io/safetensors.hpp"
 
 namespace {
@@ -25,6 +31,42 @@ namespace {
 [[noreturn]] void finding(const char* what) {
     std::fprintf(stderr, "fuzz_safetensors: property violated: %s\n", what);
     std::abort();
+}
+
+// One parameter per tensor, named and shaped as in the file.
+struct mirror_model {
+    std::vector<std::string> names;
+    std::vector<vlat::dparam<float>> p;
+    template <class F>
+    void visit_params(F&& f) {
+        for (std::size_t i = 0; i < p.size(); ++i) f(names[i], p[i]);
+    }
+};
+
+void check_load(const vlat::io::safetensors_view& v) {
+    mirror_model m;
+    for (const auto& e : v.entries()) {
+        if (!vlat::io::safetensors_view::convertible_to_f32(e.dt)) continue;
+        m.names.emplace_back(e.name);
+        m.p.emplace_back(e.shape_vector());
+    }
+    vlat::io::load_options lo;
+    lo.strict = false;
+    vlat::io::load_report rep;
+    try {
+        rep = vlat::io::load_params(v, m, lo);
+    } catch (const vlat::error&) {
+        finding("load_params threw with strict = false");
+    }
+    const std::set<std::string> loaded(rep.loaded.begin(), rep.loaded.end());
+    for (std::size_t i = 0; i < m.names.size(); ++i) {
+        const auto f = v.to_f32(m.names[i]);
+        bool finite = true;
+        for (float x : f) finite = finite && std::isfinite(x);
+        if (finite != (loaded.count(m.names[i]) == 1)) finding("load_params: the loaded tensors are not the finite ones");
+        if (finite && !f.empty() && std::memcmp(m.p[i].value.data(), f.data(), 4 * f.size()) != 0)
+            finding("load_params: loaded values differ from to_f32");
+    }
 }
 
 void check_safetensors(const std::uint8_t* data, std::size_t size) {
@@ -36,6 +78,7 @@ void check_safetensors(const std::uint8_t* data, std::size_t size) {
     } catch (const vlat::error&) {
         return;
     }
+    check_load(v);
     vlat::io::safetensors_writer w;
     for (const auto& e : v.entries()) {
         const auto raw = v.data(e.name);
@@ -44,7 +87,7 @@ void check_safetensors(const std::uint8_t* data, std::size_t size) {
             if (f.size() != e.numel()) finding("to_f32 size != numel");
         }
         try {
-            w.add_raw(e.name, e.dt, e.shape, raw.data(), raw.size());
+            w.add_raw(std::string(e.name), e.dt, e.shape_vector(), raw.data(), raw.size());
         } catch (const vlat::error&) {
             finding("writer rejected a tensor the reader accepted");
         }
@@ -62,7 +105,7 @@ void check_safetensors(const std::uint8_t* data, std::size_t size) {
         if (!r.contains(e.name)) finding("round trip lost a tensor");
         const auto& f = r.entry(e.name);
         const auto a = v.data(e.name), b = r.data(e.name);
-        if (f.dt != e.dt || f.shape != e.shape || a.size() != b.size() || (a.size() && std::memcmp(a.data(), b.data(), a.size()) != 0))
+        if (f.dt != e.dt || !vlat::io::same_shape(f.shape, e.shape) || a.size() != b.size() || (a.size() && std::memcmp(a.data(), b.data(), a.size()) != 0))
             finding("round trip changed a tensor");
     }
 }

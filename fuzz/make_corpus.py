@@ -33,6 +33,20 @@ CASES = {
     "ok_all_dtypes": st('{' + ','.join('"%s":{"dtype":"%s","shape":[1],"data_offsets":[%d,%d]}' % (d, d, i * 8, i * 8 + b)
                                       for i, (d, b) in enumerate([("F64", 8), ("I64", 8), ("U64", 8), ("C64", 8)])) + '}', bytes(32)),
     "ok_empty_name": st('{"":{"dtype":"BOOL","shape":[1],"data_offsets":[0,1]}}', b"\x01"),
+    # a policy file's vocabulary of 400 words over an embedding of 3 rows: the reader accepts it,
+    # policies::load_policy refuses it before sizing anything (tests/policies/checkpoint_test.cpp)
+    "ok_vocabulary_bomb": st('{"__metadata__":{"vocabulary":"' + "\\n".join("w%d" % i for i in range(400)) + '"},'
+                             '"backbone.text_embed.weight":{"dtype":"F32","shape":[3,2],"data_offsets":[0,24]}}',
+                             struct.pack("<6f", *range(6))),
+    # non-finite weights: parsed as they are, skipped by load_params unless allowed
+    "ok_nan_weights": st('{"w":{"dtype":"F32","shape":[4],"data_offsets":[0,16]},"h":{"dtype":"F16","shape":[3],"data_offsets":[16,22]},'
+                         '"ok":{"dtype":"BF16","shape":[1],"data_offsets":[22,24]}}',
+                         struct.pack("<4f", 1.0, float("nan"), float("inf"), float("-inf")) + struct.pack("<3H", 0x7E00, 0x7C00, 0x3C00) +
+                         struct.pack("<H", 0x3F80)),
+    # a large header for its file: 60 empty tensors at one offset, and one entry with 1500 dims
+    "ok_many_tensors": st("{" + ",".join('"t%d":{"dtype":"F32","shape":[0],"data_offsets":[0,0]}' % i for i in range(60)) + "}"),
+    "ok_wide_shape": st('{"a":{"dtype":"U8","shape":[' + ",".join(["1"] * 1500) + '],"data_offsets":[0,1]}}', b"\x07"),
+    "bad_huge_header_values": st('{"a":{"dtype":"F32","shape":[1],"data_offsets":[0,4],"x":[' + ",".join(["0"] * 1500) + ']}}', bytes(8)),
     # malformed: one per row of the reference table
     "bad_too_small": b"\x05\x00\x00",
     "bad_header_cap": st("{}", declared=100_000_001),
