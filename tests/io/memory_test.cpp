@@ -21,6 +21,29 @@
 
 namespace {
 
+// AddressSanitizer's allocator (redzones, quarantine) and shadow memory inflate the resident set,
+// so its builds run the loads but do not compare their memory with the bounds.
+#if defined(__SANITIZE_ADDRESS__)
+constexpr bool rss_is_the_program = false;
+#elif defined(__has_feature)
+#if __has_feature(address_sanitizer)
+constexpr bool rss_is_the_program = false;
+#else
+constexpr bool rss_is_the_program = true;
+#endif
+#else
+constexpr bool rss_is_the_program = true;
+#endif
+
+// CHECK(grown <= bound), or a warning under AddressSanitizer.
+void check_bound(long grown, long bound) {
+    if (rss_is_the_program) {
+        CHECK(grown <= bound);
+    } else {
+        WARN("AddressSanitizer build: peak RSS growth " << grown << " KiB not compared with the bound " << bound << " KiB");
+    }
+}
+
 long peak_rss_kib() {
     rusage u{};
     ::getrusage(RUSAGE_SELF, &u);
@@ -117,7 +140,7 @@ TEST_CASE("safetensors: a header of 300k tensors parses in at most 4x its bytes"
     const long header_kib = long(31'433'344 / 1024);
     INFO("parse of a " << header_kib << " KiB header raised the peak RSS by " << grown << " KiB");
     REQUIRE(grown >= 0);
-    CHECK(grown <= 4 * header_kib);
+    check_bound(grown, 4 * header_kib);
     std::remove(path.c_str());
 }
 
@@ -139,7 +162,7 @@ TEST_CASE("load_params: the peak RSS of a load is the file pages and no staging 
     // Bound: the file plus 16 MiB (staging the 48 MiB model, as before, would exceed it).
     INFO("load of a " << file_kib << " KiB file raised the peak RSS by " << grown << " KiB");
     REQUIRE(grown >= 0);
-    CHECK(grown <= file_kib + 16 * 1024);
+    check_bound(grown, file_kib + 16 * 1024);
 
     // Loading 300,000 small tensors: the file's pages, the parsed header and the per-tensor
     // bookkeeping of the load (slot names, the report), within the file's size plus 4x its header.
@@ -157,7 +180,7 @@ TEST_CASE("load_params: the peak RSS of a load is the file pages and no staging 
     INFO("load of 300,000 tensors (file " << many_kib << " KiB, header " << many_header_kib << " KiB) raised the peak RSS by "
                                           << grown_many << " KiB");
     REQUIRE(grown_many >= 0);
-    CHECK(grown_many <= many_kib + 4 * many_header_kib);
+    check_bound(grown_many, many_kib + 4 * many_header_kib);
     std::remove(path.c_str());
     std::remove(many.c_str());
 }
