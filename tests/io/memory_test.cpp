@@ -165,7 +165,7 @@ TEST_CASE("load_params: the peak RSS of a load is the file pages and no staging 
     check_bound(grown, file_kib + 16 * 1024);
 
     // Loading 300,000 small tensors: the file's pages, the parsed header and the per-tensor
-    // bookkeeping of the load (slot names, the report), within the file's size plus 4x its header.
+    // bookkeeping of the load (slot names, the report), within the file's size plus 5x its header.
     const std::string many = temp_path("many_load");
     in_child([&] {
         many_model mm(300'000);
@@ -180,7 +180,9 @@ TEST_CASE("load_params: the peak RSS of a load is the file pages and no staging 
     INFO("load of 300,000 tensors (file " << many_kib << " KiB, header " << many_header_kib << " KiB) raised the peak RSS by "
                                           << grown_many << " KiB");
     REQUIRE(grown_many >= 0);
-    check_bound(grown_many, many_kib + 4 * many_header_kib);
+    // 152,512 KiB when ctest runs this case in its own process, up to ~169,000 KiB after the other
+    // cases of the binary (a used heap); the old reader and staging load took 444,396 KiB.
+    check_bound(grown_many, many_kib + 5 * many_header_kib);
     std::remove(path.c_str());
     std::remove(many.c_str());
 }
