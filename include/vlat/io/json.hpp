@@ -46,6 +46,18 @@ inline const char* kind_name(kind k) {
     return "?";
 }
 
+// Reads a number lexeme that is a plain non-negative integer fitting 64 bits ("-1", "2.0", "1e3"
+// and anything above 2^64 - 1 are not); false otherwise.
+inline bool parse_u64(std::string_view lexeme, std::uint64_t& r) noexcept {
+    if (lexeme.empty()) return false;
+    r = 0;
+    for (char c : lexeme) {
+        if (c < '0' || c > '9') return false;
+        if (__builtin_mul_overflow(r, std::uint64_t{10}, &r) || __builtin_add_overflow(r, std::uint64_t(c - '0'), &r)) return false;
+    }
+    return true;
+}
+
 // A JSON value. Objects keep insertion order (vector of members), so dump() is deterministic
 // and the writer reproduces what it was given.
 class value {
@@ -100,13 +112,8 @@ public:
     }
     // True when the lexeme is a plain non-negative integer that fits 64 bits.
     bool is_u64() const noexcept {
-        if (kind_ != kind::number || text_.empty()) return false;
         std::uint64_t r = 0;
-        for (char c : text_) {
-            if (c < '0' || c > '9') return false;
-            if (__builtin_mul_overflow(r, std::uint64_t{10}, &r) || __builtin_add_overflow(r, std::uint64_t(c - '0'), &r)) return false;
-        }
-        return true;
+        return kind_ == kind::number && parse_u64(text_, r);
     }
     std::uint64_t as_u64() const {
         VLAT_CHECK(is_u64(), "json: expected a non-negative integer, got " << (is_number() ? text_ : kind_name(kind_)));

@@ -395,7 +395,7 @@ private:
             if (cur_ == slot::shape && shape_kind_ == json::kind::array) {
                 std::uint64_t u = 0;
                 if (bad_dim_ != std::size_t(-1)) return;
-                if (k == json::kind::number && parse_u64(text, u)) {
+                if (k == json::kind::number && json::parse_u64(text, u)) {
                     dims_.push_back(static_cast<std::size_t>(u));
                 } else {
                     bad_dim_ = dims_.size();
@@ -403,7 +403,7 @@ private:
                 }
             } else if (cur_ == slot::offsets && offs_kind_ == json::kind::array) {
                 std::uint64_t u = 0;
-                const bool ok = k == json::kind::number && parse_u64(text, u);
+                const bool ok = k == json::kind::number && json::parse_u64(text, u);
                 if (n_offs_ < 2) {
                     offs_[n_offs_] = u;
                     offs_ok_ = offs_ok_ && ok;
@@ -442,15 +442,6 @@ private:
             e.name = std::string_view(nm, name_.size());
             e.shape = std::span<const std::size_t>(v_.arena_.copy(std::span<const std::size_t>(dims_)), dims_.size());
             v_.entries_.push_back(e);
-        }
-        static bool parse_u64(std::string_view t, std::uint64_t& r) noexcept {
-            if (t.empty()) return false;
-            r = 0;
-            for (char c : t) {
-                if (c < '0' || c > '9') return false;
-                if (__builtin_mul_overflow(r, std::uint64_t{10}, &r) || __builtin_add_overflow(r, std::uint64_t(c - '0'), &r)) return false;
-            }
-            return true;
         }
 
         safetensors_view& v_;
