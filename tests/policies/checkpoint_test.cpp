@@ -265,5 +265,7 @@ TEST_CASE("load_policy, load_pretrained_backbone: the file is opened once", "[po
     const std::string bpath = temp_path("read_once_backbone.safetensors");
     policies::save_pretrained_backbone(bpath, bb, tok);
     CHECK(opens_of(bpath, [&] { (void)policies::load_pretrained_backbone<bb_cfg>(bpath); }) == 1);
-    std::filesystem::remove_all(std::filesystem::path(path).parent_path());
+    // Only this case's files: the other cases of this file share the directory and run beside it.
+    std::filesystem::remove(path);
+    std::filesystem::remove(bpath);
 }
