@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstdio>
 #include <limits>
+#include <type_traits>
 
 #include "vlat/kernels/simd/vec.hpp"
 
@@ -70,11 +71,14 @@ void check_abi() {
     CHECK(lg1.max_abs <= 1.2e-7);  // near x = 1 log -> 0, so ulp is the wrong measure: absolute error
     const auto th = measure<V>([](V x) { return vlat::simd::tanh(x); }, [](double x) { return std::tanh(x); }, -10.0, 10.0, n);
     report("tanh", "[-10, 10]", th);
-    CHECK(th.max_ulp <= 5.0);
+    // The scalar ABI's fma is a*b + c: fused only where the compiler contracts it (g++ -O2
+    // -march with FMA), unfused at -O0 / -Og or without FMA, which costs tanh and erf an ulp.
+    constexpr bool maybe_unfused = std::is_same_v<Abi, vlat::simd::abi::scalar>;
+    CHECK(th.max_ulp <= (maybe_unfused ? 6.0 : 5.0));
     const auto ef = measure<V>([](V x) { return vlat::simd::erf(x); }, [](double x) { return std::erf(x); }, -6.0, 6.0, n);
     report("erf", "[-6, 6]", ef);
     CHECK(ef.max_abs <= 4e-7);
-    CHECK(ef.max_ulp <= 6.0);
+    CHECK(ef.max_ulp <= (maybe_unfused ? 7.0 : 6.0));
     const auto sg = measure<V>([](V x) { return vlat::simd::sigmoid(x); },
                                [](double x) { return 1.0 / (1.0 + std::exp(-x)); }, -80.0, 80.0, n);
     report("sigmoid", "[-80, 80]", sg);
