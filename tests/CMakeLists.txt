@@ -9,11 +9,13 @@ add_library(vlat_catch_main OBJECT catch_main.cpp)
 target_link_libraries(vlat_catch_main PUBLIC Catch2::Catch2)
 target_compile_features(vlat_catch_main PUBLIC cxx_std_20)
 
-# Release builds compile the unit tests and doc examples at -O2 instead of -O3 (the last -O
-# wins): a quarter less optimiser time, and these run for seconds in all. The examples, whose
-# ctest runs train policies for minutes, keep -O3; at -O2 their training loops ran 28% slower
+# Release builds compile the unit tests and doc examples at -Og instead of -O3 (the last -O
+# wins): a third less compile time than -O2, for about 18 s more of test run time in all. The
+# kernels they call are compiled once at -O3 (vlat_kernel_instances). The examples, whose ctest
+# runs train policies for minutes, keep -O3; at -O2 their training loops ran 28% slower
 # (docs/building.md, "Compile time").
-set(VLAT_TEST_OPT $<$<CONFIG:Release>:-O2>)
+set(VLAT_TEST_OPT_LEVEL "-Og" CACHE STRING "optimisation flag of the unit tests and doc examples in Release builds")
+set(VLAT_TEST_OPT $<$<CONFIG:Release>:${VLAT_TEST_OPT_LEVEL}>)
 target_compile_options(vlat_catch_main PRIVATE ${VLAT_TEST_OPT})
 
 set(VLAT_TEST_DATA_DIR ${CMAKE_CURRENT_SOURCE_DIR}/data)
