@@ -16,6 +16,12 @@ target_compile_features(vlat_catch_main PUBLIC cxx_std_20)
 # (docs/building.md, "Compile time").
 set(VLAT_TEST_OPT_LEVEL "-Og" CACHE STRING "optimisation flag of the unit tests and doc examples in Release builds")
 set(VLAT_TEST_OPT $<$<CONFIG:Release>:${VLAT_TEST_OPT_LEVEL}>)
+# g++ 12 at -Og warns "'__Y' may be used uninitialized" inside its own AVX-512 intrinsics (the
+# deliberate `__m256d __Y = __Y;` of _mm256_undefined_pd, inlined from Eigen's predux): GCC bug
+# 105593, fixed in g++ 13. Only that build turns the warning off; -O3 and the sanitizer build keep it.
+if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU" AND CMAKE_CXX_COMPILER_VERSION VERSION_LESS 13 AND VLAT_TEST_OPT_LEVEL STREQUAL "-Og")
+  list(APPEND VLAT_TEST_OPT $<$<CONFIG:Release>:-Wno-maybe-uninitialized>)
+endif()
 target_compile_options(vlat_catch_main PRIVATE ${VLAT_TEST_OPT})
 
 set(VLAT_TEST_DATA_DIR ${CMAKE_CURRENT_SOURCE_DIR}/data)
