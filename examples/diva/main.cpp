@@ -25,7 +25,8 @@
 //             pre-words-latent-conv, whose codes are 64 word rows (the words least used in the
 //             instructions) and whose tokenizer quantizes against their frozen embeddings.
 //             tokens-recon and pre-words-latent-conv are extras: they run with --only (or
-//             --quick, which runs all), so that the default fits 90 minutes on 2 cores.
+//             --quick, which runs all), to keep the default near 90 minutes on 2 cores (it
+//             depends on the machine: docs/recipes/diva.md, "The 90-minute budget").
 // Evaluation (EMA weights, temporal ensembling, noise-free): init ids eval-first .. eval-first +
 // eval-inits - 1 of every training task (default 10..19; ids 0..9 are for choosing defaults,
 // --eval-first 0; --quick: 10..11), SGU (G = 4) unless stated; the latent models also with PD
