@@ -5,12 +5,18 @@
 //   actalign [--quick] [--seeds N] [--suite spatial|object|goal|10]... [--tasks N] [--demos N]
 //            [--steps N] [--batch N] [--lr X] [--eval-inits N] [--eval-first N] [--axis-inits N] [--level L]
 //            [--flow-steps N] [--threads N] [--jobs N] [--only KEY[,KEY...]] [--out DIR] [--fresh] [--json FILE] [--min-success P]
-//            [--sweep-levels SPEC] [--sweep-first N] [--fresh-sweep]
+//            [--sweep-levels SPEC] [--sweep-first N] [--fresh-sweep] [--from-scratch] [--cache DIR]
 //
 // Training set: the first --tasks tasks of each --suite (task 0 of libero_spatial and of
 // libero_object by default), --demos expert demonstrations per task. Every variant trains the same
 // policy (the backbone's single CLS query repeated to the chunk length, a flow head whose decoder
-// is the two-layer MLP), from the same initial weights per seed, for the same steps and batches:
+// is the two-layer MLP), from the same initial weights per seed, for the same steps and batches.
+// The backbone (D = 128, 4 heads, MLP 512, 2 blocks) starts from the shared pretrained mini-VLM
+// (recipes/pretrained.hpp, policies::tiny_vlm with 3 blocks: read from --cache, default the
+// build's vlat_cache, or pretrained into it on first use; --quick uses the quick mini-VLM): its
+// embeddings, its first 2 blocks and its final norm, the CLS query's pretrained position added to
+// each of the C copies' own initial positions (policies::copy_backbone_weights); --from-scratch
+// initialises it at random instead (the runs of the earlier default, bit for bit).
 //   flow       the plain flow policy (L_flow)
 //   separate   L_flow + 0.1 L_align, the alignment branch with its own decoder
 //   actalign   L_flow + 0.1 L_align through the flow head's decoder (ActAlign)
@@ -54,11 +60,13 @@
 #include <filesystem>
 #include <map>
 #include <memory>
+#include <optional>
 #include <set>
 #include <string>
 #include <vector>
 
 #include "../common/args.hpp"
+#include "../common/cache.hpp"
 #include "../common/comm.hpp"
 #include "../common/results.hpp"
 #include "vlat/heads/flow_matching.hpp"
@@ -72,6 +80,7 @@
 #include "vlat/policies/vocabulary.hpp"
 #include "vlat/recipes/actalign.hpp"
 #include "vlat/recipes/harness.hpp"
+#include "vlat/recipes/pretrained.hpp"
 #include "vlat/sim.hpp"
 #include "vlat/train/log_plot.hpp"
 #include "vlat/train/trainer.hpp"
@@ -81,10 +90,12 @@ using namespace vlat;
 using io::json::value;
 
 // The flagship's observation path (64x64 agentview + wrist in 16x16 patches, proprio, 20-word
-// slot), D = 128, 2 backbone blocks, one CLS query repeated C = 16 times (70 tokens); flow head of
-// width 128, 2 blocks, decoder final_norm -> 128 -> ReLU -> 7.
+// slot), D = 128, the mini-VLM's first 2 blocks, its one CLS query repeated C = 16 times (70
+// tokens); flow head of width 128, 2 blocks, decoder final_norm -> 128 -> ReLU -> 7.
 constexpr std::size_t D = 128, C = 16, patch = 16;
+using pre_cfg = policies::tiny_vlm_config;  // the shared pretrained mini-VLM
 using bb_cfg = policies::backbone_config<D, 4, 4 * D, 2, 20, 1, C, true, false, gelu_erf, 64, patch, 8>;
+static_assert(policies::backbone_carries_over<bb_cfg, pre_cfg>(), "actalign: the backbone must take the mini-VLM's weights");
 using head_t = heads::flow_matching_head<D, C, 7, D, 4, 4 * D, 2, heads::time_fusion::mlp, heads::flow_mlp_decoder<D, D, 7>>;
 using policy_t = policies::policy<policies::backbone<bb_cfg>, head_t>;
 using model_t = recipes::actalign<policy_t>;
@@ -103,6 +114,8 @@ struct options {
     std::string out = "actalign_out", json;
     std::vector<std::string> only;  // variant keys; empty = all
     bool fresh = false;             // ignore the runs stored in out/runs/
+    bool from_scratch = false;      // random backbone instead of the pretrained mini-VLM
+    std::string cache = examples::default_cache_dir();
     // --sweep-levels: (axis, level) points evaluated from the stored checkpoints of the ablation
     // variants on init ids sweep_first .. sweep_first + axis_inits - 1 of every task.
     std::vector<std::pair<sim::axis, int>> sweep;
@@ -117,7 +130,7 @@ struct options {
                         "  [--steps N] [--batch N] [--lr X] [--eval-inits N] [--eval-first N] [--axis-inits N] [--level 1..5]\n"
                         "  [--flow-steps N] [--threads N] [--jobs N]"
                         "  [--only KEY[,KEY...]] [--out DIR] [--fresh] [--json FILE] [--min-success P]\n"
-                        "  [--sweep-levels SPEC] [--sweep-first N] [--fresh-sweep]\n"
+                        "  [--sweep-levels SPEC] [--sweep-first N] [--fresh-sweep] [--from-scratch] [--cache DIR]\n"
                         "  variant keys: flow, separate, actalign, lambda0.3, lambda0.5\n"
                         "  SPEC: comma-separated levels (every axis) or AXIS=LEVEL items, e.g. 1,3,4 or camera=4,light=5\n"
                         "  flags: docs/recipes/actalign.md\n");
@@ -157,6 +170,8 @@ options parse(int argc, char** argv) {
     flags.with_value("--sweep-levels", [&](const std::string&, const std::string& v) { o.sweep = parse_sweep(v); });
     flags.number("--sweep-first", o.sweep_first);
     flags.toggle("--fresh-sweep", o.fresh_sweep);
+    flags.toggle("--from-scratch", o.from_scratch);
+    flags.text("--cache", o.cache);
     flags.parse(argc, argv);
     examples::default_suites(o.suites, o.quick);
     if (o.tasks == 0) o.tasks = 1;
@@ -253,8 +268,12 @@ seed_result seed_result_from_json(const value& v) {
 // only under an equal fingerprint. --seeds, --only, --threads, --jobs and --json do not change a
 // run (kernels give the same bits at any thread count). Bump "format" when a run computes
 // something else or is stored differently.
+recipes::mini_vlm_recipe mini_vlm_recipe_of(const options& o) { return o.quick ? recipes::mini_vlm_recipe::quick() : recipes::mini_vlm_recipe{}; }
+
 value run_fingerprint(const options& o) {
     value c = examples::recipe_fingerprint("actalign", 2, o);
+    // Runs from scratch keep the fingerprint they had before the pretrained start existed.
+    if (!o.from_scratch) c.set("mini_vlm", value::make_string(recipes::mini_vlm_key(mini_vlm_recipe_of(o), policies::world_tokenizer())));
     c.set("flow_steps", value::make_number(std::uint64_t(o.flow_steps)));
     c.set("axis_inits", value::make_number(std::uint64_t(o.axis_inits)));
     c.set("level", value::make_number(std::uint64_t(o.level)));
@@ -459,6 +478,14 @@ int main(int argc, char** argv) {
             axis_specs.push_back({ax, std::move(v)});
         }
         const policies::execution_config ex{.replan_every = C, .temporal_ensemble = true, .noise_scale = 0.f};
+        std::optional<recipes::mini_vlm<pre_cfg>> vlm;  // absent with --from-scratch
+        if (!o.from_scratch) {
+            const auto log = [](const std::string& m) { std::fprintf(stderr, "actalign: %s\n", m.c_str()); };
+            kernels::set_default_threads(std::size_t(o.threads));
+            vlm = examples::root_first(comm, [&] { return recipes::pretrained_mini_vlm<pre_cfg>(o.cache, mini_vlm_recipe_of(o), log); });
+            std::fprintf(stderr, "actalign: mini-VLM %s, held-out VQA accuracy %.1f %% (per-type majority %.1f %%)\n", vlm->key.c_str(),
+                         100 * vlm->scores.heldout_all, 100 * vlm->scores.majority_all);
+        }
 
         const auto vars = variants(o.quick, o.only);
         std::map<std::string, run_result> res;
@@ -479,6 +506,7 @@ int main(int argc, char** argv) {
             m->init(init_rng);
             m->policy.head.cfg.num_steps = o.flow_steps;
             recipes::sincos_patch_positions(m->policy);
+            if (vlm) recipes::load_backbone_weights(m->policy, vlm->pre);
             recipes::fit_normalizers(m->policy, demos);
             return m;
         };
@@ -637,8 +665,9 @@ int main(int argc, char** argv) {
         // ---- tables ---------------------------------------------------------------------------
         std::string suites;
         for (auto s : o.suites) suites += (suites.empty() ? "" : " + ") + std::string(sim::suite_name(s));
-        std::printf("## ActAlign in miniature (%s, %d tasks each, %d demos/task, %llu steps x batch %zu, seeds 1..%d)\n\n",
-                    suites.c_str(), o.tasks, o.demos, (unsigned long long)o.steps, o.batch, o.seeds);
+        std::printf("## ActAlign in miniature (%s, %d tasks each, %d demos/task, %llu steps x batch %zu, seeds 1..%d, backbone %s)\n\n",
+                    suites.c_str(), o.tasks, o.demos, (unsigned long long)o.steps, o.batch, o.seeds,
+                    vlm ? ("from the mini-VLM " + vlm->key).c_str() : "from scratch");
         std::printf("### Alignment and decoder sharing (in-domain: init ids %d..%d of each task; out-of-domain: 8 axes at level %d, "
                     "%d inits/task)\n\n",
                     o.eval_first, o.eval_first + o.eval_inits - 1, o.level, o.axis_inits);
@@ -778,6 +807,7 @@ int main(int argc, char** argv) {
             cfg.set("axis_inits", value::make_number(std::uint64_t(o.axis_inits)));
             cfg.set("level", value::make_number(std::uint64_t(o.level)));
             cfg.set("seeds", value::make_number(std::uint64_t(o.seeds)));
+            cfg.set("backbone", value::make_string(vlm ? "mini_vlm-" + vlm->key : std::string("scratch")));
             if (!o.sweep.empty()) cfg.set("sweep_first_init", value::make_number(std::uint64_t(o.sweep_first)));
             value sl = value::make_array();
             for (auto s : o.suites) sl.push_back(value::make_string(std::string(sim::suite_name(s))));

@@ -444,6 +444,69 @@ TEST_CASE("backbone: a linear-proprio backbone's weights carry over to its xval 
     CHECK_THROWS_WITH(policies::copy_backbone_weights(other, src), Catch::Contains("vocabulary has 8 words, the source's 7"));
 }
 
+TEST_CASE("backbone: weights carry over to a backbone whose CLS queries are repeated more often", "[policies]") {
+    // tiny_cfg (2 queries, 2 copies each) into the same backbone with 3 copies of each query.
+    using rep_cfg = policies::backbone_config<8, 2, 16, 2, 3, 2, 3, true, false, gelu_erf, 8, 4, 8>;
+    using BS = policies::backbone<tiny_cfg>;
+    using BR = policies::backbone<rep_cfg>;
+    STATIC_REQUIRE(policies::backbone_carries_over<rep_cfg, tiny_cfg>());
+    STATIC_REQUIRE(policies::backbone_carries_over<tiny_xval_cfg, tiny_cfg>());
+    STATIC_REQUIRE(!policies::same_backbone_but_proprio_input<rep_cfg, tiny_cfg>());
+    STATIC_REQUIRE(!policies::backbone_carries_over<rep_cfg, tiny_tied_cfg>());
+    const auto src = make_tiny<BS>(test_seed(26));
+    auto dst = make_tiny<BR>(test_seed(27));
+    const auto before = dst.pos_embed.value;
+    policies::copy_backbone_weights(dst, src);
+    std::map<std::string, std::vector<float>> from;
+    src.visit_params([&](std::string_view n, const auto& p) { from[std::string(n)].assign(p.value.begin(), p.value.end()); });
+    dst.visit_params([&](std::string_view n, const auto& p) {
+        if (n == "pos_embed") return;
+        INFO(n);
+        CHECK(std::vector<float>(p.value.begin(), p.value.end()) == from.at(std::string(n)));
+    });
+    constexpr auto ls = BS::layout(), lr = BR::layout();
+    constexpr std::size_t D = BS::D;
+    REQUIRE(lr.cls.size() == 6);
+    auto row = [](const auto& bb, std::size_t t) { return std::vector<float>(bb.pos_embed.value.data() + t * D, bb.pos_embed.value.data() + (t + 1) * D); };
+    for (std::size_t t = 0; t < ls.image.size(); ++t) CHECK(row(dst, lr.image.begin + t) == row(src, ls.image.begin + t));
+    for (std::size_t t = 0; t < ls.text.size(); ++t) CHECK(row(dst, lr.text.begin + t) == row(src, ls.text.begin + t));
+    for (std::size_t t = 0; t < ls.proprio.size(); ++t) CHECK(row(dst, lr.proprio.begin + t) == row(src, ls.proprio.begin + t));
+    // CLS token k * 2 + q (copy k of query q): the mean of src's copies of q plus dst's own row.
+    for (std::size_t k = 0; k < 3; ++k)
+        for (std::size_t q = 0; q < 2; ++q)
+            for (std::size_t j = 0; j < D; ++j) {
+                const std::size_t t = lr.cls.begin + k * 2 + q;
+                const float* s0 = src.pos_embed.value.data();
+                const double mean = (double(s0[(ls.cls.begin + q) * D + j]) + double(s0[(ls.cls.begin + 2 + q) * D + j])) / 2;
+                INFO("copy " << k << " of query " << q << ", column " << j);
+                CHECK(dst.pos_embed.value.data()[t * D + j] == Approx(mean + double(before.data()[t * D + j])).margin(1e-7));
+            }
+    // The copies of one query still differ.
+    CHECK(row(dst, lr.cls.begin) != row(dst, lr.cls.begin + 2));
+}
+
+TEST_CASE("backbone: a shallower backbone takes the source's first blocks and its final norm", "[policies]") {
+    using one_cfg = policies::backbone_config<8, 2, 16, 1, 3, 2, 2, true, false, gelu_erf, 8, 4, 8>;
+    using BS = policies::backbone<tiny_cfg>;
+    using B1 = policies::backbone<one_cfg>;
+    STATIC_REQUIRE(policies::backbone_carries_over<one_cfg, tiny_cfg>());
+    STATIC_REQUIRE(!policies::backbone_carries_over<tiny_cfg, one_cfg>());  // no blocks to take
+    const auto src = make_tiny<BS>(test_seed(28));
+    auto dst = make_tiny<B1>(test_seed(29));
+    policies::copy_backbone_weights(dst, src);
+    std::map<std::string, std::vector<float>> from;
+    src.visit_params([&](std::string_view n, const auto& p) { from[std::string(n)].assign(p.value.begin(), p.value.end()); });
+    std::size_t copied = 0;
+    dst.visit_params([&](std::string_view n, const auto& p) {
+        INFO(n);
+        CHECK_FALSE(n.starts_with("blocks.1."));
+        CHECK(std::vector<float>(p.value.begin(), p.value.end()) == from.at(std::string(n)));  // same layout: pos_embed too
+        ++copied;
+    });
+    CHECK(copied > 0);
+    CHECK(std::equal(dst.final_norm.weight.value.begin(), dst.final_norm.weight.value.end(), src.final_norm.weight.value.begin()));
+}
+
 TEST_CASE("backbone: a pretrained backbone's weights carry over to one with more text positions, no CLS and more vocabulary", "[policies]") {
     // tiny_cfg with 5 text positions instead of 3 and no CLS query (DIVA's layout over a VLM).
     using ext_cfg = policies::backbone_config<8, 2, 16, 2, 5, 0, 1, true, false, gelu_erf, 8, 4, 8>;

@@ -22,8 +22,9 @@ if(VLAT_BUILD_EXAMPLES)
                        FIXTURES_REQUIRED actalign_quick_runs
                        PASS_REGULAR_EXPRESSION "actalign sweep\\] 3/3 runs done.*Success per axis and level.*robot_init \\| 5 .*evaluation [0-9]+ s in all")
   # A floor: ActAlign (shared decoder) alone at the flagship's quick budget (3000 x 16 steps) on
-  # the quick data (1 task, 10 demonstrations), ten clean episodes (init ids 10..19): 8/10 at
-  # 279261a (122 s of CPU for training); a policy that learned nothing succeeds in none.
+  # the quick data (1 task, 10 demonstrations), from the quick mini-VLM, ten clean episodes (init
+  # ids 10..19): 10/10 with the pretrained start (175 s of training; 8/10 from scratch at
+  # 279261a); a policy that learned nothing succeeds in none.
   add_test(NAME example_actalign_floor
            COMMAND actalign --quick --only actalign --steps 3000 --batch 16 --eval-inits 10 --min-success 0.3 --fresh
                    --out ${CMAKE_CURRENT_BINARY_DIR}/actalign_floor)

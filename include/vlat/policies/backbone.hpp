@@ -542,6 +542,21 @@ constexpr bool same_backbone_but_proprio_input() {
            BA::lora.rank == BB::lora.rank && BA::lora.alpha == BB::lora.alpha && BA::lora.rslora == BB::lora.rslora;
 }
 
+// True when A differs from B at most in the proprio input, in how often the CLS queries are
+// repeated (cls_repeat; n_cls equal) and in having fewer blocks (A keeps B's first n_blocks):
+// the parameter tensors of the same name have the same shapes, and only pos_embed's rows differ
+// in number (copy_backbone_weights).
+template <class A, class B>
+constexpr bool backbone_carries_over() {
+    using BA = backbone<A>;
+    using BB = backbone<B>;
+    return A::dim == B::dim && A::n_heads == B::n_heads && A::mlp_dim == B::mlp_dim && A::n_blocks <= B::n_blocks &&
+           A::text_tokens == B::text_tokens && A::n_cls == B::n_cls && A::wrist == B::wrist &&
+           A::tied_lm_head == B::tied_lm_head && std::is_same_v<typename A::act, typename B::act> &&
+           A::image_size == B::image_size && A::patch == B::patch && A::proprio_dim == B::proprio_dim &&
+           BA::lora.rank == BB::lora.rank && BA::lora.alpha == BB::lora.alpha && BA::lora.rslora == BB::lora.rslora;
+}
+
 namespace detail {
 struct param_view {
     const float* data;
@@ -564,18 +579,26 @@ void copy_params_by_name(Dst& dst, const Src& src, Rule&& rule) {
 }
 }  // namespace detail
 
-// Copies the weights of src into dst, whose config may differ in the proprio input only (a
-// pretrained linear-proprio backbone into its xval twin). Every parameter of the same name is
-// copied (shapes are equal by construction); the proprio parameters of the other kind
-// ("proprio_proj.*" vs "proprio_xval.*") are dropped from src and left as they are in dst (as
-// initialised: they are new). pos_embed is copied per token range (image, wrist, text, CLS);
-// the proprio rows are copied row by row when both have the same number of proprio tokens, else
-// every proprio row of dst gets the mean of src's proprio rows (for 1 -> P: the pretrained
-// proprio position on each of the P number tokens). Frozen flags and grads of dst are kept.
+// Copies the weights of src into dst, whose config may differ in the proprio input, the CLS
+// repeat count and the depth only (backbone_carries_over: a pretrained linear-proprio backbone
+// into its xval twin, or a one-query VLM into a shallower policy backbone whose CLS query is
+// repeated once per chunk step). Every parameter of dst is copied from src's of the same name
+// (shapes are equal by construction; with fewer blocks, dst gets src's first blocks and src's
+// final_norm, and src's later blocks are not used); the proprio
+// parameters of the other kind ("proprio_proj.*" vs "proprio_xval.*") are dropped from src and
+// left as they are in dst (as initialised: they are new). pos_embed is copied per token range
+// (image, wrist, text); the proprio rows are copied row by row when both have the same number of
+// proprio tokens, else every proprio row of dst gets the mean of src's proprio rows (for 1 -> P:
+// the pretrained proprio position on each of the P number tokens). The CLS rows are copied row
+// by row when the repeat counts agree; else copy k of query q in dst gets src's position of
+// query q (the mean of its copies) plus dst's own row as it was (its initialisation), so the
+// copies start at the pretrained query's position and still differ from each other (equal rows
+// would give equal states and equal gradients, and the copies could never tell chunk steps
+// apart). Frozen flags and grads of dst are kept.
 template <class DstCfg, class SrcCfg>
 void copy_backbone_weights(backbone<DstCfg>& dst, const backbone<SrcCfg>& src) {
-    static_assert(same_backbone_but_proprio_input<DstCfg, SrcCfg>(),
-                  "copy_backbone_weights: the configs differ in more than the proprio input");
+    static_assert(backbone_carries_over<DstCfg, SrcCfg>(),
+                  "copy_backbone_weights: the configs differ in more than the proprio input, the CLS repeat count and the depth");
     using BD = backbone<DstCfg>;
     using BS = backbone<SrcCfg>;
     constexpr std::size_t D = BD::D;
@@ -595,7 +618,19 @@ void copy_backbone_weights(backbone<DstCfg>& dst, const backbone<SrcCfg>& src) {
     copy_range(ld.image, ls.image);
     copy_range(ld.wrist, ls.wrist);
     copy_range(ld.text, ls.text);
-    copy_range(ld.cls, ls.cls);
+    if constexpr (DstCfg::cls_repeat == SrcCfg::cls_repeat) {
+        copy_range(ld.cls, ls.cls);
+    } else {
+        // CLS token t = k * n_cls + q (copy k of query q), in both layouts.
+        constexpr std::size_t Q = DstCfg::n_cls, Rd = DstCfg::cls_repeat, Rs = SrcCfg::cls_repeat;
+        for (std::size_t q = 0; q < Q; ++q)
+            for (std::size_t j = 0; j < D; ++j) {
+                double m = 0;
+                for (std::size_t k = 0; k < Rs; ++k) m += src.pos_embed.value.data()[(ls.cls.begin + k * Q + q) * D + j];
+                const float mean = static_cast<float>(m / double(Rs));
+                for (std::size_t k = 0; k < Rd; ++k) dst.pos_embed.value.data()[(ld.cls.begin + k * Q + q) * D + j] += mean;
+            }
+    }
     if (ld.proprio.size() == ls.proprio.size()) {
         copy_range(ld.proprio, ls.proprio);
     } else if (ld.proprio.size() > 0 && ls.proprio.size() > 0) {

@@ -29,7 +29,9 @@
 //                    pretrained positions per token range (policies::copy_backbone_weights); its
 //                    proprio parameters stay as initialised, since the mini-VLM has none of
 //                    that kind (its proprio_proj, trained in the VQA pretraining on raw proprio,
-//                    is not used).
+//                    is not used). A policy whose CLS query is repeated once per chunk step
+//                    (ActAlign's) gets the pretrained query and, on each copy, the pretrained
+//                    CLS position added to its own initial one (copy_backbone_weights).
 #pragma once
 
 #include <algorithm>
@@ -334,7 +336,7 @@ template <class Policy, class Cfg>
 void load_backbone_weights(Policy& p, const policies::pretrained_backbone<Cfg>& pre) {
     using dst_t = std::remove_cvref_t<decltype(p.backbone)>;
     static_assert(std::is_same_v<dst_t, policies::backbone<Cfg>> ||
-                      policies::same_backbone_but_proprio_input<typename dst_t::config, Cfg>(),
+                      policies::backbone_carries_over<typename dst_t::config, Cfg>(),
                   "load_backbone_weights: the policy's backbone config differs from the pretrained one");
     VLAT_CHECK(p.backbone.vocab_size() == pre.model.vocab_size(), "load_backbone_weights: the policy's vocabulary has "
                                                                        << p.backbone.vocab_size() << " words, the pretrained backbone's "
