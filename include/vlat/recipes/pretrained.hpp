@@ -30,8 +30,9 @@
 //                    proprio parameters stay as initialised, since the mini-VLM has none of
 //                    that kind (its proprio_proj, trained in the VQA pretraining on raw proprio,
 //                    is not used). A policy whose CLS query is repeated once per chunk step
-//                    (ActAlign's) gets the pretrained query and, on each copy, the pretrained
-//                    CLS position added to its own initial one (copy_backbone_weights).
+//                    gets the pretrained query and, on each copy, the pretrained CLS position
+//                    added to its own initial one; one with fewer blocks gets the first blocks
+//                    and the final norm (ActAlign's, both; policies::backbone_carries_over).
 #pragma once
 
 #include <algorithm>
