@@ -268,7 +268,7 @@ seed_result seed_result_from_json(const value& v) {
 // only under an equal fingerprint. --seeds, --only, --threads, --jobs and --json do not change a
 // run (kernels give the same bits at any thread count). Bump "format" when a run computes
 // something else or is stored differently.
-recipes::mini_vlm_recipe mini_vlm_recipe_of(const options& o) { return o.quick ? recipes::mini_vlm_recipe::quick() : recipes::mini_vlm_recipe{}; }
+recipes::mini_vlm_recipe mini_vlm_recipe_of(const options& o) { return examples::mini_vlm_recipe_for(o.quick); }
 
 value run_fingerprint(const options& o) {
     value c = examples::recipe_fingerprint("actalign", 2, o);

@@ -252,7 +252,7 @@ options parse(int argc, char** argv) {
     return o;
 }
 
-recipes::mini_vlm_recipe mini_vlm_recipe_of(const options& o) { return o.quick ? recipes::mini_vlm_recipe::quick() : recipes::mini_vlm_recipe{}; }
+recipes::mini_vlm_recipe mini_vlm_recipe_of(const options& o) { return examples::mini_vlm_recipe_for(o.quick); }
 std::string mini_vlm_key_of(const options& o) { return recipes::mini_vlm_key(mini_vlm_recipe_of(o), policies::world_tokenizer()); }
 
 // The data every run shares.

@@ -1,10 +1,13 @@
 // examples/common/cache.hpp -- where the examples keep the pretrained mini-VLM cache:
 // $VLAT_CACHE_DIR when set, else the build directory's vlat_cache/ (VLAT_DEFAULT_CACHE_DIR, set by
-// examples/CMakeLists.txt), else ./vlat_cache.
+// examples/CMakeLists.txt), else ./vlat_cache; and which mini-VLM a run reads (the quick one with
+// --quick, else the default recipe).
 #pragma once
 
 #include <cstdlib>
 #include <string>
+
+#include "vlat/recipes/pretrained.hpp"
 
 namespace vlat::examples {
 
@@ -16,5 +19,7 @@ inline std::string default_cache_dir() {
     return "vlat_cache";
 #endif
 }
+
+inline recipes::mini_vlm_recipe mini_vlm_recipe_for(bool quick) { return quick ? recipes::mini_vlm_recipe::quick() : recipes::mini_vlm_recipe{}; }
 
 }  // namespace vlat::examples

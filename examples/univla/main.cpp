@@ -455,7 +455,7 @@ seed_result seed_result_from_json(const value& v) {
 }
 
 // The mini-VLM whose vision side gives the frame features.
-recipes::mini_vlm_recipe mini_vlm_recipe_of(const options& o) { return o.quick ? recipes::mini_vlm_recipe::quick() : recipes::mini_vlm_recipe{}; }
+recipes::mini_vlm_recipe mini_vlm_recipe_of(const options& o) { return examples::mini_vlm_recipe_for(o.quick); }
 
 // Everything that shapes a (variant, seed) run's result except its key (--seeds, --only,
 // --threads, --jobs, --cache and --json do not; the feature encoder enters as the mini-VLM's
